@@ -61,6 +61,26 @@ def steps_for(distance: float, angle: float, cfg: ControllerConfig) -> int:
     return int(max(math.ceil(distance / d - 1e-9), math.ceil(angle / r - 1e-9), 1 if (distance > 0 or angle > 0) else 0))
 
 
+def linear_step(p, q, target_p, target_q, delta: float, max_rot: float):
+    """One step of the linear controller: move the commanded pose ``(p, q)`` towards the target by
+    at most ``delta`` metres and ``max_rot`` radians, translation and rotation in lock-step.
+
+    With ``s = max(|target_p - p| / delta, angle(q, target_q) / max_rot)``: if ``s <= 1`` the
+    target is returned; otherwise both move the fraction ``1/s`` of the way (position linearly,
+    rotation by slerp). Repeated calls reach the target in exactly ``ceil(s)`` steps.
+    Returns ``(p (3,), q (4,) wxyz)``.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    tp = np.asarray(target_p, dtype=np.float64)
+    d = float(np.linalg.norm(tp - p))
+    ang = float(quat_angle(q, target_q))
+    s = max(d / delta, ang / max_rot)
+    if s <= 1.0 + 1e-9:
+        return tp.copy(), np.asarray(target_q, dtype=np.float64).copy()
+    f = 1.0 / s
+    return p + f * (tp - p), quat_slerp(q, target_q, f)
+
+
 class WaypointController:
     """Steps one waypoint segment. See the module docstring."""
 
@@ -76,6 +96,7 @@ class WaypointController:
         self.target = target
         self._n = steps_for(float(np.linalg.norm(target.pa - self._p0)), float(quat_angle(self._q0, target.qa)), self.cfg)
         self._i = 0  # interpolation index
+        self._cp, self._cq = self._p0.copy(), self._q0.copy()  # commanded pose
         self._motion_steps = 0
         self._grip_target = float(gripper_target)
         self._grip_cmd = float(gripper_cmd)
@@ -113,10 +134,10 @@ class WaypointController:
                 self.k += 1
                 if self._i < self._n:
                     self._i += 1
-                    t = self._i / self._n
-                    p = self._p0 + t * (self.target.pa - self._p0)
-                    q = quat_slerp(self._q0, self.target.qa, t)
-                    return Pose.from_arrays(p, q), self._grip_cmd
+                    c = self.cfg
+                    self._cp, self._cq = linear_step(self._cp, self._cq, self.target.pa, self.target.qa,
+                                                     c.delta * c.speed, c.max_rot * c.speed)
+                    return Pose.from_arrays(self._cp, self._cq), self._grip_cmd
                 return self.target, self._grip_cmd
         # gripper phase: hold the pose, command the new gripper, wait for the fingers to settle
         if self._settle >= self.cfg.settle_steps:
