@@ -269,13 +269,13 @@ def fps(xyz: np.ndarray, n: int, rng: Optional[np.random.Generator] = None, star
       using ``fpsample``'s bucket KD-tree "QuickFPS" (about 8x faster). Its ``start_idx`` indexes
       the tree's internal order, which is a bijection, so a uniform draw is still a uniform start.
 
-    When ``N <= n`` the result holds every index, then random repeats, so it always has ``n``.
+    When ``N < n`` the result holds every index, then random repeats, so it always has ``n``.
     """
     xyz = np.asarray(xyz)
     N = len(xyz)
     if N == 0:
         raise ValueError("fps() got an empty point cloud")
-    if N <= n:
+    if N < n:
         extra = (rng or np.random.default_rng(0)).integers(0, N, size=n - N)
         return np.concatenate([np.arange(N), extra]).astype(np.int64)
     import fpsample

@@ -66,6 +66,9 @@ def detect() -> RenderDevice:
     user = os.environ.get("VK_ICD_FILENAMES") or os.environ.get("VK_DRIVER_FILES")
     icds = _icds()
     if user:
+        missing = [p for p in user.split(os.pathsep) if p and not os.path.exists(p)]
+        if missing:
+            return RenderDevice("none", user, f"VK_ICD_FILENAMES={user} names missing file(s) {missing}", user_set=True)
         kind = "lavapipe" if "lvp" in user else "gpu"
         return RenderDevice(kind, user, f"VK_ICD_FILENAMES set by the user: {user}", user_set=True)
     nv = [p for p in icds if "nvidia" in os.path.basename(p)]

@@ -1,0 +1,48 @@
+# sphinx-lab — fresh-machine entry points:
+#   make demo   the main job on a small default (the temporal-augmentation ablation, smoke budget)
+#   make test   the test suite
+# Both run `make setup` first, which is idempotent.
+
+VENV      ?= .venv
+PYTHON    ?= python3
+PY        := $(VENV)/bin/python
+# Pinned CPU torch, installed BEFORE the package so no multi-GB CUDA build is pulled in.
+TORCH_SPEC ?= torch==2.13.0
+PYTEST_ARGS ?=
+
+.PHONY: setup system venv demo test test-fast bench docs clean help
+
+help:
+	@echo "make setup | demo | test | test-fast | bench | docs | clean"
+
+setup: system venv
+
+# System packages for CPU rendering (Mesa lavapipe from bookworm-backports when no GPU Vulkan).
+system:
+	@bash scripts/setup_system.sh
+
+venv: $(VENV)/.stamp-setup
+
+$(VENV)/.stamp-setup: setup.cfg pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@$(PY) -m pip install -q --upgrade pip wheel setuptools
+	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
+	@$(PY) -m pip install -q -e ".[dev]"
+	@$(PY) -c "import torch, sphinx_lab; print('[setup] torch', torch.__version__, '| sphinx-lab', sphinx_lab.__version__)"
+	@touch $@
+
+demo: setup
+	$(PY) -m ablations.run temporal_aug --budget smoke
+
+test: setup
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+# Unit tests only (no simulator).
+test-fast: setup
+	$(PY) -m pytest -q -m "not sim" $(PYTEST_ARGS)
+
+bench: setup
+	$(PY) benchmarks/bench_pointcloud.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info

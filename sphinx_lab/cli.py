@@ -1,0 +1,204 @@
+"""The ``sphinx-lab`` command line (also ``python -m sphinx_lab``).
+
+Sub-commands::
+
+    sphinx-lab doctor                      versions + which render device works (exit 1 + fix if none)
+    sphinx-lab inspect PATH                summary of a hybrid dataset file
+    sphinx-lab generate --task can ...     scripted demos -> dataset   (GenerateConfig)
+    sphinx-lab train waypoint --data ...   train a waypoint policy     (TrainConfig)
+    sphinx-lab eval --ckpt ...             closed-loop evaluation      (EvalConfig)
+
+Each sub-command's flags come from a ``@dataclass`` config parsed by ``tyro``; ``--help`` lists them
+with their docstrings. Known user errors (a bad dataset, an unknown task, a missing render device)
+print one clear message, no traceback, and exit with status 2.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable, Dict, List, Optional, Tuple
+
+USAGE = """usage: sphinx-lab <command> [options]
+
+commands:
+  doctor            print versions and the usable render device; exit 1 with the fix if none
+  inspect PATH      summarise a hybrid dataset (.h5)
+  generate          record scripted hybrid demonstrations into a dataset
+  train waypoint    train a SPHINX / Vanilla / Vanilla+AuxSP waypoint policy
+  eval              evaluate a trained policy in closed loop in simulation
+
+run `sphinx-lab <command> --help` for the options of a command.
+"""
+
+
+def _versions() -> Dict[str, str]:
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for label, pkg in (("sphinx-lab", "sphinx-lab"), ("torch", "torch"), ("mani_skill", "mani-skill"),
+                       ("sapien", "sapien"), ("pybullet", "pybullet"), ("numpy", "numpy"), ("h5py", "h5py")):
+        try:
+            out[label] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[label] = "not installed"
+    return out
+
+
+def _probe_sapien(timeout: float = 120.0) -> Tuple[bool, str]:
+    """Create a SAPIEN render system in a child process (a broken driver can crash the process)."""
+    import subprocess
+
+    code = (
+        "from sphinx_lab.sim import render_device as r; d = r.configure();\n"
+        "import sapien\n"
+        "sapien.render.RenderSystem('cpu' if d.kind == 'lavapipe' else 'cuda')\n"
+        "print('ok')\n"
+    )
+    try:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, f"SAPIEN render system creation timed out after {timeout:.0f}s"
+    if res.returncode == 0 and "ok" in res.stdout:
+        return True, "SAPIEN render system created"
+    tail = (res.stderr or res.stdout).strip().splitlines()[-3:]
+    return False, " | ".join(tail) or f"exit code {res.returncode}"
+
+
+def cmd_doctor(argv: List[str]) -> int:
+    """Print versions and the render device; exit 1 with the exact fix if ManiSkill cannot render."""
+    if argv and argv[0] in ("-h", "--help"):
+        print("usage: sphinx-lab doctor [--no-probe]\n\nPrint package versions and which render device "
+              "ManiSkill/SAPIEN can use (GPU Vulkan, CPU lavapipe, or none).\n  --no-probe  skip creating a SAPIEN renderer")
+        return 0
+    from sphinx_lab.sim import render_device
+
+    for k, v in _versions().items():
+        print(f"{k:12s} {v}")
+    dev = render_device.detect()
+    print(f"{'render':12s} {dev.kind}: {dev.detail}")
+    ok = dev.usable
+    if ok and "--no-probe" not in argv:
+        ok, msg = _probe_sapien()
+        print(f"{'sapien probe':12s} {'ok' if ok else 'FAILED'}: {msg}")
+    try:
+        import pybullet  # noqa: F401
+
+        print(f"{'pybullet':12s} usable (TinyRenderer, no Vulkan needed)")
+    except ImportError:
+        print(f"{'pybullet':12s} not installed: pip install pybullet")
+    if not ok:
+        print(f"\nManiSkill rendering is unavailable.\nFix: {render_device.LVP_FIX}", file=sys.stderr)
+        return 1
+    sim = "physx_cpu"
+    print(f"{'maniskill':12s} usable: sim_backend={sim}, render_backend={dev.render_backend}")
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    m = s["steps_per_mode"]
+    wp_mean, wp_min, wp_max = s["waypoints_per_episode"]
+    lines = [
+        f"dataset      {s['path']}",
+        f"task         {s['task']}  (backend {s['backend']}, schema v{s['schema_version']}, created {s['created']})",
+        f"episodes     {s['episodes']}",
+        f"steps        {s['steps']}  (waypoint {m['waypoint']}, dense {m['dense']}, terminate {m['terminate']})",
+        f"waypoints    {wp_mean:.2f} per episode (min {wp_min}, max {wp_max})",
+        f"demo success {100 * s['success_rate']:.1f}%",
+        f"size         {s['size_mb']:.1f} MiB",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_inspect(argv: List[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: sphinx-lab inspect PATH [--validate]\n\nSummarise a hybrid dataset: episodes, steps, "
+              "steps per mode, waypoints per episode, demo success rate, size on disk.\n"
+              "  --validate  also load and check every episode")
+        return 0 if argv else 2
+    from sphinx_lab.data.format import HybridDataset
+
+    ds = HybridDataset(argv[0])
+    if "--validate" in argv[1:]:
+        ds.validate()
+    print(format_summary(ds.summary()))
+    return 0
+
+
+def _tyro_command(module: str, cls: str, func: str, prog: str) -> Callable[[List[str]], int]:
+    def run(argv: List[str]) -> int:
+        import importlib
+
+        import tyro
+
+        mod = importlib.import_module(module)
+        cfg = tyro.cli(getattr(mod, cls), args=argv, prog=prog)
+        getattr(mod, func)(cfg)
+        return 0
+
+    return run
+
+
+def cmd_train(argv: List[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: sphinx-lab train waypoint [options]   (see `sphinx-lab train waypoint --help`)")
+        return 0 if argv else 2
+    if argv[0] != "waypoint":
+        print(f"error: unknown policy '{argv[0]}' for train; known: waypoint", file=sys.stderr)
+        return 2
+    return _tyro_command("sphinx_lab.train", "TrainConfig", "run", "sphinx-lab train waypoint")(argv[1:])
+
+
+COMMANDS: Dict[str, Callable[[List[str]], int]] = {
+    "doctor": cmd_doctor,
+    "inspect": cmd_inspect,
+    "generate": _tyro_command("sphinx_lab.generate", "GenerateConfig", "run", "sphinx-lab generate"),
+    "train": cmd_train,
+    "eval": _tyro_command("sphinx_lab.evaluate", "EvalConfig", "run", "sphinx-lab eval"),
+}
+
+
+def user_errors() -> tuple:
+    """Exception types that mean bad input, printed without a traceback."""
+    from sphinx_lab.data.format import DatasetError
+    from sphinx_lab.sim.base import IKError
+
+    errs = [DatasetError, IKError, FileNotFoundError]
+    try:
+        from tasks import UnknownTaskError
+
+        errs.append(UnknownTaskError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+class UserError(Exception):
+    """Raised by library code for bad input whose message already says what to do."""
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"error: unknown command '{name}'; known commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    try:
+        return COMMANDS[name](rest)
+    except KeyboardInterrupt:
+        print("interrupted; completed work is saved and a re-run resumes it", file=sys.stderr)
+        return 130
+    except user_errors() + (UserError,) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:
+        if "rendering is unavailable" in str(e):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

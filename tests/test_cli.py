@@ -1,0 +1,75 @@
+"""The sphinx-lab command line: doctor, inspect, error handling."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sphinx_lab.cli import main
+from sphinx_lab.data.format import DatasetWriter
+from sphinx_lab.data.synthetic import synthetic_episode
+
+
+def cli(*args, env=None):
+    e = dict(os.environ)
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "sphinx_lab", *args], capture_output=True, text=True, env=e, timeout=300)
+
+
+def test_unknown_command_lists_known():
+    r = cli("frobnicate")
+    assert r.returncode == 2 and "known commands" in r.stderr and "doctor" in r.stderr
+
+
+def test_doctor_reports_versions_and_device_without_probe():
+    r = cli("doctor", "--no-probe")
+    for k in ("python", "torch", "mani_skill", "sapien", "pybullet", "render"):
+        assert k in r.stdout
+    from sphinx_lab.sim.render_device import detect
+
+    assert (r.returncode == 0) == detect().usable
+
+
+def test_doctor_fails_with_fix_when_vulkan_icd_is_missing(tmp_path):
+    r = cli("doctor", env={"VK_ICD_FILENAMES": str(tmp_path / "missing_icd.json")})
+    assert r.returncode == 1
+    assert "ManiSkill rendering is unavailable" in r.stderr
+    assert "mesa-vulkan-drivers" in r.stderr and "--backend pybullet" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_render_configure_never_overrides_user_icd(monkeypatch, tmp_path):
+    from sphinx_lab.sim import render_device
+
+    icd = tmp_path / "my_icd.json"
+    icd.write_text("{}")
+    monkeypatch.setenv("VK_ICD_FILENAMES", str(icd))
+    monkeypatch.setattr(render_device, "_configured", None)
+    dev = render_device.configure()
+    assert dev.user_set and os.environ["VK_ICD_FILENAMES"] == str(icd)
+    monkeypatch.setattr(render_device, "_configured", None)
+
+
+def test_inspect_prints_summary(tmp_path, capsys):
+    p = tmp_path / "d.h5"
+    w = DatasetWriter(str(p), task="synthetic", task_spec_hash="h", backend="synthetic")
+    rng = np.random.default_rng(0)
+    w.append(synthetic_episode(rng, seg_lens=(3, 4), dense_len=2))
+    w.append(synthetic_episode(rng, seg_lens=(2, 2, 2)))
+    assert main(["inspect", str(p), "--validate"]) == 0
+    out = capsys.readouterr().out
+    assert "episodes     2" in out
+    assert "steps        17  (waypoint 13, dense 2, terminate 2)" in out
+    assert "2.50 per episode (min 2, max 3)" in out
+    assert "demo success 100.0%" in out
+
+
+def test_inspect_bad_file_is_a_clear_error_without_traceback(tmp_path):
+    p = tmp_path / "bad.h5"
+    p.write_bytes(b"not an hdf5 file at all")
+    r = cli("inspect", str(p))
+    assert r.returncode == 2
+    assert "error:" in r.stderr and str(p) in r.stderr and "Traceback" not in r.stderr
+    r = cli("inspect", str(tmp_path / "none.h5"))
+    assert r.returncode == 2 and "file not found" in r.stderr
