@@ -1,0 +1,1 @@
+"""Solutions of the classroom exercises (keep these away from students until they have tried)."""

@@ -1,0 +1,635 @@
+"""Checks for the classroom exercises: compare a student's function with the reference.
+
+Every exercise has a ``check_<name>(student_fn)`` function. It builds a list of *cases* (random
+inputs plus hand-made edge cases), calls the reference implementation from the library and the
+student's function on identical copies of each input, and compares the results. The first
+mismatch raises :class:`ExerciseCheckError`, whose message shows
+
+* which case failed (its name says what is special about it),
+* the input values,
+* the expected value, what came back, and where they differ first,
+* a hint about what usually causes that failure.
+
+On success a one-line ``PASS`` message is printed and the number of cases is returned.
+
+The exercises and their references:
+
+=======================  ===================================================  ==========
+exercise                 reference                                            notebook
+=======================  ===================================================  ==========
+``linear_step``          ``sphinx_lab.controller.linear_step``                03
+``soft_salient_target``  ``sphinx_lab.policies.losses.soft_salient_target``   04
+``offset_loss``          ``sphinx_lab.policies.losses.offset_loss``           05
+``topk_readout``         ``sphinx_lab.policies.waypoint.topk_readout``        05
+``temporal_aug_indices`` ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices``  06
+=======================  ===================================================  ==========
+
+The cases are generated from a seeded RNG, so a failure is reproducible: ``check_x(fn, seed=s)``.
+"""
+from __future__ import annotations
+
+import importlib
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+
+# ----------------------------------------------------------------------------------------------
+# Machinery
+# ----------------------------------------------------------------------------------------------
+
+
+class ExerciseCheckError(AssertionError):
+    """The student's function disagrees with the reference (or crashed) on one case.
+
+    Attributes: ``exercise`` (name), ``case`` (case name), ``inputs`` (dict), ``expected``,
+    ``actual`` (``None`` if the function raised).
+    """
+
+    def __init__(self, message: str, exercise: str = "", case: str = "", inputs: Optional[dict] = None,
+                 expected: Any = None, actual: Any = None):
+        super().__init__(message)
+        self.exercise, self.case, self.inputs = exercise, case, inputs or {}
+        self.expected, self.actual = expected, actual
+
+
+class ReferenceMissingError(ImportError):
+    """The library function an exercise is checked against cannot be imported (not built yet)."""
+
+
+@dataclass
+class Case:
+    """One input for an exercise: ``make()`` returns fresh keyword arguments on every call, so the
+    reference and the student each get their own copy (an in-place edit cannot leak)."""
+
+    name: str
+    make: Callable[[], Dict[str, Any]]
+    hint: str = ""
+
+
+@dataclass
+class Exercise:
+    """Description of one exercise (see the table in the module docstring)."""
+
+    name: str
+    """Exercise name; also the module name under ``exercises/`` and the function name in it."""
+    title: str
+    """One-line description."""
+    notebook: str
+    """The notebook that uses it."""
+    reference_path: str
+    """``module:function`` of the reference implementation."""
+    cases: Callable[[np.random.Generator], List[Case]]
+    """Builds the cases from a seeded RNG."""
+    compare: Callable[[Any, Any, Dict[str, Any]], Optional[str]]
+    """``compare(expected, actual, inputs)``: ``None`` if they match, else a description."""
+    prepare_reference: Optional[Callable[[Callable], Callable]] = None
+    """Optional wrapper turning the library function into the exercise's exact contract."""
+    extra: Optional[Callable[[Callable, Callable, Case], Optional[str]]] = None
+    """Optional extra test per case, ``extra(student, reference, case)`` (e.g. gradients)."""
+
+    def reference(self) -> Callable:
+        """Import the reference function (raises :class:`ReferenceMissingError` if unavailable)."""
+        mod, fn = self.reference_path.split(":")
+        try:
+            f = getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError) as e:
+            raise ReferenceMissingError(
+                f"the reference for exercise '{self.name}' ({mod}.{fn}) cannot be imported: {e}. "
+                "It is part of the library; update or reinstall sphinx-lab."
+            ) from e
+        return self.prepare_reference(f) if self.prepare_reference else f
+
+
+def _to_numpy(x):
+    """torch tensor / numpy / list / scalar -> numpy array (float64 for floats), or None."""
+    if x is None:
+        return None
+    if hasattr(x, "detach"):  # torch tensor
+        x = x.detach().cpu().numpy()
+    a = np.asarray(x)
+    if a.dtype.kind == "f":
+        a = a.astype(np.float64)
+    return a
+
+
+def _fmt(x, width: int = 12) -> str:
+    """Short readable text of a value: small arrays in full, large ones as shape + a few entries."""
+    if hasattr(x, "detach"):
+        kind = f"torch.{str(x.dtype).replace('torch.', '')}"
+        a = _to_numpy(x)
+    elif isinstance(x, np.ndarray):
+        kind, a = f"np.{x.dtype}", x
+    elif isinstance(x, (tuple, list)) and any(hasattr(v, "shape") for v in x):
+        return "(" + ", ".join(_fmt(v, width) for v in x) + ")"
+    else:
+        return repr(x)
+    if a.ndim == 0:
+        return f"{a.item()!r} ({kind} scalar)"
+    opts = dict(precision=5, suppress_small=True, max_line_width=110, threshold=width * 3 + 1, edgeitems=3)
+    body = np.array2string(a, **opts)
+    body = body.replace("\n", "\n" + " " * 14)
+    return f"{kind} shape {tuple(a.shape)}: {body}"
+
+
+def _first_diff(expected: np.ndarray, actual: np.ndarray, atol: float, rtol: float) -> str:
+    bad = ~np.isclose(actual, expected, atol=atol, rtol=rtol, equal_nan=True)
+    idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    n = int(bad.sum())
+    return (f"{n} of {bad.size} entries differ; first at index {idx}: expected {expected[idx]:.6g}, "
+            f"got {actual[idx]:.6g} (tolerance atol={atol:g}, rtol={rtol:g})")
+
+
+def compare_arrays(expected, actual, atol: float = 1e-6, rtol: float = 1e-5, what: str = "the result") -> Optional[str]:
+    """``None`` if ``actual`` matches ``expected`` in shape and values, else a description."""
+    if actual is None:
+        return f"{what} is None (did you forget to `return` it?)"
+    e, a = _to_numpy(expected), _to_numpy(actual)
+    if a.dtype == object:
+        return f"{what} is not numeric (type {type(actual).__name__})"
+    if e.shape != a.shape:
+        return f"{what} has shape {tuple(a.shape)}, expected shape {tuple(e.shape)}"
+    if a.dtype.kind in "biu" and e.dtype.kind == "f":
+        a = a.astype(np.float64)
+    if a.dtype.kind == "f" and not np.isfinite(a[np.isfinite(e)]).all():
+        return f"{what} contains NaN or Inf where the reference is finite"
+    if not np.allclose(a, e, atol=atol, rtol=rtol, equal_nan=True):
+        return _first_diff(e, a, atol, rtol)
+    return None
+
+
+def check(name: str, student_fn: Callable, seed: int = 0, verbose: bool = True) -> int:
+    """Run every case of exercise ``name`` on ``student_fn``; raise :class:`ExerciseCheckError`
+    on the first mismatch. Returns the number of cases passed (and prints a PASS line)."""
+    ex = get_exercise(name)
+    if not callable(student_fn):
+        raise ExerciseCheckError(f"check_{name}: expected a function, got {type(student_fn).__name__}", exercise=name)
+    ref = ex.reference()
+    cases = ex.cases(np.random.default_rng(seed))
+    for i, case in enumerate(cases):
+        where = f"check_{name} failed on case {i + 1} of {len(cases)}, '{case.name}'"
+        expected = ref(**case.make())
+        inputs = case.make()
+        shown = "\n".join(f"    {k:<14}= {_fmt(v)}" for k, v in inputs.items())
+        try:
+            actual = student_fn(**inputs)
+        except NotImplementedError:
+            raise ExerciseCheckError(
+                f"{where}:\n  your function raised NotImplementedError: it is still the blank stub.\n"
+                f"  -> Fill in the `YOUR CODE HERE` box of exercises/{name}.py.",
+                exercise=name, case=case.name, inputs=inputs, expected=expected) from None
+        except Exception as e:  # show the student's own traceback, then the input
+            tb = "".join(traceback.format_exception_only(type(e), e)).strip()
+            raise ExerciseCheckError(
+                f"{where}:\n  your function raised {tb}\n  input:\n{shown}\n  expected: {_fmt(expected)}",
+                exercise=name, case=case.name, inputs=inputs, expected=expected) from e
+        problem = ex.compare(expected, actual, inputs)
+        if problem is None and ex.extra is not None:
+            problem = ex.extra(student_fn, ref, case)
+        if problem is not None:
+            hint = f"\n  hint: {case.hint}" if case.hint else ""
+            raise ExerciseCheckError(
+                f"{where}:\n  input:\n{shown}\n  expected: {_fmt(expected)}\n  got:      {_fmt(actual)}\n"
+                f"  problem:  {problem}{hint}",
+                exercise=name, case=case.name, inputs=inputs, expected=expected, actual=actual)
+    if verbose:
+        print(f"PASS {name}: your function matches the reference on all {len(cases)} cases "
+              f"(random and edge cases, seed {seed}).")
+    return len(cases)
+
+
+# ----------------------------------------------------------------------------------------------
+# Helpers for building cases
+# ----------------------------------------------------------------------------------------------
+
+
+def _rand_quat(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def _quat_about(axis, angle) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def _torch():
+    import torch
+
+    return torch
+
+
+def _fixed(**kw) -> Callable[[], Dict[str, Any]]:
+    """A ``make`` function returning deep copies of fixed numpy inputs (converted on demand)."""
+
+    def make():
+        out = {}
+        for k, v in kw.items():
+            out[k] = v.copy() if isinstance(v, np.ndarray) else v
+        return out
+
+    return make
+
+
+def _fixed_torch(**kw) -> Callable[[], Dict[str, Any]]:
+    """Like :func:`_fixed` but numpy float arrays become float32 torch tensors (ints stay ints)."""
+
+    def make():
+        torch = _torch()
+        out = {}
+        for k, v in kw.items():
+            if isinstance(v, np.ndarray):
+                out[k] = torch.tensor(v, dtype=torch.float32 if v.dtype.kind == "f" else torch.int64)
+            else:
+                out[k] = v
+        return out
+
+    return make
+
+
+# ----------------------------------------------------------------------------------------------
+# Exercise: one step of the linear waypoint controller
+# ----------------------------------------------------------------------------------------------
+
+
+def _linear_step_cases(rng: np.random.Generator) -> List[Case]:
+    cases: List[Case] = []
+    for i in range(12):
+        p = rng.uniform(-0.4, 0.4, 3)
+        tp = p + rng.normal(size=3) * rng.choice([0.005, 0.03, 0.2])
+        q = _rand_quat(rng)
+        tq = _rand_quat(rng) if i % 3 else q.copy()
+        delta = float(rng.uniform(0.005, 0.03))
+        max_rot = float(rng.uniform(0.05, 0.3))
+        cases.append(Case(f"random {i}", _fixed(p=p, q=q, target_p=tp, target_q=tq, delta=delta, max_rot=max_rot),
+                          hint="compute s = max(distance / delta, angle / max_rot); if s <= 1 return the target, "
+                               "else move the fraction 1/s of the way in position AND in rotation"))
+    p0 = np.array([0.1, -0.05, 0.3])
+    q0 = np.array([0.0, 1.0, 0.0, 0.0])  # top-down tool
+    qz = lambda a: (lambda r: r / np.linalg.norm(r))(np.array([  # noqa: E731  q0 turned by a about world z
+        0.0, np.cos(a / 2), np.sin(a / 2), 0.0]))
+    cases += [
+        Case("already at the target", _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=q0.copy(), delta=0.01, max_rot=0.1),
+             hint="when the pose is already at the target, return the target (and do not divide by zero)"),
+        Case("target closer than one step", _fixed(p=p0, q=q0, target_p=p0 + [0.003, 0.0, -0.002], target_q=qz(0.03),
+                                                    delta=0.01, max_rot=0.1),
+             hint="if the target is within delta and max_rot, jump exactly onto it"),
+        Case("exactly one step away", _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.01, 0.0], target_q=q0.copy(),
+                                              delta=0.01, max_rot=0.1),
+             hint="a target exactly delta away is reached in this step (s <= 1 includes s == 1)"),
+        Case("translation dominates", _fixed(p=p0, q=q0, target_p=p0 + [0.1, 0.0, 0.0], target_q=qz(0.05),
+                                              delta=0.01, max_rot=0.1),
+             hint="10 cm at 1 cm per step: both position and rotation move 1/10 of the way"),
+        Case("rotation dominates", _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.0, -0.004], target_q=qz(0.8),
+                                           delta=0.01, max_rot=0.1),
+             hint="0.8 rad at 0.1 rad per step means s = 8: the position must also move only 1/8 of the way "
+                  "(lock-step), not jump to the target"),
+        Case("pure rotation", _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=qz(-1.2), delta=0.01, max_rot=0.1),
+             hint="rotate by max_rot towards the target with slerp (geometry.quat_slerp)"),
+        Case("same rotation, opposite quaternion sign", _fixed(p=p0, q=q0, target_p=p0 + [0.05, 0.0, 0.0],
+                                                                target_q=-q0, delta=0.01, max_rot=0.1),
+             hint="q and -q are the same rotation: the angle between them is 0 (use geometry.quat_angle)"),
+        Case("speed 2 (delta 2 cm, max_rot 0.2)", _fixed(p=p0, q=q0, target_p=p0 + [-0.07, 0.03, 0.05],
+                                                          target_q=qz(0.4), delta=0.02, max_rot=0.2)),
+    ]
+    # consecutive steps of one trajectory: the output of step i is the input of step i+1
+    from sphinx_lab.geometry import quat_angle, quat_slerp
+
+    p, q = np.array([-0.1, 0.2, 0.25]), _quat_about([0.3, 1.0, 0.1], 2.5)
+    tp, tq = np.array([0.05, -0.1, 0.05]), _quat_about([0.0, 1.0, 0.0], np.pi)
+    for j in range(5):
+        cases.append(Case(f"trajectory step {j}", _fixed(p=p.copy(), q=q.copy(), target_p=tp, target_q=tq,
+                                                          delta=0.01, max_rot=0.1)))
+        d, ang = np.linalg.norm(tp - p), float(quat_angle(q, tq))
+        s = max(d / 0.01, ang / 0.1)
+        p, q = p + (tp - p) / s, quat_slerp(q, tq, 1 / s)
+    return cases
+
+
+def _linear_step_compare(expected, actual, inputs) -> Optional[str]:
+    if not isinstance(actual, (tuple, list)) or len(actual) != 2:
+        return "expected a pair (new_p (3,), new_q (4,) wxyz)"
+    prob = compare_arrays(expected[0], actual[0], atol=1e-7, rtol=1e-6, what="the position")
+    if prob:
+        return prob
+    qe, qa = _to_numpy(expected[1]), _to_numpy(actual[1])
+    if qa is None or qa.shape != (4,):
+        return f"the quaternion has shape {None if qa is None else qa.shape}, expected (4,)"
+    if abs(np.linalg.norm(qa) - 1.0) > 1e-6:
+        return f"the quaternion is not unit length (norm {np.linalg.norm(qa):.6f})"
+    err = min(np.abs(qa - qe).max(), np.abs(qa + qe).max())  # q and -q are the same rotation
+    if err > 1e-6:
+        return f"the rotation differs from the reference (largest quaternion component error {err:.3g}, " \
+               "compared up to sign)"
+    return None
+
+
+# ----------------------------------------------------------------------------------------------
+# Exercise: the soft salient target
+# ----------------------------------------------------------------------------------------------
+
+
+def _cloud(rng, B, N, scale=0.15):
+    return rng.uniform(-scale, scale, size=(B, N, 3)) + np.array([0.0, 0.0, scale])
+
+
+def _soft_salient_cases(rng: np.random.Generator) -> List[Case]:
+    cases: List[Case] = []
+    for i in range(6):
+        B, N = int(rng.integers(1, 4)), int(rng.integers(32, 200))
+        xyz = _cloud(rng, B, N)
+        pick = rng.integers(0, N, size=B)
+        click = xyz[np.arange(B), pick] + rng.normal(scale=0.004, size=(B, 3)) * (i % 2)
+        r = float(rng.choice([0.03, 0.05, 0.08]))
+        cases.append(Case(f"random {i} (B={B}, N={N}, r={r})", _fixed_torch(xyz=xyz, click=click, radius=r),
+                          hint="weight (r - d) for points with distance d <= r, 0 elsewhere, then divide by the "
+                               "sum over the points of each cloud (each row sums to 1)"))
+    # hand-made clouds
+    base = np.array([[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.2], [0.3, 0.3, 0.3]]])
+    cases += [
+        Case("click exactly on a point", _fixed_torch(xyz=base, click=base[:, 0].copy(), radius=0.05),
+             hint="the clicked point is the closest: it gets the LARGEST probability (weight r - 0 = r). "
+                  "The paper's eq. 1 reads `p_i proportional to d`, but its text (and the authors' code) "
+                  "make the probability DECREASE with distance: use (r - d)."),
+        Case("only one point inside the radius", _fixed_torch(xyz=base, click=np.array([[0.3, 0.3, 0.29]]), radius=0.05),
+             hint="one point within r: it gets probability 1, all others 0"),
+        Case("radius covers every point", _fixed_torch(xyz=base, click=np.array([[0.1, 0.1, 0.1]]), radius=1.0)),
+        Case("points at and beyond the radius", _fixed_torch(
+            xyz=np.array([[[0.0, 0.0, 0.0], [0.025, 0.0, 0.0], [0.0, 0.0625, 0.0], [0.0, 0.0, -0.2]]]),
+            click=np.array([[0.0, 0.0, 0.0]]), radius=0.0625),
+            hint="a point at distance d >= r has weight r - d <= 0 and must get probability 0 (not negative)"),
+        Case("two clouds in one batch, different clicks", _fixed_torch(
+            xyz=np.concatenate([base, base[:, ::-1] * 0.5], 0), click=np.array([[0.0, 0.0, 0.0], [0.15, 0.15, 0.15]]),
+            radius=0.05),
+            hint="normalise each cloud (row) on its own: sum over the points axis (dim=-1), not the whole batch"),
+        Case("duplicated points", _fixed_torch(xyz=np.repeat(base[:, :3], 2, axis=1), click=base[:, 1].copy(), radius=0.05)),
+    ]
+    return cases
+
+
+def _soft_salient_compare(expected, actual, inputs) -> Optional[str]:
+    prob = compare_arrays(expected, actual, atol=1e-5, rtol=1e-4, what="the target map")
+    if prob:
+        return prob
+    return None
+
+
+# ----------------------------------------------------------------------------------------------
+# Exercise: the masked offset loss (the paper's eq. 3)
+# ----------------------------------------------------------------------------------------------
+
+
+def _offset_cases(rng: np.random.Generator) -> List[Case]:
+    cases: List[Case] = []
+    for i in range(6):
+        B, N = int(rng.integers(1, 5)), int(rng.integers(16, 128))
+        xyz = _cloud(rng, B, N)
+        wp = xyz[np.arange(B), rng.integers(0, N, size=B)] + rng.normal(scale=0.05, size=(B, 3))
+        target = _soft_target_np(xyz, xyz[np.arange(B), rng.integers(0, N, size=B)], float(rng.choice([0.05, 0.1])))
+        pred = (xyz - wp[:, None]) + rng.normal(scale=0.02, size=(B, N, 3))
+        cases.append(Case(f"random {i} (B={B}, N={N})", _fixed_torch(pred_offset=pred, xyz=xyz, waypoint_pos=wp, target=target),
+                          hint="per cloud: squared error summed over xyz, averaged over the points whose target > 0; "
+                               "then the mean over the batch. The offset target is xyz - waypoint_pos."))
+    xyz = np.array([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]]])
+    wp = np.array([[0.0, 0.0, 0.2]])
+    tgt = np.array([[0.7, 0.3, 0.0, 0.0]])
+    cases += [
+        Case("perfect prediction: loss 0", _fixed_torch(pred_offset=xyz - wp[:, None], xyz=xyz, waypoint_pos=wp, target=tgt),
+             hint="offset target = point - waypoint (the waypoint is read out as point - offset)"),
+        Case("zero prediction, two salient points", _fixed_torch(pred_offset=np.zeros_like(xyz), xyz=xyz, waypoint_pos=wp, target=tgt),
+             hint="eq. 3 averages the masked errors with EQUAL weight 1/#(p_i > 0); it does not weight them by p_i"),
+        Case("errors on non-salient points are ignored", _fixed_torch(
+            pred_offset=(xyz - wp[:, None]) + np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, 0.0, 0.0]]]),
+            xyz=xyz, waypoint_pos=wp, target=tgt),
+            hint="points whose target p_i is 0 are masked out of the loss"),
+        Case("one salient point", _fixed_torch(pred_offset=np.full_like(xyz, 0.05), xyz=xyz, waypoint_pos=wp,
+                                                target=np.array([[0.0, 0.0, 1.0, 0.0]]))),
+        Case("batch with different numbers of salient points", _fixed_torch(
+            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 2], 0), waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
+            target=np.array([[0.25, 0.25, 0.25, 0.25], [0.0, 1.0, 0.0, 0.0]])),
+            hint="average within each cloud first (over its own salient points), then over the batch"),
+    ]
+    return cases
+
+
+def _soft_target_np(xyz, click, r):
+    """(B,N,3), (B,3) -> (B,N) soft map (r - d)+ normalised; nearest point one-hot if none is within r."""
+    d = np.linalg.norm(xyz - click[:, None], axis=-1)  # (B, N)
+    w = np.clip(r - d, 0.0, None)
+    for b in range(len(w)):
+        if w[b].sum() <= 0:
+            w[b, np.argmin(d[b])] = 1.0
+    return w / w.sum(-1, keepdims=True)
+
+
+def _scalar_compare(expected, actual, inputs) -> Optional[str]:
+    a = _to_numpy(actual)
+    if a is None:
+        return "the loss is None (did you forget to `return` it?)"
+    if a.shape not in ((), (1,)):
+        return f"the loss must be a scalar (one number for the batch), got shape {tuple(a.shape)}"
+    if not hasattr(actual, "requires_grad"):
+        return "the loss must be a torch tensor (so that it can be back-propagated), got " + type(actual).__name__
+    return compare_arrays(np.reshape(_to_numpy(expected), ()), np.reshape(a, ()), atol=1e-6, rtol=1e-4, what="the loss")
+
+
+def _offset_grad_extra(student, ref, case: Case) -> Optional[str]:
+    """The loss must carry the right gradient to ``pred_offset`` (no detach, no numpy detour)."""
+    grads = []
+    for fn in (ref, student):
+        kw = case.make()
+        kw["pred_offset"].requires_grad_(True)
+        out = fn(**kw)
+        if not getattr(out, "requires_grad", False):
+            return "the loss carries no gradient to pred_offset (was something detached or converted to numpy?)"
+        out.backward()
+        grads.append(kw["pred_offset"].grad)
+    return compare_arrays(grads[0], grads[1], atol=1e-6, rtol=1e-4, what="d loss / d pred_offset")
+
+
+# ----------------------------------------------------------------------------------------------
+# Exercise: the top-k waypoint read-out
+# ----------------------------------------------------------------------------------------------
+
+
+def _topk_cases(rng: np.random.Generator) -> List[Case]:
+    cases: List[Case] = []
+    for i in range(6):
+        B, N = int(rng.integers(1, 4)), int(rng.integers(8, 150))
+        k = int(rng.integers(1, min(N, 10) + 1))
+        xyz = _cloud(rng, B, N)
+        logits = rng.normal(size=(B, N)) * 3
+        offsets = rng.normal(scale=0.05, size=(B, N, 3))
+        cases.append(Case(f"random {i} (B={B}, N={N}, k={k})", _fixed_torch(xyz=xyz, logits=logits, offsets=offsets, k=k),
+                          hint="take the k points with the HIGHEST logits, form xyz - offset for each, average them"))
+    xyz = np.array([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]]])
+    off = np.array([[[0.0, 0.0, -0.1], [0.1, 0.0, -0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    cases += [
+        Case("k = 1 is the argmax", _fixed_torch(xyz=xyz, logits=np.array([[0.0, 5.0, 1.0, -1.0]]), offsets=off, k=1),
+             hint="the waypoint is point - offset (offset = point - waypoint), here (0.1,0,0) - (0.1,0,-0.1)"),
+        Case("k = N averages every point", _fixed_torch(xyz=xyz, logits=np.array([[0.0, 5.0, 1.0, -1.0]]), offsets=off, k=4)),
+        Case("negative logits", _fixed_torch(xyz=xyz, logits=np.array([[-9.0, -1.0, -2.0, -30.0]]), offsets=off, k=2),
+             hint="rank by the logit value, largest first (not by its absolute value)"),
+        Case("batch of two", _fixed_torch(xyz=np.concatenate([xyz, xyz + 0.5], 0),
+                                          logits=np.array([[0.0, 5.0, 1.0, -1.0], [3.0, 0.0, 2.0, 9.0]]),
+                                          offsets=np.concatenate([off, -off], 0), k=2),
+             hint="select top-k per cloud (along the points dimension, dim=1)"),
+    ]
+    return cases
+
+
+def _topk_compare(expected, actual, inputs) -> Optional[str]:
+    return compare_arrays(expected, actual, atol=1e-6, rtol=1e-5, what="the waypoint position")
+
+
+# ----------------------------------------------------------------------------------------------
+# Exercise: temporal-augmentation index selection
+# ----------------------------------------------------------------------------------------------
+
+
+def make_episode_layout(segments: Sequence[tuple]) -> Dict[str, np.ndarray]:
+    """Per-step ``mode``, ``segment_start``, ``segment_len`` of an episode built from
+    ``segments = [("waypoint", k), ("dense", L), ...]``; a final terminate step is appended.
+
+    >>> make_episode_layout([("waypoint", 3), ("dense", 2)])["mode"]
+    array([0, 0, 0, 1, 1, 2], dtype=uint8)
+    """
+    modes, starts, lens = [], [], []
+    t = 0
+    for kind, n in segments:
+        m = {"waypoint": 0, "dense": 1}[kind]
+        modes += [m] * n
+        starts += [t] * n
+        lens += [n] * n
+        t += n
+    modes.append(2)
+    starts.append(t)
+    lens.append(1)
+    return {"mode": np.array(modes, np.uint8), "segment_start": np.array(starts, np.int32),
+            "segment_len": np.array(lens, np.int32)}
+
+
+def _ta_cases(rng: np.random.Generator) -> List[Case]:
+    cases: List[Case] = []
+    alphas = [0.0, 0.1, 0.2, 0.25, 0.5, 0.75, 1.0]
+    for i in range(8):
+        segs = []
+        for _ in range(int(rng.integers(2, 7))):
+            segs.append(("waypoint" if rng.random() < 0.75 else "dense", int(rng.integers(1, 40))))
+        lay = make_episode_layout(segs)
+        a = float(rng.choice(alphas))
+        if _ta_ambiguous(lay, a):
+            continue
+        cases.append(Case(f"random {i} (alpha={a}, segments {segs})", _fixed(alpha=a, **lay),
+                          hint="keep waypoint-mode steps t with (t - segment_start[t]) <= alpha * segment_len[t]"))
+    lay = make_episode_layout([("waypoint", 10), ("waypoint", 8), ("dense", 5), ("waypoint", 4)])
+    cases += [
+        Case("alpha = 0: only the first step of each waypoint segment", _fixed(alpha=0.0, **lay),
+             hint="alpha = 0 means no augmentation: only t = t' (the step the waypoint was given)"),
+        Case("alpha = 0.25 hits a step exactly (8 * 0.25 = 2)", _fixed(alpha=0.25, **lay),
+             hint="the bound is inclusive: t <= t' + alpha * k (t - t' = 2 is kept when alpha * k = 2)"),
+        Case("alpha = 1: every waypoint step, no dense or terminate step", _fixed(alpha=1.0, **lay),
+             hint="dense (mode 1) and terminate (mode 2) steps have no waypoint label: never select them"),
+        Case("alpha = 0.5", _fixed(alpha=0.5, **lay)),
+        Case("one-step segments", _fixed(alpha=0.5, **make_episode_layout([("waypoint", 1), ("waypoint", 1), ("dense", 1)]))),
+        Case("dense only", _fixed(alpha=0.2, **make_episode_layout([("dense", 6)])),
+             hint="no waypoint steps: return an empty index array"),
+    ]
+    return cases
+
+
+def _ta_ambiguous(lay: Dict[str, np.ndarray], alpha: float) -> bool:
+    """True if ``(t-t')/k <= alpha`` and ``t-t' <= alpha*k`` disagree somewhere (float rounding)."""
+    t = np.arange(len(lay["mode"]))
+    rel = (t - lay["segment_start"]).astype(np.float64)
+    k = lay["segment_len"].astype(np.float64)
+    return bool(((rel / k <= alpha) != (rel <= alpha * k)).any())
+
+
+def _ta_compare(expected, actual, inputs) -> Optional[str]:
+    if actual is None:
+        return "the result is None (did you forget to `return` it?)"
+    a = _to_numpy(actual)
+    e = _to_numpy(expected).astype(np.int64)
+    if a.dtype == bool:
+        return "return the selected step INDICES (e.g. np.nonzero(mask)[0]), not a boolean mask"
+    if a.ndim != 1:
+        return f"expected a 1-D array of step indices, got shape {tuple(a.shape)}"
+    if a.dtype.kind == "f":
+        if not np.all(a == np.round(a)):
+            return "the indices are not integers"
+    a = a.astype(np.int64)
+    if len(a) and not np.all(np.diff(a) > 0):
+        return "the indices must be sorted in increasing order without repeats"
+    missing, extra = np.setdiff1d(e, a), np.setdiff1d(a, e)
+    if len(missing) or len(extra):
+        mode = inputs["mode"]
+        desc = []
+        if len(missing):
+            desc.append(f"missing steps {missing[:10].tolist()}" + (" ..." if len(missing) > 10 else ""))
+        if len(extra):
+            desc.append(f"extra steps {extra[:10].tolist()} (their modes: {mode[extra[:10]].tolist()})"
+                        + (" ..." if len(extra) > 10 else ""))
+        return "; ".join(desc)
+    return None
+
+
+# ----------------------------------------------------------------------------------------------
+# Registry and public check functions
+# ----------------------------------------------------------------------------------------------
+
+EXERCISES: Dict[str, Exercise] = {
+    "linear_step": Exercise(
+        "linear_step", "One step of the linear waypoint controller", "03_hybrid_episode",
+        "sphinx_lab.controller:linear_step", _linear_step_cases, _linear_step_compare),
+    "soft_salient_target": Exercise(
+        "soft_salient_target", "The soft salient-point target map", "04_salient_points",
+        "sphinx_lab.policies.losses:soft_salient_target", _soft_salient_cases, _soft_salient_compare),
+    "offset_loss": Exercise(
+        "offset_loss", "The masked offset loss (paper eq. 3)", "05_waypoint_transformer",
+        "sphinx_lab.policies.losses:offset_loss", _offset_cases, _scalar_compare, extra=_offset_grad_extra),
+    "topk_readout": Exercise(
+        "topk_readout", "The top-k waypoint read-out", "05_waypoint_transformer",
+        "sphinx_lab.policies.waypoint:topk_readout", _topk_cases, _topk_compare),
+    "temporal_aug_indices": Exercise(
+        "temporal_aug_indices", "Temporal-augmentation index selection", "06_temporal_augmentation",
+        "sphinx_lab.data.waypoint_dataset:temporal_aug_indices", _ta_cases, _ta_compare),
+}
+
+
+def names() -> List[str]:
+    """Exercise names in teaching order."""
+    return list(EXERCISES)
+
+
+def get_exercise(name: str) -> Exercise:
+    if name not in EXERCISES:
+        raise KeyError(f"unknown exercise '{name}'; known exercises: {', '.join(EXERCISES)}")
+    return EXERCISES[name]
+
+
+def check_linear_step(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``linear_step(p, q, target_p, target_q, delta, max_rot) -> (p, q)``."""
+    return check("linear_step", student_fn, seed)
+
+
+def check_soft_salient_target(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``soft_salient_target(xyz (B,N,3), click (B,3), radius) -> (B,N)``."""
+    return check("soft_salient_target", student_fn, seed)
+
+
+def check_offset_loss(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``offset_loss(pred_offset (B,N,3), xyz (B,N,3), waypoint_pos (B,3), target (B,N)) -> scalar``."""
+    return check("offset_loss", student_fn, seed)
+
+
+def check_topk_readout(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``topk_readout(xyz (B,N,3), logits (B,N), offsets (B,N,3), k) -> (B,3)``."""
+    return check("topk_readout", student_fn, seed)
+
+
+def check_temporal_aug_indices(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``temporal_aug_indices(mode (T,), segment_start (T,), segment_len (T,), alpha) -> (M,) int``."""
+    return check("temporal_aug_indices", student_fn, seed)
