@@ -1,0 +1,29 @@
+"""``alpha_sweep``: SPHINX's success as a function of the temporal-augmentation alpha.
+
+The paper (appendix) states that alpha = 0.2 balances more training observations against
+observations so late in a waypoint segment that the policy confuses the current target waypoint
+with the next one; alpha = 0 trains on waypoint steps only, alpha = 1 on whole segments.
+"""
+from sphinx_lab.ablation import Ablation, Axis, Check, Table, setter
+
+from ablations import CAN, SPHINX, SQUARE
+
+ALPHAS = [0.0, 0.1, 0.2, 0.5, 1.0]
+ALPHA_MODS = [setter(f"alpha{a:g}", label=f"α = {a:g}", alpha=a) for a in ALPHAS]
+
+ABLATION = Ablation(
+    name="alpha_sweep",
+    description="SPHINX with temporal-augmentation alpha in {0, 0.1, 0.2, 0.5, 1.0} on Can and Square, as a curve",
+    axes=[Axis("task", [CAN, SQUARE]), Axis("method", [SPHINX]), Axis("alpha", ALPHA_MODS)],
+    table=Table(rows=["alpha"], cols=["task", "method"], title="SPHINX vs temporal-augmentation alpha"),
+    paper={("can", "sphinx", "alpha0"): 77.5, ("can", "sphinx", "alpha0.2"): 93.5,
+           ("square", "sphinx", "alpha0"): 75.5, ("square", "sphinx", "alpha0.2"): 86.5},
+    paper_source="alpha 0 and 0.2 from the paper's appendix table 'Waypoint Policy Ablations'; the paper "
+                 "reports no other alpha (n/a).",
+    curve=("alpha", "alpha", "task"),
+    bars=None,
+    checks=[Check("alpha = 0.2 ≥ alpha = 0", [("can-sphinx-alpha0.2", "can-sphinx-alpha0"),
+                                                ("square-sphinx-alpha0.2", "square-sphinx-alpha0")]),
+            Check("alpha = 0.2 ≥ alpha = 1 (late observations confuse the target)",
+                  [("can-sphinx-alpha0.2", "can-sphinx-alpha1"), ("square-sphinx-alpha0.2", "square-sphinx-alpha1")])],
+)
