@@ -127,9 +127,17 @@ def _fmt(x, width: int = 12) -> str:
         return repr(x)
     if a.ndim == 0:
         return f"{a.item()!r} ({kind} scalar)"
-    opts = dict(precision=5, suppress_small=True, max_line_width=110, threshold=width * 3 + 1, edgeitems=3)
-    body = np.array2string(a, **opts)
-    body = body.replace("\n", "\n" + " " * 14)
+    opts = dict(precision=5, suppress_small=True, max_line_width=100)
+    if a.size <= 2 * width or (a.ndim == 1 and a.size <= 64):
+        body = np.array2string(a, **opts).replace("\n", "\n" + " " * 16)
+        return f"{kind} shape {tuple(a.shape)}: {body}"
+    # large: the first and last entries of the flattened leading dims, one row per line
+    rows = a.reshape(-1, a.shape[-1]) if a.ndim > 1 else a.reshape(1, -1)
+    if a.ndim == 1:
+        body = np.array2string(a, threshold=width, edgeitems=4, **opts)
+    else:
+        shown = [np.array2string(r, threshold=width, edgeitems=3, **opts) for r in rows[:2]]
+        body = ", ".join(shown) + f", ... ({len(rows)} rows of the last axis)"
     return f"{kind} shape {tuple(a.shape)}: {body}"
 
 
@@ -167,6 +175,8 @@ def check(name: str, student_fn: Callable, seed: int = 0, verbose: bool = True) 
         raise ExerciseCheckError(f"check_{name}: expected a function, got {type(student_fn).__name__}", exercise=name)
     ref = ex.reference()
     cases = ex.cases(np.random.default_rng(seed))
+    # small hand-made edge cases first (their failures are easy to read), random cases after
+    cases = [c for c in cases if not c.name.startswith("random")] + [c for c in cases if c.name.startswith("random")]
     for i, case in enumerate(cases):
         where = f"check_{name} failed on case {i + 1} of {len(cases)}, '{case.name}'"
         expected = ref(**case.make())
@@ -364,6 +374,9 @@ def _soft_salient_cases(rng: np.random.Generator) -> List[Case]:
             xyz=np.concatenate([base, base[:, ::-1] * 0.5], 0), click=np.array([[0.0, 0.0, 0.0], [0.15, 0.15, 0.15]]),
             radius=0.05),
             hint="normalise each cloud (row) on its own: sum over the points axis (dim=-1), not the whole batch"),
+        Case("no point inside the radius", _fixed_torch(xyz=base, click=np.array([[0.6, 0.6, 0.6]]), radius=0.05),
+             hint="when no point lies within r (a click off the sampled cloud), fall back to a one-hot target "
+                  "on the NEAREST point, so the sample still has a salient label"),
         Case("duplicated points", _fixed_torch(xyz=np.repeat(base[:, :3], 2, axis=1), click=base[:, 1].copy(), radius=0.05)),
     ]
     return cases
@@ -414,6 +427,16 @@ def _offset_cases(rng: np.random.Generator) -> List[Case]:
     return cases
 
 
+def _eq3_reference(offset_loss: Callable) -> Callable:
+    """The library's ``offset_loss`` defaults to the authors' soft-label weighting; the exercise
+    teaches the paper's eq. 3, an equal-weight mean over the points with ``p_i > 0``."""
+
+    def eq3(pred_offset, xyz, waypoint_pos, target):
+        return offset_loss(pred_offset, xyz, waypoint_pos, target, weighting="mask")
+
+    return eq3
+
+
 def _soft_target_np(xyz, click, r):
     """(B,N,3), (B,3) -> (B,N) soft map (r - d)+ normalised; nearest point one-hot if none is within r."""
     d = np.linalg.norm(xyz - click[:, None], axis=-1)  # (B, N)
@@ -457,25 +480,25 @@ def _offset_grad_extra(student, ref, case: Case) -> Optional[str]:
 def _topk_cases(rng: np.random.Generator) -> List[Case]:
     cases: List[Case] = []
     for i in range(6):
-        B, N = int(rng.integers(1, 4)), int(rng.integers(8, 150))
+        N = int(rng.integers(8, 150))
         k = int(rng.integers(1, min(N, 10) + 1))
-        xyz = _cloud(rng, B, N)
-        logits = rng.normal(size=(B, N)) * 3
-        offsets = rng.normal(scale=0.05, size=(B, N, 3))
-        cases.append(Case(f"random {i} (B={B}, N={N}, k={k})", _fixed_torch(xyz=xyz, logits=logits, offsets=offsets, k=k),
+        xyz = _cloud(rng, 1, N)[0]  # (N, 3)
+        logits = rng.normal(size=N) * 3  # (N,)
+        offsets = rng.normal(scale=0.05, size=(N, 3))  # (N, 3)
+        cases.append(Case(f"random {i} (N={N}, k={k})", _fixed_torch(xyz=xyz, logits=logits, offsets=offsets, k=k),
                           hint="take the k points with the HIGHEST logits, form xyz - offset for each, average them"))
-    xyz = np.array([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]]])
-    off = np.array([[[0.0, 0.0, -0.1], [0.1, 0.0, -0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    xyz = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
+    off = np.array([[0.0, 0.0, -0.1], [0.1, 0.0, -0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     cases += [
-        Case("k = 1 is the argmax", _fixed_torch(xyz=xyz, logits=np.array([[0.0, 5.0, 1.0, -1.0]]), offsets=off, k=1),
+        Case("k = 1 is the argmax", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=1),
              hint="the waypoint is point - offset (offset = point - waypoint), here (0.1,0,0) - (0.1,0,-0.1)"),
-        Case("k = N averages every point", _fixed_torch(xyz=xyz, logits=np.array([[0.0, 5.0, 1.0, -1.0]]), offsets=off, k=4)),
-        Case("negative logits", _fixed_torch(xyz=xyz, logits=np.array([[-9.0, -1.0, -2.0, -30.0]]), offsets=off, k=2),
+        Case("k = N averages every point", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=4)),
+        Case("k larger than N is clipped to N", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]),
+                                                             offsets=off, k=9),
+             hint="with fewer than k points, use all of them (k = min(k, N))"),
+        Case("negative logits", _fixed_torch(xyz=xyz, logits=np.array([-9.0, -1.0, -2.0, -30.0]), offsets=off, k=2),
              hint="rank by the logit value, largest first (not by its absolute value)"),
-        Case("batch of two", _fixed_torch(xyz=np.concatenate([xyz, xyz + 0.5], 0),
-                                          logits=np.array([[0.0, 5.0, 1.0, -1.0], [3.0, 0.0, 2.0, 9.0]]),
-                                          offsets=np.concatenate([off, -off], 0), k=2),
-             hint="select top-k per cloud (along the points dimension, dim=1)"),
+        Case("the paper's 3 points", _fixed_torch(xyz=xyz + 0.5, logits=np.array([3.0, 0.0, 2.0, 9.0]), offsets=-off, k=3)),
     ]
     return cases
 
@@ -589,7 +612,8 @@ EXERCISES: Dict[str, Exercise] = {
         "sphinx_lab.policies.losses:soft_salient_target", _soft_salient_cases, _soft_salient_compare),
     "offset_loss": Exercise(
         "offset_loss", "The masked offset loss (paper eq. 3)", "05_waypoint_transformer",
-        "sphinx_lab.policies.losses:offset_loss", _offset_cases, _scalar_compare, extra=_offset_grad_extra),
+        "sphinx_lab.policies.losses:offset_loss", _offset_cases, _scalar_compare, extra=_offset_grad_extra,
+        prepare_reference=_eq3_reference),
     "topk_readout": Exercise(
         "topk_readout", "The top-k waypoint read-out", "05_waypoint_transformer",
         "sphinx_lab.policies.waypoint:topk_readout", _topk_cases, _topk_compare),
@@ -626,7 +650,7 @@ def check_offset_loss(student_fn: Callable, seed: int = 0) -> int:
 
 
 def check_topk_readout(student_fn: Callable, seed: int = 0) -> int:
-    """Check ``topk_readout(xyz (B,N,3), logits (B,N), offsets (B,N,3), k) -> (B,3)``."""
+    """Check ``topk_readout(xyz (N,3), logits (N,), offsets (N,3), k) -> (3,)``."""
     return check("topk_readout", student_fn, seed)
 
 

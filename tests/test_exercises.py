@@ -1,0 +1,322 @@
+"""The classroom exercises: every check fails on the blank stub, passes on the solution, and
+catches plausible wrong solutions; the solutions agree with hand computations."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sphinx_lab.exercises import (
+    EXERCISES,
+    ExerciseCheckError,
+    ReferenceMissingError,
+    check,
+    load,
+    make_episode_layout,
+    try_check,
+)
+from sphinx_lab.exercises.__main__ import main as cli_main
+
+
+def _need_reference(name):
+    try:
+        EXERCISES[name].reference()
+    except ReferenceMissingError as e:
+        pytest.skip(f"reference not built yet: {e}")
+
+
+# ----------------------------------------------------------------------------------------------
+# stub fails, solution passes (every exercise)
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(EXERCISES))
+def test_stub_fails(name):
+    _need_reference(name)
+    stub = load(name, solution=False)
+    with pytest.raises(ExerciseCheckError) as ei:
+        check(name, stub, verbose=False)
+    assert "YOUR CODE HERE" in str(ei.value) or "got:" in str(ei.value)
+
+
+@pytest.mark.parametrize("name", list(EXERCISES))
+def test_solution_passes(name, capsys):
+    _need_reference(name)
+    n = check(name, load(name, solution=True))
+    assert n >= 10  # random + edge cases
+    assert f"PASS {name}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", list(EXERCISES))
+def test_stub_and_solution_are_apart(name):
+    import inspect
+
+    import exercises
+    import exercises.solutions
+
+    stub_src = inspect.getsource(load(name, solution=False))
+    sol_src = inspect.getsource(load(name, solution=True))
+    assert "YOUR CODE HERE" in stub_src and "YOUR CODE HERE" not in sol_src
+    assert load(name).__module__ == f"exercises.{name}"
+    assert load(name, True).__module__ == f"exercises.solutions.{name}"
+    doc = inspect.getmodule(load(name)).__doc__
+    for word in ("Goal", "Evaluation criterion", "Expected time"):
+        assert word in doc, f"exercises/{name}.py docstring lacks '{word}'"
+
+
+def test_cli_exit_codes(capsys):
+    _need_reference("linear_step")
+    assert cli_main(["check", "linear_step"]) == 1
+    assert "NotImplementedError" in capsys.readouterr().err
+    assert cli_main(["check", "linear_step", "--solution"]) == 0
+    assert cli_main(["check", "no_such_exercise"]) == 2
+    assert cli_main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in EXERCISES:
+        assert name in out
+
+
+def test_try_check_prints_instead_of_raising(capsys):
+    _need_reference("linear_step")
+    assert try_check("linear_step") is False
+    assert "NOT YET" in capsys.readouterr().out
+    assert try_check("linear_step", solution=True) is True
+
+
+# ----------------------------------------------------------------------------------------------
+# linear_step
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_independent_clip(p, q, target_p, target_q, delta, max_rot):
+    """Clips translation and rotation separately (not in lock-step)."""
+    from sphinx_lab.geometry import quat_angle, quat_slerp
+
+    p, tp = np.asarray(p, float), np.asarray(target_p, float)
+    d, a = np.linalg.norm(tp - p), float(quat_angle(q, target_q))
+    newp = tp if d <= delta else p + (tp - p) * delta / d
+    newq = np.asarray(target_q, float) if a <= max_rot else quat_slerp(q, target_q, max_rot / a)
+    return newp, newq
+
+
+def _wrong_always_full_delta(p, q, target_p, target_q, delta, max_rot):
+    """Always moves delta along the line, overshooting when the target is closer."""
+    from sphinx_lab.geometry import quat_angle, quat_slerp
+
+    p, tp = np.asarray(p, float), np.asarray(target_p, float)
+    d = np.linalg.norm(tp - p)
+    s = max(d / delta, float(quat_angle(q, target_q)) / max_rot, 1e-12)
+    return p + (tp - p) / max(d, 1e-12) * delta, quat_slerp(q, target_q, min(1.0, 1.0 / s))
+
+
+@pytest.mark.parametrize("wrong", [_wrong_independent_clip, _wrong_always_full_delta])
+def test_linear_step_catches_wrong(wrong):
+    _need_reference("linear_step")
+    with pytest.raises(ExerciseCheckError) as ei:
+        check("linear_step", wrong, verbose=False)
+    msg = str(ei.value)
+    for part in ("input:", "expected:", "got:", "target_p"):
+        assert part in msg
+
+
+def test_linear_step_solution_reaches_target_in_ceil_s_steps():
+    from sphinx_lab.geometry import axis_angle_to_quat, quat_angle
+
+    step = load("linear_step", solution=True)
+    p, q = np.zeros(3), np.array([1.0, 0, 0, 0])
+    tp, tq = np.array([0.035, 0.0, 0.0]), axis_angle_to_quat([0, 0, 1], 0.52)
+    n_expected = math.ceil(max(0.035 / 0.01, 0.52 / 0.1))  # 6, rotation-dominated
+    for i in range(1, 20):
+        p, q = step(p, q, tp, tq, 0.01, 0.1)
+        if np.allclose(p, tp) and quat_angle(q, tq) < 1e-9:
+            break
+    assert i == n_expected
+    # the first step is 1/5.2 of the way in translation (lock-step)
+    p1, _ = step(np.zeros(3), np.array([1.0, 0, 0, 0]), tp, tq, 0.01, 0.1)
+    assert np.allclose(p1, tp / 5.2)
+
+
+# ----------------------------------------------------------------------------------------------
+# soft_salient_target
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_hard_one_hot(xyz, click, radius):
+    import torch
+
+    d = torch.linalg.norm(xyz - click[:, None], dim=-1)
+    return torch.nn.functional.one_hot(d.argmin(-1), xyz.shape[1]).float()
+
+
+def _wrong_literal_eq1(xyz, click, radius):
+    """p_i proportional to d (the typo in the paper's eq. 1): far points weigh more."""
+    import torch
+
+    d = torch.linalg.norm(xyz - click[:, None], dim=-1)
+    w = torch.where(d <= radius, d, torch.zeros_like(d))
+    return w / w.sum(-1, keepdim=True).clamp_min(1e-12)
+
+
+def _wrong_unnormalised(xyz, click, radius):
+    import torch
+
+    d = torch.linalg.norm(xyz - click[:, None], dim=-1)
+    return (radius - d).clamp_min(0.0)
+
+
+def _wrong_batch_normalised(xyz, click, radius):
+    import torch
+
+    d = torch.linalg.norm(xyz - click[:, None], dim=-1)
+    w = (radius - d).clamp_min(0.0)
+    return w / w.sum()
+
+
+@pytest.mark.parametrize("wrong", [_wrong_hard_one_hot, _wrong_literal_eq1, _wrong_unnormalised, _wrong_batch_normalised])
+def test_soft_salient_catches_wrong(wrong):
+    _need_reference("soft_salient_target")
+    with pytest.raises(ExerciseCheckError):
+        check("soft_salient_target", wrong, verbose=False)
+
+
+def test_soft_salient_solution_by_hand():
+    import torch
+
+    f = load("soft_salient_target", solution=True)
+    xyz = torch.tensor([[[0.0, 0, 0], [0.02, 0, 0], [0.0, 0.04, 0], [0.1, 0, 0]]])
+    out = f(xyz, torch.tensor([[0.0, 0, 0]]), 0.05).numpy()
+    w = np.array([0.05, 0.03, 0.01, 0.0])  # r - d, clipped at 0
+    assert np.allclose(out, w / w.sum(), atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# offset_loss
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_weighted_by_target(pred_offset, xyz, waypoint_pos, target):
+    """The authors' soft-label weighting instead of eq. 3's equal weights."""
+    err = ((xyz - waypoint_pos[:, None] - pred_offset) ** 2).sum(-1)  # (B, N)
+    return ((err * target).sum(-1) / target.sum(-1)).mean()
+
+
+def _wrong_sign(pred_offset, xyz, waypoint_pos, target):
+    mask = (target > 0).float()
+    err = ((waypoint_pos[:, None] - xyz - pred_offset) ** 2).sum(-1)
+    return ((err * mask).sum(-1) / mask.sum(-1)).mean()
+
+
+def _wrong_unmasked(pred_offset, xyz, waypoint_pos, target):
+    return ((xyz - waypoint_pos[:, None] - pred_offset) ** 2).sum(-1).mean()
+
+
+def _wrong_detached(pred_offset, xyz, waypoint_pos, target):
+    import torch
+
+    mask = (target > 0).float()
+    err = ((xyz - waypoint_pos[:, None] - pred_offset.detach()) ** 2).sum(-1)
+    return torch.as_tensor(((err * mask).sum(-1) / mask.sum(-1)).mean().item())
+
+
+@pytest.mark.parametrize("wrong", [_wrong_weighted_by_target, _wrong_sign, _wrong_unmasked, _wrong_detached])
+def test_offset_loss_catches_wrong(wrong):
+    _need_reference("offset_loss")
+    with pytest.raises(ExerciseCheckError):
+        check("offset_loss", wrong, verbose=False)
+
+
+def test_offset_loss_solution_by_hand():
+    import torch
+
+    f = load("offset_loss", solution=True)
+    xyz = torch.tensor([[[0.0, 0, 0], [0.1, 0, 0], [0.0, 0.1, 0]]])
+    wp = torch.tensor([[0.0, 0, 0.2]])
+    target = torch.tensor([[0.9, 0.1, 0.0]])
+    pred = torch.zeros(1, 3, 3)
+    # errors |xyz - wp|^2: 0.04 and 0.05 on the two salient points; point 3 is masked
+    assert abs(float(f(pred, xyz, wp, target)) - (0.04 + 0.05) / 2) < 1e-6
+
+
+# ----------------------------------------------------------------------------------------------
+# topk_readout
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_plus_offset(xyz, logits, offsets, k):
+    idx = logits.topk(min(k, len(logits))).indices
+    return (xyz[idx] + offsets[idx]).mean(0)
+
+
+def _wrong_lowest(xyz, logits, offsets, k):
+    idx = (-logits).topk(min(k, len(logits))).indices
+    return (xyz[idx] - offsets[idx]).mean(0)
+
+
+def _wrong_argmax_only(xyz, logits, offsets, k):
+    i = logits.argmax()
+    return xyz[i] - offsets[i]
+
+
+def _wrong_no_clip(xyz, logits, offsets, k):
+    """Crashes for k > N instead of clipping (the check reports the exception)."""
+    idx = logits.topk(k).indices
+    return (xyz[idx] - offsets[idx]).mean(0)
+
+
+@pytest.mark.parametrize("wrong", [_wrong_plus_offset, _wrong_lowest, _wrong_argmax_only, _wrong_no_clip])
+def test_topk_catches_wrong(wrong):
+    _need_reference("topk_readout")
+    with pytest.raises(ExerciseCheckError):
+        check("topk_readout", wrong, verbose=False)
+
+
+def test_topk_solution_by_hand():
+    import torch
+
+    f = load("topk_readout", solution=True)
+    xyz = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
+    off = torch.tensor([[0.0, 0, 1], [0.0, 0, 0], [0.0, 0, -1]])
+    out = f(xyz, torch.tensor([3.0, -1.0, 2.0]), off, 2)  # points 0 and 2: (0,0,-1) and (0,1,1)
+    assert np.allclose(out.numpy(), [0.0, 0.5, 0.0])
+
+
+# ----------------------------------------------------------------------------------------------
+# temporal_aug_indices
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_strict(mode, segment_start, segment_len, alpha):
+    t = np.arange(len(mode))
+    return np.nonzero((mode == 0) & (t - segment_start < alpha * segment_len))[0]
+
+
+def _wrong_off_by_one(mode, segment_start, segment_len, alpha):
+    t = np.arange(len(mode))
+    return np.nonzero((mode == 0) & (t - segment_start <= alpha * segment_len + 1))[0]
+
+
+def _wrong_all_modes(mode, segment_start, segment_len, alpha):
+    t = np.arange(len(mode))
+    return np.nonzero(t - segment_start <= alpha * segment_len)[0]
+
+
+def _wrong_mask(mode, segment_start, segment_len, alpha):
+    t = np.arange(len(mode))
+    return (mode == 0) & (t - segment_start <= alpha * segment_len)
+
+
+@pytest.mark.parametrize("wrong", [_wrong_strict, _wrong_off_by_one, _wrong_all_modes, _wrong_mask])
+def test_ta_catches_wrong(wrong):
+    _need_reference("temporal_aug_indices")
+    with pytest.raises(ExerciseCheckError):
+        check("temporal_aug_indices", wrong, verbose=False)
+
+
+def test_ta_solution_by_hand():
+    f = load("temporal_aug_indices", solution=True)
+    lay = make_episode_layout([("waypoint", 10), ("dense", 3), ("waypoint", 5)])
+    assert lay["mode"].tolist() == [0] * 10 + [1] * 3 + [0] * 5 + [2]
+    # alpha 0.2: 10-step segment keeps t' + {0,1,2}; 5-step segment keeps t' + {0,1}
+    assert np.asarray(f(alpha=0.2, **lay)).tolist() == [0, 1, 2, 13, 14]
+    assert np.asarray(f(alpha=0.0, **lay)).tolist() == [0, 13]
