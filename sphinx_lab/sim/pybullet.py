@@ -1,0 +1,638 @@
+"""PyBullet backend: realizes any :class:`sphinx_lab.spec.TaskSpec` with PyBullet, no Vulkan needed.
+
+The scene (table, Panda, task bodies, drawer articulations) is built from the spec's primitives,
+so a new task needs no PyBullet code. Everything the policies see follows the same contract as
+the ManiSkill backend (:mod:`sphinx_lab.sim.base`):
+
+* **Action**: an absolute world-frame TCP target each control step (``SimConfig.control_freq``),
+  physics at ``SimConfig.sim_freq``; gripper 1 open .. 0 closed.
+* **TCP**: the ManiSkill ``panda_hand_tcp`` frame, 0.1034 m below the hand. PyBullet's link 11
+  ``panda_grasptarget`` sits 0.105 m below the hand, so the backend shifts it by 1.6 mm.
+* **Home**: ManiSkill's Panda keyframe ``rest``.
+* **Cameras**: the spec's intrinsics (``CameraSpec.intrinsic()``) and extrinsics
+  (``cam2world_cv()``; the wrist camera rides on the TCP at ``mount_pose``), rendered with
+  TinyRenderer in DIRECT mode; the fused cloud is cropped to the spec's box and FPS'd to
+  ``SimConfig.num_points``.
+
+Pitfalls measured on this machine (NOTES section 2) and how they are handled here:
+
+* IK: ``maxNumIterations=100, residualThreshold=1e-5``, 9-entry null-space arrays, no
+  ``currentPositions=``. IK runs in a second, robot-only physics client (seeded by resetting its
+  joints to the measured ones), so checking the solution by forward kinematics never disturbs
+  the simulated scene. A solution missing the target by more than ``SimConfig.ik_tol`` is an IK
+  failure: the arm holds its previous joint targets (as ManiSkill's ``pd_ee_pose`` does), the
+  failure is reported in :class:`StepInfo` and raised as :class:`IKError` if asked.
+* The finger mimic joint is not enforced by PyBullet: a gear constraint (ratio -1) couples them.
+* TinyRenderer samples pixel *corners*, so depth is back-projected on the corner grid
+  (:data:`TINY_RENDERER_PIXEL_OFFSET`), not the pixel centres.
+* Dynamic bodies collide as the convex hull of each shape, so tasks build concave objects from
+  several shapes (a compound body, ``createCollisionShapeArray``).
+* A prismatic joint is held by PyBullet's default velocity motor; it is replaced by a zero-target
+  velocity motor whose force is the joint's friction.
+* Grip force is 50 N per finger (pulling a drawer needs >= 40 N).
+* ``saveState``/``restoreState`` is not exact with contacts, so every ``reset`` rebuilds the scene;
+  a rebuilt scene with the same seed is bit-identical.
+* The Panda's visual meshes (~100k triangles) are swapped for its collision meshes (~3k), because
+  TinyRenderer's cost is set by the triangle count.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from sphinx_lab import geometry as G
+from sphinx_lab.sim.base import IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend
+from sphinx_lab.spec import (
+    ROBOT_BASE_POS,
+    Body,
+    Box,
+    CameraSpec,
+    ConvexMesh,
+    Cylinder,
+    Pose,
+    PrismaticArticulation,
+    SimState,
+    TaskSpec,
+)
+
+REST_QPOS = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
+"""ManiSkill's Panda keyframe ``rest`` (7 arm joints, 2 finger joints), read from
+``mani_skill/agents/robots/panda/panda.py``."""
+
+ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
+FINGER_JOINTS = (9, 10)
+TCP_LINK = 11
+MANISKILL_TCP_DEPTH = 0.1034
+"""Distance hand -> TCP in ManiSkill's ``panda_v2.urdf``."""
+PYBULLET_TCP_DEPTH = 0.105
+"""Distance hand -> ``panda_grasptarget`` (link 11) in ``pybullet_data``'s ``panda.urdf``."""
+FINGER_MAX = 0.04
+"""Finger joint travel (metres); the opening is twice this."""
+ARM_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+"""Joint torque limits (N m) of the Panda arm, from the URDF."""
+TINY_RENDERER_PIXEL_OFFSET = (0.0, 1.0)
+"""Where TinyRenderer samples pixel (u, v) of the returned (top row first) image, as offsets
+(du, dv): the ray through (u + 0, v + 1). It samples pixel corners in OpenGL's bottom-up rows,
+which become the lower-left corners after the flip to top-down rows. The usual centre sampling
+(+0.5, +0.5) would bias points by 2-3 mm (measured in ``tests/test_pybullet.py``)."""
+
+
+@dataclass
+class PyBulletParams:
+    """PyBullet-specific physics settings (the shared ones are in :class:`SimConfig`)."""
+
+    grip_force: float = 50.0
+    """Maximum force of each finger motor (N); >= 40 N is needed to pull the drawer."""
+    finger_friction: float = 2.0
+    """Lateral friction of the finger pads (ManiSkill's gripper material uses 2.0)."""
+    table_friction: float = 1.0
+    """Lateral friction of the table top."""
+    spinning_friction: float = 0.001
+    """Torsional friction of every task body (stops grasped objects from pivoting freely)."""
+    arm_position_gain: float = 0.3
+    """``positionGain`` of the arm joints' position motors."""
+    arm_velocity_gain: float = 1.0
+    """``velocityGain`` of the arm joints' position motors."""
+    finger_position_gain: float = 0.2
+    """``positionGain`` of the finger motors."""
+    substeps: int = 2
+    """Internal substeps per physics step (``numSubSteps``) for contact stability."""
+    solver_iterations: int = 100
+    """Constraint solver iterations per substep."""
+    gravity: float = -9.81
+    """Gravity along world z (m/s^2)."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Small pure helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _xyzw(q_wxyz) -> List[float]:
+    w, x, y, z = (float(c) for c in q_wxyz)
+    return [x, y, z, w]
+
+
+def _wxyz(q_xyzw) -> np.ndarray:
+    x, y, z, w = q_xyzw
+    return np.array([w, x, y, z], dtype=np.float64)
+
+
+def gl_view_matrix(cam2world_cv: np.ndarray) -> List[float]:
+    """PyBullet view matrix (column-major list of 16) from an OpenCV-axes camera-to-world pose."""
+    T_gl = cam2world_cv @ np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera: y up, z backwards
+    view = np.linalg.inv(T_gl)
+    return view.flatten(order="F").tolist()
+
+
+def gl_projection_matrix(K: np.ndarray, width: int, height: int, near: float, far: float) -> List[float]:
+    """PyBullet projection matrix (column-major list of 16) from a pinhole intrinsic matrix ``K``."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    P = np.array(
+        [
+            [2 * fx / width, 0.0, 1.0 - 2 * cx / width, 0.0],
+            [0.0, 2 * fy / height, 2 * cy / height - 1.0, 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+    return P.flatten(order="F").tolist()
+
+
+def depth_from_zbuffer(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
+    """Metric z-depth (H, W) from an OpenGL depth buffer in [0, 1]; the far plane becomes 0 (no hit)."""
+    zbuf = np.asarray(zbuf, dtype=np.float64)
+    depth = far * near / (far - (far - near) * zbuf)
+    depth[zbuf >= 1.0 - 1e-7] = 0.0
+    return depth
+
+
+def backproject_tiny(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
+    """:func:`sphinx_lab.geometry.backproject_depth` on TinyRenderer's sampling grid: world points
+    (H, W, 3), NaN where there is no hit. The per-axis offsets of :data:`TINY_RENDERER_PIXEL_OFFSET`
+    are folded into the principal point, so the shared helper runs with ``pixel_offset=0``."""
+    du, dv = TINY_RENDERER_PIXEL_OFFSET
+    K = np.array(K, dtype=np.float64)
+    K[0, 2] -= du
+    K[1, 2] -= dv
+    return G.backproject_depth(depth, K, cam2world, pixel_offset=0.0)
+
+
+def _shape_mass_props(shape) -> Tuple[float, np.ndarray, np.ndarray]:
+    """Volume, centroid (3,) and inertia tensor about the centroid per unit density (3, 3), in the
+    body frame (i.e. with the shape's ``pose`` applied)."""
+    if isinstance(shape, Box):
+        hx, hy, hz = shape.half_size
+        vol = 8 * hx * hy * hz
+        I = vol / 3.0 * np.diag([hy * hy + hz * hz, hx * hx + hz * hz, hx * hx + hy * hy])
+        c = np.zeros(3)
+    elif isinstance(shape, Cylinder):
+        r, h = shape.radius, 2 * shape.half_length
+        vol = np.pi * r * r * h
+        ixx = vol * (3 * r * r + h * h) / 12.0
+        I = np.diag([ixx, ixx, vol * r * r / 2.0])
+        c = np.zeros(3)
+    elif isinstance(shape, ConvexMesh):
+        import trimesh
+
+        m = trimesh.Trimesh(np.asarray(shape.vertices), np.asarray(shape.faces), process=True)
+        m = m.convex_hull
+        vol = float(m.volume)
+        c = np.asarray(m.center_mass, dtype=np.float64)
+        I = np.asarray(m.moment_inertia, dtype=np.float64)  # about the centroid, density 1
+    else:
+        raise TypeError(f"unsupported shape type {type(shape).__name__}; use Box, Cylinder or ConvexMesh")
+    R = G.quat_to_matrix(shape.pose.qa)
+    return vol, R @ c + shape.pose.pa, R @ I @ R.T
+
+
+def compound_mass_props(shapes: Sequence, mass: Optional[float], density: float):
+    """Mass, centre of mass (3,), principal inertia (3,) and principal-axes quaternion (wxyz) of a
+    compound body (body frame)."""
+    props = [_shape_mass_props(s) for s in shapes]
+    vols = np.array([v for v, _, _ in props])
+    vtot = float(vols.sum())
+    if vtot <= 0:
+        raise ValueError("a body's shapes have zero volume; give every shape a positive size")
+    com = sum(v * c for v, c, _ in props) / vtot
+    I = np.zeros((3, 3))
+    for v, c, Ic in props:  # parallel-axis theorem, per unit density
+        d = c - com
+        I += Ic + v * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+    m = float(mass) if mass is not None else density * vtot
+    I *= m / vtot
+    evals, evecs = np.linalg.eigh(I)
+    if np.linalg.det(evecs) < 0:
+        evecs[:, 0] *= -1
+    return m, com, np.maximum(evals, 1e-9), G.matrix_to_quat(evecs)
+
+
+# ----------------------------------------------------------------------------------------------
+# The backend
+# ----------------------------------------------------------------------------------------------
+
+
+@register_backend("pybullet")
+class PyBulletBackend(SimBackend):
+    """A :class:`SimBackend` on PyBullet (DIRECT mode, TinyRenderer cameras). See the module docstring."""
+
+    name = "pybullet"
+
+    def __init__(self, spec: TaskSpec, cfg: Optional[SimConfig] = None, params: Optional[PyBulletParams] = None):
+        super().__init__(spec, cfg)
+        import pybullet
+        import pybullet_data
+
+        self.p = pybullet
+        self.params = params or PyBulletParams()
+        c = self.cfg
+        if c.sim_freq % c.control_freq != 0:
+            raise ValueError(f"sim_freq ({c.sim_freq}) must be a multiple of control_freq ({c.control_freq})")
+        self._n_sub = c.sim_freq // c.control_freq
+        self._scene = spec.scene()
+        self._tmp = tempfile.mkdtemp(prefix="sphinx_pybullet_")
+        self._urdf = self._write_lowpoly_urdf(os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf"))
+        self._mesh_files: Dict[int, str] = {}
+        self._cid = pybullet.connect(pybullet.DIRECT)
+        self._ik_cid = pybullet.connect(pybullet.DIRECT)  # robot-only client for IK + FK checks
+        self._ik_robot = pybullet.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True, physicsClientId=self._ik_cid)
+        self._ik_limits()
+        self._cameras = self._camera_specs()
+        self._built = False
+        self._step = 0
+
+    # -- assets --------------------------------------------------------------------------------
+    def _write_lowpoly_urdf(self, src: str) -> str:
+        """Copy the Panda URDF with every visual mesh replaced by its collision mesh (low poly)."""
+        mesh_dir = os.path.join(os.path.dirname(src), "meshes")
+        with open(src) as f:
+            text = f.read()
+        text = text.replace("package://meshes/visual/", "package://meshes/collision/")
+        text = text.replace("package://meshes/", mesh_dir + os.sep)
+        # keep every visual in one colour family; the collision meshes carry no textures
+        dst = os.path.join(self._tmp, "panda_lowpoly.urdf")
+        tmp = dst + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, dst)
+        return dst
+
+    def _mesh_file(self, shape: ConvexMesh) -> str:
+        """An OBJ file for a convex mesh shape (written once per backend, atomically)."""
+        key = hash((shape.vertices, shape.faces))
+        if key not in self._mesh_files:
+            path = os.path.join(self._tmp, f"mesh_{len(self._mesh_files)}.obj")
+            lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in shape.vertices]
+            lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in shape.faces]
+            with open(path + ".tmp", "w") as f:
+                f.write("\n".join(lines) + "\n")
+            os.replace(path + ".tmp", path)
+            self._mesh_files[key] = path
+        return self._mesh_files[key]
+
+    def _camera_specs(self) -> List[CameraSpec]:
+        cams = []
+        for cam in self._scene.cameras:
+            if cam.mount == "hand":
+                cam = dataclasses.replace(cam, width=self.cfg.wrist_size, height=self.cfg.wrist_size)
+            elif self.cfg.camera_size is not None:
+                cam = dataclasses.replace(cam, width=self.cfg.camera_size, height=self.cfg.camera_size)
+            if cam.mount not in ("world", "hand"):
+                raise ValueError(f"camera '{cam.name}': mount must be 'world' or 'hand', got '{cam.mount}'")
+            cams.append(cam)
+        return cams
+
+    # -- scene building ------------------------------------------------------------------------
+    def _shape_arrays(self, shapes: Sequence):
+        """Collision + visual shape ids for a compound (one or more shapes, poses in the body frame)."""
+        p, cid = self.p, self._cid
+        kw_c: Dict[str, list] = dict(shapeTypes=[], halfExtents=[], radii=[], lengths=[], fileNames=[], meshScales=[],
+                                     collisionFramePositions=[], collisionFrameOrientations=[])
+        for s in shapes:
+            he, rad, ln, fn = [0.0, 0.0, 0.0], 0.0, 0.0, ""
+            if isinstance(s, Box):
+                t, he = p.GEOM_BOX, [float(x) for x in s.half_size]
+            elif isinstance(s, Cylinder):
+                t, rad, ln = p.GEOM_CYLINDER, float(s.radius), 2.0 * float(s.half_length)
+            elif isinstance(s, ConvexMesh):
+                t, fn = p.GEOM_MESH, self._mesh_file(s)
+            else:
+                raise TypeError(f"unsupported shape type {type(s).__name__}; use Box, Cylinder or ConvexMesh")
+            kw_c["shapeTypes"].append(t)
+            kw_c["halfExtents"].append(he)
+            kw_c["radii"].append(rad)
+            kw_c["lengths"].append(ln)
+            kw_c["fileNames"].append(fn)
+            kw_c["meshScales"].append([1.0, 1.0, 1.0])
+            kw_c["collisionFramePositions"].append(list(s.pose.p))
+            kw_c["collisionFrameOrientations"].append(_xyzw(s.pose.q))
+        col = p.createCollisionShapeArray(physicsClientId=cid, **kw_c)
+        kw_v = {k: v for k, v in kw_c.items() if not k.startswith("collisionFrame")}
+        vis = p.createVisualShapeArray(visualFramePositions=kw_c["collisionFramePositions"],
+                                       visualFrameOrientations=kw_c["collisionFrameOrientations"],
+                                       physicsClientId=cid, **kw_v)
+        return col, vis
+
+    def _color_shapes(self, body_id: int, link: int, shapes: Sequence) -> None:
+        for i, s in enumerate(shapes):
+            self.p.changeVisualShape(body_id, link, shapeIndex=i, rgbaColor=list(s.color), physicsClientId=self._cid)
+
+    def _build(self, seed: int) -> None:
+        p, cid, prm = self.p, self._cid, self.params
+        init = self.spec.initial_state(seed)
+        p.resetSimulation(physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.cfg.sim_freq, numSubSteps=prm.substeps,
+                                    numSolverIterations=prm.solver_iterations, deterministicOverlappingPairs=1,
+                                    physicsClientId=cid)
+        p.setGravity(0, 0, prm.gravity, physicsClientId=cid)
+
+        # table (ManiSkill's TableSceneBuilder collision box: top at z = 0) and the floor below it
+        table = Body("table", (Box((0.6045, 1.209, 0.4598), color=(0.62, 0.49, 0.36, 1.0)),), kind="static",
+                     friction=prm.table_friction, pose=Pose((-0.12, 0.0, -0.4598)))
+        floor = Body("floor", (Box((5.0, 5.0, 0.01), color=(0.85, 0.85, 0.85, 1.0)),), kind="static",
+                     pose=Pose((0.0, 0.0, -0.9196 - 0.01)))
+        self._env_ids = [self._make_body(table, table.pose)[0], self._make_body(floor, floor.pose)[0]]
+
+        # robot
+        self.robot = p.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True,
+                                flags=p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES, physicsClientId=cid)
+        for j, q in zip(ARM_JOINTS + FINGER_JOINTS, REST_QPOS):
+            p.resetJointState(self.robot, j, q, 0.0, physicsClientId=cid)
+        gear = p.createConstraint(self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0],
+                                  [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=prm.grip_force, physicsClientId=cid)
+        for j in FINGER_JOINTS:
+            p.changeDynamics(self.robot, j, lateralFriction=prm.finger_friction, physicsClientId=cid)
+        self._q_target = np.array(REST_QPOS[:7])
+        self._g_cmd = 1.0
+        self._motors()
+
+        # task bodies
+        self.bodies: Dict[str, Tuple[int, np.ndarray, np.ndarray]] = {}
+        for b in self._scene.bodies:
+            if b.kind not in ("dynamic", "static", "kinematic"):
+                raise ValueError(f"body '{b.name}': kind must be dynamic, static or kinematic, got '{b.kind}'")
+            pose = init.object_poses.get(b.name, b.pose)
+            self.bodies[b.name] = self._make_body(b, pose)
+        missing = set(init.object_poses) - {b.name for b in self._scene.bodies}
+        if missing:
+            raise ValueError(f"initial state places unknown bodies {sorted(missing)}; every name must be a scene body")
+
+        # articulations
+        self.arts: Dict[str, Tuple[int, PrismaticArticulation]] = {}
+        for a in self._scene.articulations:
+            self._make_articulation(a, init.articulation_poses.get(a.name, a.pose),
+                                    float(init.joint_positions.get(a.joint_name, 0.0)))
+        self._step = 0
+        self._built = True
+
+    def _make_body(self, b: Body, pose: Pose) -> Tuple[int, np.ndarray, np.ndarray]:
+        """Create a rigid body at ``pose``; returns (body id, centre of mass (3,), inertial quat (4,))."""
+        p, cid = self.p, self._cid
+        col, vis = self._shape_arrays(b.shapes)
+        static = b.kind != "dynamic"
+        if static:
+            mass, com, inertia, iq = 0.0, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0])
+        else:
+            mass, com, inertia, iq = compound_mass_props(b.shapes, b.mass, b.density)
+        # createMultiBody places the body (link) frame; getBasePositionAndOrientation reports the
+        # inertial frame (body frame * (com, iq)), which get_state converts back.
+        bid = p.createMultiBody(baseMass=mass, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                basePosition=list(pose.p), baseOrientation=_xyzw(pose.q),
+                                baseInertialFramePosition=list(com), baseInertialFrameOrientation=_xyzw(iq),
+                                physicsClientId=cid)
+        kw = dict(lateralFriction=b.friction, restitution=b.restitution, physicsClientId=cid)
+        if not static:
+            kw.update(localInertiaDiagonal=list(inertia), spinningFriction=self.params.spinning_friction)
+        p.changeDynamics(bid, -1, **kw)
+        self._color_shapes(bid, -1, b.shapes)
+        return bid, com, iq
+
+    def _make_articulation(self, a: PrismaticArticulation, pose: Pose, q0: float) -> None:
+        p, cid = self.p, self._cid
+        axis = np.asarray(a.axis, dtype=np.float64)
+        if np.linalg.norm(axis) < 1e-9:
+            raise ValueError(f"articulation '{a.name}': joint axis must be non-zero")
+        axis = axis / np.linalg.norm(axis)
+        bcol, bvis = self._shape_arrays(a.base_shapes)
+        lcol, lvis = self._shape_arrays(a.link_shapes)
+        _, com, inertia, iq = compound_mass_props(a.link_shapes, a.link_mass, 1000.0)
+        aid = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=bcol, baseVisualShapeIndex=bvis,
+            basePosition=[float(x) for x in pose.p], baseOrientation=_xyzw(pose.q),
+            linkMasses=[a.link_mass], linkCollisionShapeIndices=[lcol], linkVisualShapeIndices=[lvis],
+            linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[list(com)], linkInertialFrameOrientations=[_xyzw(iq)],
+            linkParentIndices=[0], linkJointTypes=[p.JOINT_PRISMATIC], linkJointAxis=[list(axis)],
+            physicsClientId=cid)
+        p.changeDynamics(aid, 0, jointLowerLimit=0.0, jointUpperLimit=float(a.limit), jointLimitForce=1e4,
+                         jointDamping=float(a.damping), localInertiaDiagonal=list(inertia),
+                         lateralFriction=a.friction, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        p.changeDynamics(aid, -1, lateralFriction=a.friction, physicsClientId=cid)
+        self._color_shapes(aid, -1, a.base_shapes)
+        self._color_shapes(aid, 0, a.link_shapes)
+        # replace the default velocity motor (which holds the joint) by joint friction
+        p.setJointMotorControl2(aid, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=float(a.joint_friction),
+                                physicsClientId=cid)
+        p.resetJointState(aid, 0, q0, 0.0, physicsClientId=cid)
+        self.arts[a.name] = (aid, a)
+
+    # -- robot control -------------------------------------------------------------------------
+    def _ik_limits(self) -> None:
+        p = self.p
+        lo, hi = [], []
+        for j in ARM_JOINTS + FINGER_JOINTS:
+            info = p.getJointInfo(self._ik_robot, j, physicsClientId=self._ik_cid)
+            lo.append(info[8])
+            hi.append(info[9])
+        self._lo, self._hi = np.array(lo), np.array(hi)
+        self._range = self._hi - self._lo
+
+    def _motors(self) -> None:
+        p, prm = self.p, self.params
+        p.setJointMotorControlArray(self.robot, list(ARM_JOINTS), p.POSITION_CONTROL,
+                                    targetPositions=list(self._q_target), targetVelocities=[0.0] * 7,
+                                    forces=list(ARM_FORCES), positionGains=[prm.arm_position_gain] * 7,
+                                    velocityGains=[prm.arm_velocity_gain] * 7, physicsClientId=self._cid)
+        g = float(np.clip(self._g_cmd, 0.0, 1.0)) * FINGER_MAX
+        p.setJointMotorControlArray(self.robot, list(FINGER_JOINTS), p.POSITION_CONTROL, targetPositions=[g, g],
+                                    forces=[prm.grip_force] * 2, positionGains=[prm.finger_position_gain] * 2,
+                                    physicsClientId=self._cid)
+
+    def _joint_positions(self) -> np.ndarray:
+        st = self.p.getJointStates(self.robot, list(ARM_JOINTS + FINGER_JOINTS), physicsClientId=self._cid)
+        return np.array([s[0] for s in st])
+
+    @staticmethod
+    def _tcp_from_link11(pos, orn_xyzw) -> Pose:
+        link = Pose.from_arrays(pos, _wxyz(orn_xyzw))
+        return link * Pose((0.0, 0.0, MANISKILL_TCP_DEPTH - PYBULLET_TCP_DEPTH))
+
+    @staticmethod
+    def _link11_from_tcp(tcp: Pose) -> Pose:
+        return tcp * Pose((0.0, 0.0, PYBULLET_TCP_DEPTH - MANISKILL_TCP_DEPTH))
+
+    def _fk(self, q_arm: np.ndarray) -> Pose:
+        """TCP pose of the IK client's robot with its arm joints set to ``q_arm`` (7,)."""
+        p, r, cid = self.p, self._ik_robot, self._ik_cid
+        for j, v in zip(ARM_JOINTS, q_arm):
+            p.resetJointState(r, j, float(v), 0.0, physicsClientId=cid)
+        ls = p.getLinkState(r, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid)
+        return self._tcp_from_link11(ls[4], ls[5])
+
+    def solve_ik(self, target: Pose, seed_q: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float]:
+        """IK for a world TCP ``target``: (arm joint solution (7,), TCP position error in metres).
+
+        Runs in the robot-only IK client, seeded with ``seed_q`` (9,) (default: the measured joints).
+        """
+        p, r, cid = self.p, self._ik_robot, self._ik_cid
+        q = self._joint_positions() if seed_q is None else np.asarray(seed_q, dtype=np.float64)
+        for j, v in zip(ARM_JOINTS + FINGER_JOINTS, q):
+            p.resetJointState(r, j, float(v), 0.0, physicsClientId=cid)
+        link = self._link11_from_tcp(target)
+        # 1) null-space IK (joint limits, pulled towards the rest pose) picks the arm configuration
+        sol = p.calculateInverseKinematics(
+            r, TCP_LINK, list(link.p), _xyzw(link.q),
+            lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
+            restPoses=list(REST_QPOS), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
+        sol = np.clip(np.asarray(sol[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
+        # 2) the rest-pose pull leaves a 1-5 mm bias; a few plain IK solves seeded from the
+        #    solution remove it (to ~0.01 mm) without leaving that configuration
+        err = ang = np.inf
+        for it in range(4):
+            reached = self._fk(sol)
+            err = float(np.linalg.norm(reached.pa - target.pa))
+            ang = float(G.quat_angle(reached.qa, target.qa))
+            if (err < 1e-4 and ang < 1e-3) or it == 3:
+                break
+            ref = p.calculateInverseKinematics(r, TCP_LINK, list(link.p), _xyzw(link.q), maxNumIterations=100,
+                                               residualThreshold=1e-5, physicsClientId=cid)
+            sol = np.clip(np.asarray(ref[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
+        # an orientation miss counts too: 0.1 rad at a 10 cm lever arm ~ 1 cm
+        return sol, max(err, 0.1 * ang)
+
+    # -- SimBackend API --------------------------------------------------------------------------
+    def reset(self, seed: int) -> SimState:
+        self._build(int(seed))
+        return self.get_state()
+
+    def _need_built(self):
+        if not self._built:
+            raise RuntimeError("call reset(seed) before using the PyBullet backend")
+
+    def get_state(self) -> SimState:
+        self._need_built()
+        p, cid = self.p, self._cid
+        poses = {}
+        for b in self._scene.bodies:
+            bid, com, iq = self.bodies[b.name]
+            pos, orn = p.getBasePositionAndOrientation(bid, physicsClientId=cid)
+            T_wi = Pose.from_arrays(pos, _wxyz(orn))
+            poses[b.name] = T_wi * _inverse(Pose.from_arrays(com, iq))
+        joints, art_poses = {}, {}
+        for name, (aid, a) in self.arts.items():
+            joints[a.joint_name] = float(p.getJointState(aid, 0, physicsClientId=cid)[0])
+            pos, orn = p.getBasePositionAndOrientation(aid, physicsClientId=cid)
+            art_poses[name] = Pose.from_arrays(pos, _wxyz(orn))
+        ls = p.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid)
+        fingers = self._joint_positions()[7:]
+        gripper = float(np.clip(fingers.sum() / (2 * FINGER_MAX), 0.0, 1.0))
+        return SimState(object_poses=poses, joint_positions=joints, articulation_poses=art_poses,
+                        ee_pose=self._tcp_from_link11(ls[4], ls[5]), gripper=gripper, step=self._step)
+
+    def apply(self, ee_target: Pose, gripper: float) -> StepInfo:
+        self._need_built()
+        if not isinstance(ee_target, Pose):
+            raise TypeError(f"ee_target must be a sphinx_lab.spec.Pose, got {type(ee_target).__name__}")
+        if not np.all(np.isfinite(ee_target.pa)) or not np.all(np.isfinite(ee_target.qa)):
+            raise ValueError(f"ee_target must be finite, got {ee_target}")
+        sol, err = self.solve_ik(ee_target)
+        ok = err <= self.cfg.ik_tol
+        if ok:
+            self._q_target = sol
+        self._g_cmd = float(np.clip(gripper, 0.0, 1.0))
+        self._motors()
+        for _ in range(self._n_sub):
+            self.p.stepSimulation(physicsClientId=self._cid)
+        self._step += 1
+        if not ok and self.cfg.raise_on_ik_failure:
+            raise IKError(f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()}: the best solution misses "
+                          f"by {err * 1000:.1f} mm (> ik_tol {self.cfg.ik_tol * 1000:.1f} mm); the target is probably "
+                          f"out of the Panda's reach")
+        return StepInfo(ik_ok=bool(ok), ik_error=float(err))
+
+    # -- cameras --------------------------------------------------------------------------------
+    def _cam2world(self, cam: CameraSpec) -> np.ndarray:
+        if cam.mount == "world":
+            return cam.cam2world_cv()
+        ls = self.p.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self._cid)
+        return (self._tcp_from_link11(ls[4], ls[5]) * cam.mount_pose).matrix()
+
+    def render(self, cam: CameraSpec) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Render one camera: rgb (H, W, 3) uint8, depth (H, W) metres (0 = no hit), cam2world (4, 4)."""
+        p = self.p
+        K = cam.intrinsic()
+        T = self._cam2world(cam)
+        _, _, rgba, zbuf, _ = p.getCameraImage(
+            cam.width, cam.height, viewMatrix=gl_view_matrix(T),
+            projectionMatrix=gl_projection_matrix(K, cam.width, cam.height, cam.near, cam.far),
+            renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._cid)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
+        depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cam.height, cam.width), cam.near, cam.far)
+        return rgb, depth, T
+
+    def capture_cloud(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The fused, cropped cloud of the external cameras before FPS: xyz (M, 3), rgb (M, 3)."""
+        self._need_built()
+        views = []
+        for cam in self._cameras:
+            if cam.mount != "world":
+                continue
+            rgb, depth, T = self.render(cam)
+            xyz = backproject_tiny(depth, cam.intrinsic(), T)  # (H, W, 3)
+            views.append((xyz, rgb))
+        sc = self._scene
+        return G.fuse_and_crop(views, sc.crop_min, sc.crop_max)
+
+    def capture(self) -> Observation:
+        self._need_built()
+        xyz, rgb = self.capture_cloud()  # (M, 3), (M, 3)
+        n = self.cfg.num_points
+        if len(xyz) == 0:
+            xyz_n, rgb_n = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.uint8)
+        else:
+            idx = G.fps(xyz, n)  # (N,)
+            xyz_n, rgb_n = xyz[idx], rgb[idx]
+        wrist = self._scene.wrist_camera()
+        if wrist is not None:
+            cam = next(c for c in self._cameras if c.mount == "hand")
+            wrist_rgb = self.render(cam)[0]
+        else:
+            s = self.cfg.wrist_size
+            wrist_rgb = np.zeros((s, s, 3), np.uint8)
+        st = self.get_state()
+        return Observation(points_xyz=xyz_n.astype(np.float32), points_rgb=rgb_n.astype(np.uint8),
+                           points_count=int(len(xyz)), wrist_rgb=np.ascontiguousarray(wrist_rgb),
+                           ee_pos=st.ee_pose.pa, ee_quat=st.ee_pose.qa, gripper=st.gripper)
+
+    def camera_info(self) -> Dict[str, Any]:
+        out = {}
+        for cam in self._cameras:
+            d = {"width": cam.width, "height": cam.height, "intrinsic": cam.intrinsic().tolist(), "mount": cam.mount}
+            if cam.mount == "world":
+                d["cam2world"] = cam.cam2world_cv().tolist()
+            else:
+                d["mount_pose"] = {"p": list(cam.mount_pose.p), "q": list(cam.mount_pose.q)}
+            out[cam.name] = d
+        return out
+
+    def close(self) -> None:
+        for cid in (getattr(self, "_cid", None), getattr(self, "_ik_cid", None)):
+            if cid is not None:
+                try:
+                    self.p.disconnect(physicsClientId=cid)
+                except Exception:  # already disconnected
+                    pass
+        self._cid = self._ik_cid = None
+        self._built = False
+        if getattr(self, "_tmp", None) and os.path.isdir(self._tmp):
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _inverse(T: Pose) -> Pose:
+    qi = G.quat_conj(T.qa)
+    return Pose.from_arrays(-(G.quat_to_matrix(qi) @ T.pa), qi)
+
