@@ -1,0 +1,343 @@
+"""Unit tests of the ablation runner's mechanics (sphinx_lab.ablation, ablations/*).
+
+The dataset and cell steps are injected as small real functions (no simulator), so these run in
+seconds; the real end-to-end smoke sweep is in ``test_ablation_smoke.py``."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import statistics
+from pathlib import Path
+
+import pytest
+
+import ablations
+from ablations import run as run_cli
+from sphinx_lab import ablation as ab
+
+FP = lambda task: "fixed-fingerprint"  # noqa: E731 - task fingerprint without importing the tasks
+
+
+# ---- injected steps (top-level, so a spawn process pool can import them) ----------------------
+
+
+def fake_dataset(request, path, workers):
+    """Writes a small file at ``path`` and counts its calls in ``<datasets>/calls.txt``."""
+    Path(path).write_text(json.dumps(request))
+    with open(Path(path).parent / "calls.txt", "a") as f:
+        f.write(Path(path).name + "\n")
+    return {"episodes": request["demos"]}
+
+
+def fake_cell(cfg, cell_dir, dataset):
+    """A deterministic 'evaluation': success depends on the method, alpha and seed.
+    Appends to ``<cell>/runs.txt`` (a run counter)."""
+    assert Path(dataset).exists(), "the cell ran before its dataset existed"
+    with open(Path(cell_dir) / "runs.txt", "a") as f:
+        f.write("run\n")
+    n = cfg.eval_episodes
+    base = {"vanilla": 0.2, "vanilla_auxsp": 0.5, "sphinx": 0.7}[cfg.method] + cfg.alpha + 0.05 * cfg.seed
+    k = min(n, int(round(base * n)))
+    return ab.normalise_eval({"episodes": [{"success": i < k} for i in range(n)]}, train_s=1.0, eval_s=0.5 * n)
+
+
+def failing_cell(cfg, cell_dir, dataset):
+    if cfg.method == "vanilla" and cfg.alpha == 0.0:
+        raise RuntimeError("boom on purpose")
+    return fake_cell(cfg, cell_dir, dataset)
+
+
+def _plan(tmp_path, name="temporal_aug", budget="smoke", **kw):
+    abl = ablations.get(name)
+    return ab.make_plan(abl, abl.budget(budget), tmp_path / "out", tmp_path / "datasets", fingerprint=FP, **kw)
+
+
+# ---- grid, modifiers, key lock -----------------------------------------------------------------
+
+
+def test_grid_expansion_names_and_budget():
+    abl = ablations.get("temporal_aug")
+    cells = ab.expand(abl, abl.budget("smoke"))
+    assert [c.name for c in cells] == [f"can-{m}-{t}" for m in ("vanilla", "vanilla_auxsp", "sphinx") for t in ("no_ta", "ta")]
+    assert all(c.cfg.demos == 3 and c.cfg.paper_demos == 20 and c.cfg.preset == "smoke" for c in cells)
+    assert {c.cfg.alpha for c in cells} == {0.0, 0.2}
+    teach = ab.expand(abl, abl.budget("teach"), tasks=["can", "square"], seeds=3)
+    assert len(teach) == 2 * 3 * 2 * 3
+    assert {c.key for c in teach} >= {"square-sphinx-ta/seed2", "can-vanilla-no_ta/seed0"}
+    sq = [c for c in teach if c.cfg.task == "square"]
+    assert {c.cfg.paper_demos for c in sq} == {50}
+    with pytest.raises(ab.AblationError, match="no task"):
+        ab.expand(abl, abl.budget("smoke"), tasks=["cann"])
+    with pytest.raises(ab.AblationError, match="seeds"):
+        ab.expand(abl, abl.budget("smoke"), seeds=0)
+
+
+def test_alpha_and_waypoint_grids():
+    a = ablations.get("alpha_sweep")
+    cells = ab.expand(a, a.budget("teach"), seeds=1)
+    assert sorted({c.cfg.alpha for c in cells}) == [0.0, 0.1, 0.2, 0.5, 1.0]
+    assert "square-sphinx-alpha0.2" in {c.name for c in cells}
+    w = ablations.get("waypoint")
+    cells = ab.expand(w, w.budget("teach"), seeds=1)
+    assert len(cells) == 5 * 3
+    assert {c.cfg.method for c in cells if not c.cfg.runnable} == {"dp", "dp3"}
+    assert all(c.cfg.alpha == 0.2 for c in cells)
+
+
+def test_key_lock_catches_typos():
+    cfg = ab.CellConfig()
+    with pytest.raises(ab.ConfigKeyError, match="did you mean 'alpha'"):
+        cfg.alpah = 0.2
+    with pytest.raises(ab.ConfigKeyError, match="no field 'mehtod'"):
+        ab.setter("x", mehtod="sphinx")
+
+    @ab.modifier
+    def typo(c):
+        c.eval_episode = 5
+
+    abl = ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bad", [typo])],
+                      table=ab.Table(rows=["bad"], cols=["task"]))
+    with pytest.raises(ab.ConfigKeyError, match="eval_episodes"):
+        ab.expand(abl, ab.DEFAULT_BUDGETS["smoke"])
+
+
+def test_modifier_function_name_becomes_cell_name():
+    @ab.modifier(label="Big batch")
+    def big_batch(c):
+        c.train = {**c.train, "batch_size": 128}
+
+    abl = ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bs", [big_batch])],
+                      table=ab.Table(rows=["bs"], cols=["task"]))
+    (cell,) = ab.expand(abl, ab.DEFAULT_BUDGETS["smoke"])
+    assert cell.name == "can-big_batch" and cell.cfg.train["batch_size"] == 128
+
+
+def test_ablation_definition_errors():
+    with pytest.raises(ab.AblationError, match="no modifier 'sphnx'"):
+        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
+                    table=ab.Table(rows=["m"], cols=["task"]), paper={("can", "sphnx"): 1.0})
+    with pytest.raises(ab.AblationError, match="every axis"):
+        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
+                    table=ab.Table(rows=[], cols=["task"]))
+    with pytest.raises(ab.AblationError, match="duplicate"):
+        ab.Axis("m", [ablations.SPHINX, ablations.SPHINX])
+    with pytest.raises(ab.AblationError, match="unknown budget"):
+        ablations.get("temporal_aug").budget("huge")
+
+
+def test_registry_unknown_name_and_list(capsys):
+    assert ablations.names() == ["alpha_sweep", "temporal_aug", "waypoint"]
+    with pytest.raises(ablations.UnknownAblationError) as e:
+        ablations.get("temporal")
+    assert all(n in str(e.value) for n in ablations.names())
+    assert run_cli.main(["--list"]) == 0
+    out = capsys.readouterr().out
+    assert all(n in out for n in ablations.names()) and "Temporal augmentation" in out
+    assert run_cli.main(["nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown ablation 'nope'" in err and "temporal_aug" in err
+
+
+# ---- datasets shared by content key ------------------------------------------------------------
+
+
+def test_datasets_shared_by_content_key(tmp_path):
+    plan = _plan(tmp_path, budget="teach", tasks=["can", "square"], seeds=2)
+    assert len(plan.datasets) == 2  # one per task, shared by methods, alphas and seeds
+    can = [plan.cell_dataset[c.key] for c in plan.cells if c.cfg.task == "can"]
+    assert len(set(can)) == 1 and Path(can[0]).name.startswith("can_20demos_pybullet_")
+    # a different content gives a different file; the same content the same file
+    r = dict(plan.datasets[can[0]])
+    assert ab.dataset_path(tmp_path, r, "fp") == ab.dataset_path(tmp_path, dict(r), "fp")
+    assert ab.dataset_path(tmp_path, {**r, "demos": 21}, "fp") != ab.dataset_path(tmp_path, r, "fp")
+    assert ab.dataset_path(tmp_path, r, "other task code") != ab.dataset_path(tmp_path, r, "fp")
+    # two ablations that need the same data share the file
+    a2 = ablations.get("alpha_sweep")
+    plan2 = ab.make_plan(a2, a2.budget("teach"), tmp_path / "o2", tmp_path / "datasets", fingerprint=FP)
+    assert set(plan2.datasets) == set(plan.datasets)
+
+
+# ---- sweep: skip finished, parallel, failures, cost --------------------------------------------
+
+
+def _runs(out):
+    return {str(p.parent.relative_to(out / "cells")): len(p.read_text().split()) for p in (out / "cells").glob("*/*/runs.txt")}
+
+
+def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
+    plan = _plan(tmp_path)
+    res = ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert len(res["ran"]) == 6 and not res["failed"]
+    assert (tmp_path / "datasets" / "calls.txt").read_text().split() == [Path(p).name for p in plan.datasets]
+    for c in plan.cells:
+        d = c.dir(plan.out)
+        assert (d / "done").exists() and (d / "config.json").exists() and (d / "eval.json").exists()
+        assert ab.read_json(d / "config.json")["cell"]["method"] == c.cfg.method
+    mt = {c.key: (c.dir(plan.out) / "done").stat().st_mtime_ns for c in plan.cells}
+    plan = _plan(tmp_path)  # a new invocation
+    assert "6 done, 0 to run" in ab.describe_plan(plan, 1)
+    res = ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert res["ran"] == [] and res["skipped"] == 6
+    assert set(_runs(plan.out).values()) == {1}
+    assert mt == {c.key: (c.dir(plan.out) / "done").stat().st_mtime_ns for c in plan.cells}
+    assert len((tmp_path / "datasets" / "calls.txt").read_text().split()) == 1
+    assert len(ab.read_json(plan.out / "sweep.json")["sessions"]) == 2
+
+
+def test_parallel_executor(tmp_path):
+    plan = _plan(tmp_path, budget="teach", tasks=["can", "square"], seeds=1)
+    res = ab.run_sweep(plan, workers=2, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert len(res["ran"]) == 12 and not res["failed"]
+    assert sorted((tmp_path / "datasets" / "calls.txt").read_text().split()) == sorted(Path(p).name for p in plan.datasets)
+    assert set(_runs(plan.out).values()) == {1} and len(_runs(plan.out)) == 12
+    e = ab.read_json(plan.out / "cells" / "square-sphinx-ta" / "seed0" / "eval.json")
+    assert e["num_episodes"] == 25 and e["successes"] == round(0.9 * 25)
+
+
+def test_failed_cell_is_reported_and_retried(tmp_path):
+    plan = _plan(tmp_path)
+    res = ab.run_sweep(plan, workers=1, cell_fn=failing_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert list(res["failed"]) == ["can-vanilla-no_ta/seed0"] and len(res["ran"]) == 5
+    d = plan.out / "cells" / "can-vanilla-no_ta" / "seed0"
+    assert "boom on purpose" in (d / "error.txt").read_text() and not (d / "done").exists()
+    rep = ab.write_report(plan.ablation, plan.out)
+    assert rep["results"]["can-vanilla-no_ta"].status == "failed"
+    res = ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert res["ran"] == ["can-vanilla-no_ta/seed0"]
+    assert ab.read_json(d / "eval.json")["timing"]["attempts"] == 2
+
+
+def test_second_sweep_on_same_folder_is_refused(tmp_path):
+    plan = _plan(tmp_path)
+    with ab.file_lock(plan.out / ".sweep.lock", "x"):
+        with pytest.raises(ab.AblationError, match="in use by another process"):
+            ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+
+
+def test_cost_estimate_model_then_measured(tmp_path):
+    plan = _plan(tmp_path)
+    b = plan.budget
+    e = ab.estimate(plan, workers=1)
+    assert e["gen_s"] == pytest.approx(3 * b.est_gen_s_per_demo)
+    assert e["train_s"] == pytest.approx(6 * b.est_train_s)
+    assert e["eval_s"] == pytest.approx(6 * 2 * b.est_eval_s_per_episode)
+    assert not e["measured"]
+    text = ab.describe_plan(plan, 1)
+    assert "estimated cost" in text and "can-sphinx-ta" in text and "to make" in text
+    # after one finished cell (train 1 s, eval 0.5 s/episode) the estimate uses the measurements
+    (c0,) = [c for c in plan.cells if c.name == "can-sphinx-ta"]
+    ab._cell_job(c0.cfg.to_dict(), str(c0.dir(plan.out)), str(tmp_path / "x.h5"), _cell_touching_dataset)
+    e = ab.estimate(plan, workers=1)
+    assert e["measured"] and e["train_s"] == pytest.approx(5 * 1.0) and e["eval_s"] == pytest.approx(5 * 2 * 0.5)
+
+
+def _cell_touching_dataset(cfg, cell_dir, dataset):
+    Path(dataset).write_text("x")
+    return fake_cell(cfg, cell_dir, dataset)
+
+
+# ---- report from saved results -----------------------------------------------------------------
+
+
+def _save_cell(out, name, seed, cfg, successes, n):
+    d = out / "cells" / name / f"seed{seed}"
+    ab.write_json_atomic(d / "config.json", {"cell": cfg.to_dict(), "dataset": "x.h5"})
+    ab.write_json_atomic(d / "eval.json", ab.normalise_eval({"episodes": [{"success": i < successes} for i in range(n)]},
+                                                            train_s=10.0, eval_s=20.0))
+    ab.write_json_atomic(d / "done", {})
+
+
+def _table_rows(md):
+    return [[c.strip() for c in line.strip().strip("|").split("|")] for line in md.splitlines() if line.startswith("| ")]
+
+
+def test_report_from_saved_results(tmp_path, capsys):
+    abl = ablations.get("temporal_aug")
+    out = tmp_path / "out"
+    cells = {c.name: c for c in ab.expand(abl, abl.budget("teach"), tasks=["can", "square"], seeds=1)}
+    rates = {}
+    for i, (name, c) in enumerate(sorted(cells.items())):
+        if name == "square-vanilla-no_ta":
+            continue  # a cell that never ran
+        ks = [(3 * i + 7 * s) % 26 for s in range(2)]
+        for s, k in enumerate(ks):
+            cfg = c.cfg.copy()
+            cfg.seed = s
+            _save_cell(out, name, s, cfg, k, 25)
+        rates[name] = [100 * k / 25 for k in ks]
+    rep = ab.write_report(abl, out)
+    md = (out / "report.md").read_text()
+    rows = _table_rows(md)
+    header = rows[0]
+    assert header[1].startswith("Can (20 demos)") and header[1].endswith("Vanilla") and header[6].endswith("SPHINX")
+    assert rows[1][0] == "w/o Temp. Aug." and rows[2][0] == "w/ Temp. Aug."
+    col = {(t, m): 1 + 3 * ("can", "square").index(t) + ("vanilla", "vanilla_auxsp", "sphinx").index(m)
+           for t in ("can", "square") for m in ("vanilla", "vanilla_auxsp", "sphinx")}
+    for name, r in rates.items():
+        t, m, ta = name.split("-")
+        cell = rows[1 + ("no_ta", "ta").index(ta)][col[(t, m)]]
+        expected = f"{statistics.mean(r):.1f} ± {statistics.stdev(r):.1f} (paper {abl.paper[(t, m, ta)]:g})"
+        assert cell == expected, (name, cell, expected)
+    assert rows[1][col[("square", "vanilla")]] == "— (paper 8)"
+    assert "**Protocol.**" in md and "Seeds: 2" in md and "50 per cell" in md and "cores" in md
+    # results.csv: one row per finished cell x seed, values equal to the saved evals
+    with open(out / "results.csv") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 2 * len(rates)
+    for row in table:
+        assert float(row["success_rate"]) * 100 == pytest.approx(rates[row["cell"]][int(row["seed"])], abs=1e-3)
+    for p in rep["plots"]:
+        assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "bars.png").exists()
+    # the orderings section is computed from the same numbers
+    sq_ta = statistics.mean(rates["square-sphinx-ta"]) >= statistics.mean(rates["square-vanilla_auxsp-ta"])
+    assert ("square-sphinx-ta" in md) and (("≥ square-vanilla_auxsp-ta" in md) == sq_ta)
+    # --report-only rebuilds the same report offline
+    (out / "report.md").unlink()
+    (out / "results.csv").unlink()
+    assert run_cli.main(["temporal_aug", "--report-only", "--out", str(out)]) == 0
+    assert (out / "report.md").read_text() == md and (out / "results.csv").exists()
+    assert "Waypoint Policy Ablations" in capsys.readouterr().out
+
+
+def test_report_only_without_results_is_a_clear_error(tmp_path, capsys):
+    assert run_cli.main(["temporal_aug", "--report-only", "--out", str(tmp_path / "empty")]) == 2
+    assert "has no cell results" in capsys.readouterr().err
+
+
+def test_waypoint_report_shows_not_run_never_a_number(tmp_path):
+    abl = ablations.get("waypoint")
+    out = tmp_path / "out"
+    for c in ab.expand(abl, abl.budget("smoke"), tasks=["can"], seeds=1):
+        if c.cfg.runnable:
+            _save_cell(out, c.name, 0, c.cfg, 1, 2)
+    ab.write_report(abl, out)
+    rows = {r[0]: r[1:] for r in _table_rows((out / "report.md").read_text())}
+    assert rows["Diffusion Policy"] == ["not run (paper 67.5)", "not run (paper 44)", "not run (paper 65)"]
+    assert rows["3D Diffusion Policy"][0] == "not run (paper 56)"
+    assert rows["SPHINX"][0] == "50.0 ± 0.0 (paper 93.5)" and rows["SPHINX"][1] == "— (paper 86.5)"
+
+
+def test_alpha_curve_plot(tmp_path):
+    abl = ablations.get("alpha_sweep")
+    out = tmp_path / "out"
+    for c in ab.expand(abl, abl.budget("smoke"), seeds=1):
+        _save_cell(out, c.name, 0, c.cfg, int(2 * min(1.0, c.cfg.alpha + 0.3)), 2)
+    rep = ab.write_report(abl, out)
+    assert any(p.endswith("alpha_curve.png") for p in rep["plots"])
+    assert Path(out / "alpha_curve.png").read_bytes()[:4] == b"\x89PNG"
+    md = (out / "report.md").read_text()
+    assert "(paper n/a)" in md and "(paper 77.5)" in md
+
+
+def test_atomic_json_leaves_no_temp_files(tmp_path):
+    ab.write_json_atomic(tmp_path / "a" / "x.json", {"v": 1})
+    ab.write_json_atomic(tmp_path / "a" / "x.json", {"v": 2})
+    assert ab.read_json(tmp_path / "a" / "x.json") == {"v": 2}
+    assert os.listdir(tmp_path / "a") == ["x.json"]
+
+
+def test_wilson_interval_matches_closed_form():
+    lo, hi = ab.wilson(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
