@@ -1,0 +1,145 @@
+"""Every notebook executes top to bottom (jupytext percent script -> notebook -> nbclient) with the
+small CI budget ``SPHINX_LAB_NB_BUDGET=smoke``, and the notebooks are committed without outputs.
+
+Notebooks are stored only as jupytext percent scripts (``notebooks/NN_name.py``); open one in
+Jupyter with the jupytext extension, or convert it with ``jupytext --to notebook notebooks/01_tour.py``.
+A notebook whose library dependencies are not importable is skipped with the missing module named.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NB_DIR = ROOT / "notebooks"
+
+# notebook -> (library modules it needs, uses a simulator)
+NOTEBOOKS = {
+    "01_tour.py": (["tasks.can"], False),
+    "02_tasks_and_demos.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.sim.maniskill", "sphinx_lab.recorder"], True),
+    "03_hybrid_episode.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.recorder"], True),
+    "04_salient_points.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.policies.losses"], True),
+    "05_waypoint_transformer.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.policies.waypoint",
+                                    "sphinx_lab.train"], True),
+    "06_temporal_augmentation.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.data.waypoint_dataset",
+                                     "sphinx_lab.train"], True),
+    "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate"], True),
+}
+
+CELL_TIMEOUT_S = 300
+"""Per-cell cap of nbclient (the whole notebook targets <= 5 min on 2 cores at the default budget)."""
+
+
+def _missing(mods):
+    out = []
+    for m in mods:
+        try:
+            if importlib.util.find_spec(m) is None:
+                out.append(m)
+        except ModuleNotFoundError:
+            out.append(m)
+    return out
+
+
+def test_every_notebook_is_listed():
+    on_disk = sorted(p.name for p in NB_DIR.glob("[0-9][0-9]_*.py"))
+    assert on_disk == sorted(NOTEBOOKS), "tests/test_notebooks.py NOTEBOOKS must list every notebook"
+
+
+@pytest.mark.parametrize("name", sorted(NOTEBOOKS))
+def test_notebook_is_a_clean_percent_script(name):
+    """Readable diffs: a jupytext percent script, no outputs, no paired .ipynb with outputs."""
+    import jupytext
+
+    path = NB_DIR / name
+    text = path.read_text()
+    assert "format_name: percent" in text and "# %%" in text
+    nb = jupytext.read(path)
+    assert nb.cells[0].cell_type == "markdown" and "Learning goal" in nb.cells[0].source
+    assert sum(c.cell_type == "code" for c in nb.cells) >= 3
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
+    paired = path.with_suffix(".ipynb")
+    if paired.exists():
+        saved = json.loads(paired.read_text())
+        assert all(not c.get("outputs") for c in saved["cells"]), f"{paired.name} is committed with outputs"
+
+
+def _tracked_ipynb_have_no_outputs():
+    r = subprocess.run(["git", "ls-files", "*.ipynb"], cwd=ROOT, capture_output=True, text=True)
+    return [f for f in r.stdout.split() if any(c.get("outputs") for c in json.loads((ROOT / f).read_text())["cells"])]
+
+
+def test_no_committed_notebook_outputs():
+    assert _tracked_ipynb_have_no_outputs() == []
+
+
+def execute_notebook(path: Path, workdir: Path, budget: str = "smoke"):
+    """Execute ``path`` (a percent script) in a fresh kernel with cwd = repo root; returns the notebook."""
+    import jupytext
+    import nbclient
+
+    nb = jupytext.read(path)
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    env_keep = {k: os.environ.get(k) for k in ("SPHINX_LAB_NB_BUDGET", "SPHINX_LAB_NB_OUT", "MPLBACKEND")}
+    os.environ.pop("MPLBACKEND", None)  # let ipykernel use its inline backend (figures become PNG outputs)
+    os.environ.update(SPHINX_LAB_NB_BUDGET=budget, SPHINX_LAB_NB_OUT=str(workdir))
+    try:
+        client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
+                                         resources={"metadata": {"path": str(ROOT)}})
+        client.execute()
+    finally:
+        for k, v in env_keep.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return nb
+
+
+def _run(name, tmp_path):
+    mods, _ = NOTEBOOKS[name]
+    missing = _missing(mods)
+    if missing:
+        pytest.skip(f"{name} needs {', '.join(missing)}, which is not built yet")
+    nb = execute_notebook(NB_DIR / name, tmp_path)
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
+    return nb
+
+
+def _text(nb) -> str:
+    out = []
+    for c in nb.cells:
+        for o in c.get("outputs", []):
+            if o.get("output_type") == "stream":
+                out.append(o.get("text", ""))
+            elif "data" in o and "text/plain" in o["data"]:
+                out.append(o["data"]["text/plain"])
+    return "\n".join(out)
+
+
+def _images(nb) -> int:
+    return sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
+
+
+def test_notebook_01_tour(tmp_path):
+    nb = _run("01_tour.py", tmp_path)
+    text = _text(nb)
+    assert "budget: smoke" in text
+    assert "k per waypoint" in text or "steps per waypoint k" in text
+    assert _images(nb) >= 2
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("name", [n for n in sorted(NOTEBOOKS) if NOTEBOOKS[n][1]])
+def test_notebook_executes(name, tmp_path):
+    nb = _run(name, tmp_path)
+    assert _images(nb) >= 1, f"{name} drew no figure"
+    text = _text(nb)
+    assert "budget: smoke" in text
+    assert "NB-CHECK-FAILED" not in text
