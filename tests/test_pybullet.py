@@ -43,7 +43,10 @@ class MiniSpec(TaskSpec):
     def scene(self) -> Scene:
         tri = ConvexMesh(vertices=((0, 0, 0), (0.04, 0, 0), (0, 0.04, 0), (0, 0, 0.04)),
                          faces=((0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)), pose=Pose((0.03, 0.0, 0.0)))
+        table = Body("table", (Box((0.6, 0.7, 0.02), Pose((0.0, 0.0, -0.02)), color=(0.8, 0.75, 0.6, 1.0)),),
+                     kind="static", friction=0.6, pose=Pose((-0.2, 0.0, 0.0)))
         bodies = (
+            table,
             Body("box", (Box(BOX_HALF, color=(0.8, 0.1, 0.1, 1.0)),), mass=0.1, friction=1.0),
             Body("cyl", (Cylinder(CYL_R, CYL_HALF, color=(0.1, 0.6, 0.1, 1.0)),), density=500.0),
             # a compound body: a bar with a tetrahedron attached (exercises ConvexMesh + compounds)

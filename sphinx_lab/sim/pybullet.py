@@ -8,7 +8,8 @@ the ManiSkill backend (:mod:`sphinx_lab.sim.base`):
   physics at ``SimConfig.sim_freq``; gripper 1 open .. 0 closed.
 * **TCP**: the ManiSkill ``panda_hand_tcp`` frame, 0.1034 m below the hand. PyBullet's link 11
   ``panda_grasptarget`` sits 0.105 m below the hand, so the backend shifts it by 1.6 mm.
-* **Home**: ManiSkill's Panda keyframe ``rest``.
+* **Home**: the spec's ``home_qpos`` if it has one, else ManiSkill's Panda keyframe ``rest``.
+* **Scene**: exactly the spec's bodies (the table is one of them) plus a floor 0.92 m below.
 * **Cameras**: the spec's intrinsics (``CameraSpec.intrinsic()``) and extrinsics
   (``cam2world_cv()``; the wrist camera rides on the TCP at ``mount_pose``), rendered with
   TinyRenderer in DIRECT mode; the fused cloud is cropped to the spec's box and FPS'd to
@@ -92,8 +93,6 @@ class PyBulletParams:
     """Maximum force of each finger motor (N); >= 40 N is needed to pull the drawer."""
     finger_friction: float = 2.0
     """Lateral friction of the finger pads (ManiSkill's gripper material uses 2.0)."""
-    table_friction: float = 1.0
-    """Lateral friction of the table top."""
     spinning_friction: float = 0.001
     """Torsional friction of every task body (stops grasped objects from pivoting freely)."""
     arm_position_gain: float = 0.3
@@ -237,6 +236,10 @@ class PyBulletBackend(SimBackend):
             raise ValueError(f"sim_freq ({c.sim_freq}) must be a multiple of control_freq ({c.control_freq})")
         self._n_sub = c.sim_freq // c.control_freq
         self._scene = spec.scene()
+        self._home = tuple(float(x) for x in getattr(spec, "home_qpos", REST_QPOS))
+        if len(self._home) != 9:
+            raise ValueError(f"{type(spec).__name__}.home_qpos must have 9 entries (7 arm + 2 finger joints), "
+                             f"got {len(self._home)}")
         self._tmp = tempfile.mkdtemp(prefix="sphinx_pybullet_")
         self._urdf = self._write_lowpoly_urdf(os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf"))
         self._mesh_files: Dict[int, str] = {}
@@ -333,24 +336,23 @@ class PyBulletBackend(SimBackend):
                                     physicsClientId=cid)
         p.setGravity(0, 0, prm.gravity, physicsClientId=cid)
 
-        # table (ManiSkill's TableSceneBuilder collision box: top at z = 0) and the floor below it
-        table = Body("table", (Box((0.6045, 1.209, 0.4598), color=(0.62, 0.49, 0.36, 1.0)),), kind="static",
-                     friction=prm.table_friction, pose=Pose((-0.12, 0.0, -0.4598)))
+        # a floor far below the table (as ManiSkill's ground) catches anything that falls off;
+        # the table itself is a body of the task's scene
         floor = Body("floor", (Box((5.0, 5.0, 0.01), color=(0.85, 0.85, 0.85, 1.0)),), kind="static",
                      pose=Pose((0.0, 0.0, -0.9196 - 0.01)))
-        self._env_ids = [self._make_body(table, table.pose)[0], self._make_body(floor, floor.pose)[0]]
+        self._floor = self._make_body(floor, floor.pose)[0]
 
         # robot
         self.robot = p.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True,
                                 flags=p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES, physicsClientId=cid)
-        for j, q in zip(ARM_JOINTS + FINGER_JOINTS, REST_QPOS):
+        for j, q in zip(ARM_JOINTS + FINGER_JOINTS, self._home):
             p.resetJointState(self.robot, j, q, 0.0, physicsClientId=cid)
         gear = p.createConstraint(self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0],
                                   [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=prm.grip_force, physicsClientId=cid)
         for j in FINGER_JOINTS:
             p.changeDynamics(self.robot, j, lateralFriction=prm.finger_friction, physicsClientId=cid)
-        self._q_target = np.array(REST_QPOS[:7])
+        self._q_target = np.array(self._home[:7])
         self._g_cmd = 1.0
         self._motors()
 
@@ -481,7 +483,7 @@ class PyBulletBackend(SimBackend):
         sol = p.calculateInverseKinematics(
             r, TCP_LINK, list(link.p), _xyzw(link.q),
             lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
-            restPoses=list(REST_QPOS), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
+            restPoses=list(self._home), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
         sol = np.clip(np.asarray(sol[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
         # 2) the rest-pose pull leaves a 1-5 mm bias; a few plain IK solves seeded from the
         #    solution remove it (to ~0.01 mm) without leaving that configuration
@@ -492,8 +494,10 @@ class PyBulletBackend(SimBackend):
             ang = float(G.quat_angle(reached.qa, target.qa))
             if (err < 1e-4 and ang < 1e-3) or it == 3:
                 break
-            ref = p.calculateInverseKinematics(r, TCP_LINK, list(link.p), _xyzw(link.q), maxNumIterations=100,
-                                               residualThreshold=1e-5, physicsClientId=cid)
+            ref = p.calculateInverseKinematics(
+                r, TCP_LINK, list(link.p), _xyzw(link.q),
+                lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
+                restPoses=list(sol) + list(q[7:]), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
             sol = np.clip(np.asarray(ref[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
         # an orientation miss counts too: 0.1 rad at a 10 cm lever arm ~ 1 cm
         return sol, max(err, 0.1 * ang)
@@ -534,6 +538,12 @@ class PyBulletBackend(SimBackend):
         if not np.all(np.isfinite(ee_target.pa)) or not np.all(np.isfinite(ee_target.qa)):
             raise ValueError(f"ee_target must be finite, got {ee_target}")
         sol, err = self.solve_ik(ee_target)
+        if err > self.cfg.ik_tol:
+            # the local solution is stuck (e.g. a wrist joint at its limit): try a solve seeded
+            # from the home posture, which may pick another arm configuration
+            sol2, err2 = self.solve_ik(ee_target, seed_q=np.asarray(self._home))
+            if err2 < err:
+                sol, err = sol2, err2
         ok = err <= self.cfg.ik_tol
         if ok:
             self._q_target = sol
