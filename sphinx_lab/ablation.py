@@ -38,7 +38,7 @@ import platform
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
@@ -556,9 +556,18 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     cell_dir = Path(cell_dir)
     check_fields(train.TrainConfig, cfg.train, "training overrides")
     check_fields(evaluate.EvalConfig, cfg.eval, "evaluation overrides")
+    tkw: Dict[str, Any] = {}
+    tfields = {f.name for f in fields(train.TrainConfig)}
+    if "progress" in tfields:
+        tkw["progress"] = False  # parallel cells: the sweep shows one progress bar
+    if "threads" in tfields:
+        import torch
+
+        tkw["threads"] = torch.get_num_threads()  # this worker's share of the cores
+    tkw.update(cfg.train)
     t0 = time.time()
     tcfg = train.TrainConfig(data=str(dataset), method=cfg.method, alpha=float(cfg.alpha), preset=cfg.preset,
-                             seed=int(cfg.seed), out=str(cell_dir / "train"), **cfg.train)
+                             seed=int(cfg.seed), out=str(cell_dir / "train"), **tkw)
     tres = train.run(tcfg) or {}
     t1 = time.time()
     ckpt = tres.get("ckpt") or tres.get("checkpoint") or str(cell_dir / "train")
@@ -613,10 +622,10 @@ def _cell_job(cfg_dict: Dict[str, Any], cell_dir: str, dataset: str, cell_fn: Ca
     with file_lock(d / ".lock", f"cell {d}"):
         if (d / "done").exists():
             return read_json(d / "eval.json")
-        write_json_atomic(d / "config.json", {"cell": cfg.to_dict(), "dataset": dataset})
-        t0 = time.time()
         attempts = read_json(d / "attempts.json")["attempts"] + 1 if (d / "attempts.json").exists() else 1
         write_json_atomic(d / "attempts.json", {"attempts": attempts})
+        write_json_atomic(d / "config.json", {"cell": cfg.to_dict(), "dataset": dataset})
+        t0 = time.time()
         res = cell_fn(cfg, str(d), dataset)
         res = dict(res)
         res.setdefault("timing", {})
@@ -637,12 +646,7 @@ def _worker_init(threads: int) -> None:
     except Exception:
         pass
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    try:
-        import torch
-
-        torch.set_num_threads(threads)
-    except Exception:
-        pass
+    _set_threads(threads)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -787,8 +791,9 @@ def machine_info() -> Dict[str, Any]:
 
 def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, dataset_fn: Callable = generate_dataset,
               progress: bool = True, log: Callable[[str], None] = print) -> Dict[str, Any]:
-    """Run every pending cell of ``plan``: datasets first (each once), each cell as soon as its
-    dataset exists; ``workers`` processes (1 = in this process). Finished cells are skipped.
+    """Run every pending cell of ``plan``: first the missing datasets (each once, in this process,
+    the generator using ``workers`` processes), then the cells in a pool of ``workers`` processes
+    (1 = in this process). Finished cells are skipped.
 
     ``cell_fn(cfg, cell_dir, dataset) -> dict`` and ``dataset_fn(request, path, workers) -> dict``
     default to the real generate/train/evaluate pieces; tests may pass small real functions
@@ -803,90 +808,70 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
     ran: List[str] = []
     with file_lock(out / ".sweep.lock", f"output folder {out}"):
         todo = [c for c in plan.cells if c.cfg.runnable and not plan.done(c)]
-        need = {plan.cell_dataset[c.key] for c in todo}
-        waiting: Dict[str, List[Cell]] = {}
+        # 1. datasets, each once, in this process; the generator parallelises over episodes itself
+        bad_data: Dict[str, str] = {}
+        for p in sorted({plan.cell_dataset[c.key] for c in todo}):
+            if plan.dataset_done(p):
+                continue
+            log(f"[ablation] generating dataset {p} ({plan.datasets[p]['demos']} demos, {workers} worker(s))")
+            try:
+                m = _dataset_job(plan.datasets[p], p, dataset_fn, workers)
+                log(f"[ablation] dataset ready in {m['gen_s']:.0f} s: {p}")
+            except Exception as e:  # noqa: BLE001 - its cells fail, the others go on
+                bad_data[p] = f"dataset {p} failed: {type(e).__name__}: {e}"
+                log(f"[ablation] {bad_data[p]}\n{traceback.format_exc()}")
         for c in todo:
-            waiting.setdefault(plan.cell_dataset[c.key], []).append(c)
-        bar = tqdm(total=len(todo), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
-        threads = max(1, (os.cpu_count() or 1) // max(1, workers))
-        gen_workers = max(1, workers // max(1, len([p for p in need if not plan.dataset_done(p)])))
-        if workers <= 1:
-            pool = None
-            _worker_init_threads_only(threads)
-        else:
-            import multiprocessing as mp
+            if plan.cell_dataset[c.key] in bad_data:
+                failed[c.key] = bad_data[plan.cell_dataset[c.key]]
+        # 2. cells, in a process pool (or here when workers == 1)
+        jobs = [c for c in todo if c.key not in failed]
+        bar = tqdm(total=len(jobs), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
+        threads = max(1, (os.cpu_count() or 1) // max(1, min(workers, max(1, len(jobs)))))
 
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                       initializer=_worker_init, initargs=(threads,))
+        def finished(cell: Cell, result=None, error: Optional[BaseException] = None, tb: str = ""):
+            bar.update(1)
+            if error is not None:
+                failed[cell.key] = f"{type(error).__name__}: {error}"
+                write_text_atomic(cell.dir(out) / "error.txt", tb or str(error))
+                log(f"[ablation] cell {cell.key} FAILED: {type(error).__name__}: {error}")
+            else:
+                ran.append(cell.key)
+                bar.set_postfix_str(f"{cell.key}: {100 * float(result.get('success_rate', float('nan'))):.0f}%")
+
+        def args(c: Cell):
+            return (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn)
+
         try:
-            futures: Dict[Future, Tuple[str, Any]] = {}
-            sync_queue: List[Tuple[str, Any]] = []
-
-            def submit(kind: str, item, fn, *args):
-                if pool is None:
-                    sync_queue.append((kind, item, fn, args))
-                else:
-                    futures[pool.submit(fn, *args)] = (kind, item)
-
-            def submit_cells(path: str):
-                for c in waiting.pop(path, []):
-                    submit("cell", c, _cell_job, c.cfg.to_dict(), str(c.dir(out)), path, cell_fn)
-
-            for p in sorted(need):
-                if plan.dataset_done(p):
-                    submit_cells(p)
-            for p in sorted(need):
-                if not plan.dataset_done(p):
-                    log(f"[ablation] generating dataset {p}")
-                    submit("dataset", p, _dataset_job, plan.datasets[p], p, dataset_fn, gen_workers)
-
-            def finished(kind: str, item, result=None, error: Optional[BaseException] = None, tb: str = ""):
-                if kind == "dataset":
-                    if error is not None:
-                        for c in waiting.pop(item, []):
-                            failed[c.key] = f"dataset {item} failed: {error}"
-                            bar.update(1)
-                        log(f"[ablation] dataset {item} FAILED: {error}\n{tb}")
-                    else:
-                        submit_cells(item)
-                else:
-                    bar.update(1)
-                    if error is not None:
-                        failed[item.key] = f"{type(error).__name__}: {error}"
-                        write_text_atomic(item.dir(out) / "error.txt", tb or str(error))
-                        log(f"[ablation] cell {item.key} FAILED: {type(error).__name__}: {error}")
-                    else:
-                        ran.append(item.key)
-                        bar.set_postfix_str(f"{item.key}: {100 * result.get('success_rate', float('nan')):.0f}%")
-
-            while sync_queue or futures:
-                if pool is None:
-                    kind, item, fn, args = sync_queue.pop(0)
+            if workers <= 1 or len(jobs) <= 1:
+                _set_threads(threads)
+                for c in jobs:
                     try:
-                        r = fn(*args)
-                        finished(kind, item, r)
+                        finished(c, _cell_job(*args(c)))
                     except Exception as e:  # noqa: BLE001 - one bad cell must not stop the sweep
-                        finished(kind, item, error=e, tb=traceback.format_exc())
-                    continue
-                done_set, _ = wait(list(futures), return_when=FIRST_COMPLETED)
-                for fut in done_set:
-                    kind, item = futures.pop(fut)
-                    try:
-                        r = fut.result()
-                        finished(kind, item, r)
-                    except Exception as e:  # noqa: BLE001
-                        finished(kind, item, error=e, tb=getattr(e, "__traceback_text__", "") or "".join(
-                            traceback.format_exception(type(e), e, e.__traceback__)))
+                        finished(c, error=e, tb=traceback.format_exc())
+            elif jobs:
+                import multiprocessing as mp
+
+                with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                         initializer=_worker_init, initargs=(threads,)) as pool:
+                    futures = {pool.submit(_cell_job, *args(c)): c for c in jobs}
+                    pending = set(futures)
+                    while pending:
+                        done_set, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in done_set:
+                            try:
+                                finished(futures[fut], fut.result())
+                            except Exception as e:  # noqa: BLE001
+                                finished(futures[fut], error=e,
+                                         tb="".join(traceback.format_exception(type(e), e, e.__traceback__)))
         finally:
             bar.close()
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
         wall = time.time() - t_start
         _record_session(plan, workers, wall, ran, failed)
     return {"ran": ran, "failed": failed, "skipped": len(plan.cells) - len(todo), "wall_s": wall}
 
 
-def _worker_init_threads_only(threads: int) -> None:
+def _set_threads(threads: int) -> None:
     try:
         import torch
 

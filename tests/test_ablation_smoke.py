@@ -87,6 +87,8 @@ def test_sigkill_mid_cell_then_resume(tmp_path, datasets):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     finished = done_cells()
+    interrupted = {p.parent.parent.name for p in out.glob("cells/*/seed0/config.json")} - set(finished)
+    assert interrupted, "the kill should land mid-cell"
     assert 1 <= len(finished) < len(CELLS)
     stamps = {c: (out / "cells" / c / "seed0" / "done").stat().st_mtime_ns for c in finished}
     evals = {c: (out / "cells" / c / "seed0" / "eval.json").read_text() for c in finished}
@@ -99,6 +101,6 @@ def test_sigkill_mid_cell_then_resume(tmp_path, datasets):
         assert d.joinpath("done").stat().st_mtime_ns == stamps[c]
         assert d.joinpath("eval.json").read_text() == evals[c]
         assert '"attempts": 1' in d.joinpath("attempts.json").read_text()
-    attempts = {c: (out / "cells" / c / "seed0" / "attempts.json").read_text() for c in CELLS}
-    assert any('"attempts": 2' in a for a in attempts.values()), "the killed cell should have been re-run"
+    for c in interrupted:  # the cells in flight at the kill were run again (resumed)
+        assert '"attempts": 2' in (out / "cells" / c / "seed0" / "attempts.json").read_text()
     assert len((out / "results.csv").read_text().strip().splitlines()) == 1 + len(CELLS)
