@@ -123,7 +123,7 @@ def test_reset_places_bodies_exactly(sim):
             got = st.object_poses[name]
             assert np.allclose(got.pa, pose.pa, atol=1e-6), name
             assert G.quat_angle(got.qa, pose.qa) < 1e-5, name
-        assert np.allclose(st.object_poses["block"].pa, BLOCK_POS, atol=1e-9)
+        assert "block" not in st.object_poses and "table" not in st.object_poses  # static bodies are not reported
         assert st.joint_positions == {"drawer": 0.0}
         assert st.gripper == pytest.approx(1.0, abs=1e-6)
 
@@ -151,8 +151,9 @@ def test_bodies_rest_on_table(sim):
 def _known_surface_distance(pts: np.ndarray, st) -> np.ndarray:
     """Distance of each point to the nearest known box / cylinder surface of the scene."""
     d = []
+    poses = dict(st.object_poses, block=Pose(BLOCK_POS))
     for name, half in (("box", BOX_HALF), ("block", BLOCK_HALF)):
-        T = st.object_poses[name]
+        T = poses[name]
         local = (pts - T.pa) @ G.quat_to_matrix(T.qa)  # world -> body frame, (M, 3)
         h = np.asarray(half)
         q = np.abs(local) - h
@@ -225,7 +226,10 @@ def test_capture_observation(sim):
     assert len(np.unique(obs.points_xyz, axis=0)) == 1024
     info = sim.camera_info()
     assert set(info) == {"front", "side", "wrist"}
-    assert np.allclose(np.array(info["front"]["cam2world"]), sim._cameras[0].cam2world_cv())
+    assert np.allclose(np.array(info["front"]["cam2world_cv"]), sim._cameras[0].cam2world_cv())
+    wrist = np.array(info["wrist"]["cam2world_cv"])  # the wrist camera rides on the TCP
+    assert np.allclose(wrist, (st.ee_pose * sim._cameras[2].mount_pose).matrix())
+    assert info["wrist"]["width"] == 96 and info["front"]["intrinsic"][0][2] == 64.0
 
 
 def test_ik_reaches_targets(sim):

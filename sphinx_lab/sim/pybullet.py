@@ -505,6 +505,7 @@ class PyBulletBackend(SimBackend):
     # -- SimBackend API --------------------------------------------------------------------------
     def reset(self, seed: int) -> SimState:
         self._build(int(seed))
+        self._fps_rng = np.random.default_rng([int(seed), 0xF95])
         return self.get_state()
 
     def _need_built(self):
@@ -516,6 +517,8 @@ class PyBulletBackend(SimBackend):
         p, cid = self.p, self._cid
         poses = {}
         for b in self._scene.bodies:
+            if b.kind == "static":  # never moves; reported by neither backend
+                continue
             bid, com, iq = self.bodies[b.name]
             pos, orn = p.getBasePositionAndOrientation(bid, physicsClientId=cid)
             T_wi = Pose.from_arrays(pos, _wxyz(orn))
@@ -596,10 +599,10 @@ class PyBulletBackend(SimBackend):
         xyz, rgb = self.capture_cloud()  # (M, 3), (M, 3)
         n = self.cfg.num_points
         if len(xyz) == 0:
-            xyz_n, rgb_n = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.uint8)
-        else:
-            idx = G.fps(xyz, n)  # (N,)
-            xyz_n, rgb_n = xyz[idx], rgb[idx]
+            raise RuntimeError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box "
+                               "and cameras")
+        idx = G.fps(xyz, n, rng=self._fps_rng)  # (N,) random start, a per-episode stream as on ManiSkill
+        xyz_n, rgb_n = xyz[idx], rgb[idx]
         wrist = self._scene.wrist_camera()
         if wrist is not None:
             cam = next(c for c in self._cameras if c.mount == "hand")
@@ -613,14 +616,13 @@ class PyBulletBackend(SimBackend):
                            ee_pos=st.ee_pose.pa, ee_quat=st.ee_pose.qa, gripper=st.gripper)
 
     def camera_info(self) -> Dict[str, Any]:
+        """Per camera: ``intrinsic`` (3x3), ``cam2world_cv`` (4x4, now; the wrist camera moves),
+        ``width``, ``height``, ``mount`` -- the same keys as the ManiSkill backend."""
         out = {}
         for cam in self._cameras:
-            d = {"width": cam.width, "height": cam.height, "intrinsic": cam.intrinsic().tolist(), "mount": cam.mount}
-            if cam.mount == "world":
-                d["cam2world"] = cam.cam2world_cv().tolist()
-            else:
-                d["mount_pose"] = {"p": list(cam.mount_pose.p), "q": list(cam.mount_pose.q)}
-            out[cam.name] = d
+            T = self._cam2world(cam) if self._built else cam.cam2world_cv() if cam.mount == "world" else None
+            out[cam.name] = {"intrinsic": cam.intrinsic().tolist(), "cam2world_cv": None if T is None else T.tolist(),
+                             "width": cam.width, "height": cam.height, "mount": cam.mount}
         return out
 
     def close(self) -> None:
