@@ -1,0 +1,160 @@
+"""The losses of the SPHINX waypoint policy, one function each (paper section 3.2 and appendix A).
+
+Notation (paper): ``c_i`` / ``phi_i`` is the position of point i, ``c_k`` the demonstrator's salient
+click, ``r`` the saliency radius, ``xi`` the target waypoint position, ``hat`` a prediction.
+
+Every function takes batched torch tensors and returns a scalar. The waypoint terms take an
+optional ``valid`` (B,) mask: samples with ``valid == 0`` (the *mode-only* samples taken at dense
+or terminate steps, which carry no waypoint target) contribute nothing, and the term is averaged
+over the valid samples only (0 when there are none). The total waypoint loss is the unweighted sum
+
+    L_waypoint = L_salient + L_offset + L_rot + L_gripper + L_mode.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+
+
+def _masked_mean(per_sample: torch.Tensor, valid: Optional[torch.Tensor]) -> torch.Tensor:
+    """Mean of ``per_sample`` (B,) over the samples where ``valid`` (B,) is non-zero."""
+    if valid is None:
+        return per_sample.mean()
+    w = valid.to(per_sample.dtype)
+    return (per_sample * w).sum() / w.sum().clamp(min=1.0)
+
+
+def soft_salient_target(xyz: torch.Tensor, click: torch.Tensor, radius: float = 0.05,
+                        fallback_nearest: bool = True) -> torch.Tensor:
+    """The soft salient map ``p`` over the points (paper eq. 1, with the authors' weighting).
+
+    The paper writes ``p_i ∝ ||c_i − c_k|| if ||c_i − c_k|| <= r else 0`` but states in words that
+    the probability *decreases* with the distance to the click; the authors' code uses the
+    decreasing weight ``r − d``, which this function follows::
+
+        d_i = ||c_i − c_k||,   w_i = max(r − d_i, 0),   w_i <- w_i / max_j w_j,   p_i = w_i / sum_j w_j
+
+    Args:
+        xyz: (B, N, 3) point positions (metres).
+        click: (B, 3) the salient click ``c_k`` of each sample.
+        radius: r, metres (paper: 5 cm).
+        fallback_nearest: a sample with no point within ``r`` gets a one-hot target on its nearest
+            point (otherwise its row is all zeros and its salient and offset losses vanish).
+
+    Returns:
+        (B, N) non-negative weights summing to 1 per row (or 0 for an empty row without fallback).
+    """
+    if xyz.ndim != 3 or xyz.shape[-1] != 3 or click.shape != (xyz.shape[0], 3):
+        raise ValueError(f"soft_salient_target expects xyz (B,N,3) and click (B,3); got {tuple(xyz.shape)}, {tuple(click.shape)}")
+    if radius <= 0:
+        raise ValueError(f"radius must be > 0 metres, got {radius}")
+    d = torch.linalg.norm(xyz - click[:, None, :], dim=-1)  # (B, N)
+    w = (radius - d).clamp(min=0.0)  # (B, N)
+    wmax = w.amax(dim=1, keepdim=True)  # (B, 1)
+    empty = wmax[:, 0] <= 0  # (B,) no point within r
+    w = w / wmax.clamp(min=1e-12)
+    if fallback_nearest and bool(empty.any()):
+        onehot = F.one_hot(d.argmin(dim=1), d.shape[1]).to(w.dtype)  # (B, N)
+        w = torch.where(empty[:, None], onehot, w)
+    return w / w.sum(dim=1, keepdim=True).clamp(min=1e-12)
+
+
+def salient_loss(logits: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Cross-entropy of the predicted salient distribution against the soft target (paper eq. 2)::
+
+        L_salient = − sum_i p_i log p̂_i,     p̂ = softmax over the N points of the logits
+
+    Args:
+        logits: (B, N) one salient logit per point.
+        target: (B, N) soft target from :func:`soft_salient_target` (rows sum to 1).
+        valid: optional (B,) mask of samples that carry a waypoint target.
+    """
+    logp = F.log_softmax(logits.float(), dim=-1)  # (B, N)
+    per_sample = -(target * logp).sum(dim=-1)  # (B,)
+    return _masked_mean(per_sample, valid)
+
+
+def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor, target: torch.Tensor,
+                valid: Optional[torch.Tensor] = None, weighting: str = "soft") -> torch.Tensor:
+    """Offset regression on the salient points (paper eq. 3).
+
+    Sign convention (the authors' code): the offset of point i is ``phi_i − xi`` (point minus
+    waypoint), so the waypoint is recovered as ``point − offset``. The paper writes the equivalent
+    ``||xi − phi_i − phî_i||²`` with the opposite sign of ``phî``; the loss value is the same.
+
+    With the per-point squared error ``e_i = ||(phi_i − xi) − phî_i||²`` (summed over x, y, z):
+
+    * ``weighting="soft"`` (default, the authors' code): the mean of ``e_i`` weighted by the soft
+      salient weights, ``sum_i p_i e_i / sum_i p_i``. Points near the click count more.
+    * ``weighting="mask"`` (the paper's eq. 3 as written): the plain mean of ``e_i`` over the
+      points with ``p_i > 0``, ``sum_i 1{p_i>0} e_i / sum_i 1{p_i>0}``.
+
+    Args:
+        pred_offset: (B, N, 3) predicted offsets.
+        xyz: (B, N, 3) point positions.
+        waypoint_pos: (B, 3) target waypoint position ``xi``.
+        target: (B, N) soft salient target ``p``.
+        valid: optional (B,) mask of samples that carry a waypoint target.
+        weighting: ``"soft"`` or ``"mask"``.
+    """
+    tgt = xyz - waypoint_pos[:, None, :]  # (B, N, 3)
+    err = ((pred_offset.float() - tgt) ** 2).sum(dim=-1)  # (B, N)
+    if weighting == "soft":
+        w = target
+    elif weighting == "mask":
+        w = (target > 0).to(err.dtype)
+    else:
+        raise ValueError(f"offset weighting must be 'soft' or 'mask', got {weighting!r}")
+    per_sample = (w * err).sum(dim=-1) / w.sum(dim=-1).clamp(min=1e-12)  # (B,)
+    return _masked_mean(per_sample, valid)
+
+
+def rotation_loss(pred: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """MSE on raw Euler angles (appendix A, ``L_rot = ||alpha − alphâ||²``).
+
+    Like the authors' code this is the mean over the 3 angles (``nn.MSELoss``), i.e. the paper's
+    squared norm divided by 3. The wrap-around at ±pi is ignored, as in the paper; the kit's
+    ``tool_euler`` target keeps top-down grasps far from it.
+
+    Args:
+        pred, target: (B, 3) Euler angles (radians).
+    """
+    per_sample = ((pred.float() - target) ** 2).mean(dim=-1)  # (B,)
+    return _masked_mean(per_sample, valid)
+
+
+def position_loss(pred: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """MSE of a directly regressed waypoint position (the Vanilla variants' translation token).
+
+    Mean over x, y, z (``nn.MSELoss``), averaged over the valid samples.
+
+    Args:
+        pred, target: (B, 3) positions (metres).
+    """
+    per_sample = ((pred.float() - target) ** 2).mean(dim=-1)  # (B,)
+    return _masked_mean(per_sample, valid)
+
+
+def gripper_loss(logit: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Binary cross-entropy of the gripper state (appendix A), on a logit::
+
+        L_gripper = −[g log ĝ + (1 − g) log(1 − ĝ)],    ĝ = sigmoid(logit),  g = 1 open, 0 closed
+
+    Args:
+        logit: (B,) gripper logits.
+        target: (B,) targets in [0, 1].
+    """
+    per_sample = F.binary_cross_entropy_with_logits(logit.float(), target.float(), reduction="none")  # (B,)
+    return _masked_mean(per_sample, valid)
+
+
+def mode_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Negative log-likelihood of the next mode (appendix A), ``L_mode = − log m̂``.
+
+    Args:
+        logits: (B, 3) mode logits (0 waypoint, 1 dense, 2 terminate).
+        target: (B,) integer mode labels. Every sample counts (no mask).
+    """
+    return F.cross_entropy(logits.float(), target.long())

@@ -1,0 +1,381 @@
+"""Train a waypoint policy (SPHINX / Vanilla / Vanilla+AuxSP) on a hybrid dataset.
+
+    sphinx-lab train waypoint --data data/can.h5 --method sphinx --alpha 0.2 --preset teach \\
+        --seed 0 --out runs/can_sphinx
+
+Recipe (paper appendix B and the authors' code): Adam, lr 1e-4, cosine decay to 0 over the whole
+run, gradient clipping at norm 1, batch 64, an EMA of the weights whose decay anneals as
+``min(1 − (1 + step)^−0.75, 0.9999)``; evaluation uses the EMA model.
+
+Outputs in ``--out``:
+
+* ``ckpt.pt`` — model, EMA, optimizer, step, the full config, the code version, the task name, the
+  dataset's controller settings. Written atomically every ``ckpt_every`` steps and at the end.
+* ``log.jsonl`` — one JSON line per ``log_every`` steps with the per-term losses.
+* ``config.json`` and ``dataset.json`` (the sample counts of :meth:`WaypointDataset.describe`).
+
+A run that finds ``ckpt.pt`` in ``--out`` resumes from it (same config required); a finished run
+returns at once.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field, fields
+from typing import Dict, Iterator, List, Optional
+
+import numpy as np
+import torch
+
+from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
+from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
+
+PRESETS: Dict[str, Dict[str, object]] = {
+    # paper appendix B: 6 layers, 512 wide, 8 heads, 1024 points, 2000 epochs (a GPU preset)
+    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, epochs=2000, steps=None),
+    # a few minutes on 2 CPU cores (NOTES section 5: ~0.3 s per batch-64 step at this size)
+    # (attention-probability dropout off: on a CPU it makes attention ~4x slower)
+    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, epochs=None, steps=1000),
+    # seconds, for tests
+    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, epochs=None, steps=20),
+}
+"""Model size and training length of each preset (see docs/presets.md)."""
+
+
+@dataclass
+class TrainConfig:
+    """Training run of a waypoint policy."""
+
+    data: str = "data/can.h5"
+    """Hybrid HDF5 dataset (from `sphinx-lab generate`)."""
+    out: str = "runs/waypoint"
+    """Run directory: checkpoint, logs, config. An existing checkpoint here is resumed."""
+    method: str = "sphinx"
+    """Variant: sphinx, vanilla or vanilla_auxsp."""
+    alpha: float = 0.2
+    """Temporal augmentation alpha in [0, 1] (paper: 0.2)."""
+    preset: str = "teach"
+    """Model size + length: smoke (seconds), teach (minutes on a CPU), paper (the paper's, a GPU)."""
+    seed: int = 0
+    """Seed of the weights init, batch order and augmentations."""
+    epochs: Optional[int] = None
+    """Override the preset's length in epochs (passes over the samples)."""
+    steps: Optional[int] = None
+    """Override the preset's length in optimizer steps (wins over epochs)."""
+    lr: float = 1e-4
+    """Adam base learning rate (paper: 1e-4), cosine-decayed to 0."""
+    batch_size: int = 64
+    """Samples per optimizer step (paper: 64)."""
+    grad_clip: float = 1.0
+    """Max gradient norm (paper: 1)."""
+    ema_power: float = 0.75
+    """EMA decay anneals as 1 − (1 + step)^−ema_power."""
+    ema_max: float = 0.9999
+    """Cap of the EMA decay."""
+    n_layer: Optional[int] = None
+    """Override the preset's transformer depth."""
+    n_embd: Optional[int] = None
+    """Override the preset's token width."""
+    n_head: Optional[int] = None
+    """Override the preset's attention heads."""
+    num_points: Optional[int] = None
+    """Override the preset's points per cloud."""
+    dropout: float = 0.1
+    """Dropout of the embeddings and residual branches (paper: 0.1)."""
+    attn_dropout: Optional[float] = None
+    """Override the preset's attention-probability dropout (paper preset: 0.1, CPU presets: 0)."""
+    radius: float = 0.05
+    """Saliency radius r (metres, paper: 5 cm)."""
+    offset_weighting: str = "soft"
+    """Offset loss: soft (authors' code) or mask (paper eq. 3)."""
+    selection: str = "topk"
+    """Inference read-out stored with the model: topk, argmax or prob."""
+    max_episodes: Optional[int] = None
+    """Train on the first N episodes of the dataset only (None: all)."""
+    translate: float = 0.05
+    """Random translation half-range (metres)."""
+    rgb_noise: float = 0.03
+    """RGB noise std (0..1 scale)."""
+    num_workers: int = 0
+    """DataLoader worker processes (0: load in the training process)."""
+    threads: Optional[int] = None
+    """torch intra-op threads (None: torch's default)."""
+    device: str = "auto"
+    """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
+    bf16: bool = False
+    """bfloat16 autocast for the forward pass (faster on CPUs with avx512_bf16)."""
+    log_every: int = 10
+    """Write a log line every N steps."""
+    ckpt_every: int = 200
+    """Write the checkpoint every N steps."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    stop_after: Optional[int] = None
+    """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
+
+    def policy_config(self) -> WaypointPolicyConfig:
+        p = preset(self.preset)
+        pick = lambda name: getattr(self, name) if getattr(self, name) is not None else p[name]
+        return WaypointPolicyConfig(method=self.method, n_layer=pick("n_layer"), n_embd=pick("n_embd"), n_head=pick("n_head"),
+                                    dropout=self.dropout, attn_dropout=pick("attn_dropout"), num_points=pick("num_points"), radius=self.radius,
+                                    offset_weighting=self.offset_weighting, selection=self.selection)
+
+    def dataset_config(self) -> WaypointDatasetConfig:
+        return WaypointDatasetConfig(alpha=self.alpha, num_points=self.policy_config().num_points, radius=self.radius,
+                                     translate=self.translate, rgb_noise=self.rgb_noise, max_episodes=self.max_episodes)
+
+
+def preset(name: str) -> Dict[str, object]:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+def code_version() -> str:
+    """The package version plus the git commit (and '+dirty') when run from a checkout."""
+    import sphinx_lab
+
+    v = sphinx_lab.__version__
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        sha = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "sphinx_lab"], capture_output=True, text=True,
+                               timeout=5).stdout.strip()
+        if sha:
+            v += f"+g{sha}" + (".dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return v
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device='cuda' but no CUDA GPU is visible; use --device cpu")
+    return torch.device(name)
+
+
+def ema_decay(step: int, power: float = 0.75, max_decay: float = 0.9999) -> float:
+    """Annealed EMA decay ``min(1 − (1 + step)^−power, max_decay)``: 0 at step 0 (the EMA copies
+    the weights), then rising towards ``max_decay``."""
+    return float(min(1.0 - (1.0 + step) ** (-power), max_decay))
+
+
+def cosine_lr(step: int, total: int, base: float) -> float:
+    """Cosine decay from ``base`` at step 0 to 0 at ``total``."""
+    return 0.5 * base * (1.0 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    """``ema = decay * ema + (1 − decay) * model`` for every parameter; buffers are copied."""
+    for pe, pm in zip(ema.parameters(), model.parameters()):
+        pe.mul_(decay).add_(pm.detach(), alpha=1.0 - decay)
+    for be, bm in zip(ema.buffers(), model.buffers()):
+        be.copy_(bm)
+
+
+def atomic_torch_save(obj, path: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: str, text: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def batch_order(n: int, batch_size: int, seed: int, epoch: int) -> List[np.ndarray]:
+    """The batches of one epoch: a seeded permutation cut into full batches (the last partial batch
+    is dropped unless the dataset is smaller than one batch)."""
+    perm = np.random.default_rng([seed, epoch, 0xBA7C]).permutation(n)
+    if n <= batch_size:
+        return [perm]
+    return [perm[i:i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+
+
+def _to(batch: Dict[str, torch.Tensor], dev: torch.device) -> Dict[str, torch.Tensor]:
+    return {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+
+
+def load_checkpoint(path: str, map_location="cpu") -> dict:
+    """Load a checkpoint file, or ``ckpt.pt`` inside a run directory."""
+    if os.path.isdir(path):
+        path = os.path.join(path, "ckpt.pt")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no checkpoint at {path}; train one with `sphinx-lab train waypoint --out <dir>`")
+    return torch.load(path, map_location=map_location, weights_only=False)
+
+
+def policy_from_checkpoint(ckpt: dict, ema: bool = True, device="cpu") -> WaypointPolicy:
+    """Rebuild the (EMA) policy stored in a checkpoint dict, in eval mode."""
+    model = WaypointPolicy(WaypointPolicyConfig(**ckpt["policy_config"]))
+    model.load_state_dict(ckpt["ema" if ema else "model"])
+    return model.to(device).eval()
+
+
+def run(cfg: TrainConfig) -> dict:
+    """Train (or resume) one run; returns a summary dict (steps, final losses, wall time, paths)."""
+    if cfg.batch_size < 1:
+        raise ValueError("batch_size must be >= 1")
+    pcfg = cfg.policy_config()
+    dev = resolve_device(cfg.device)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    os.makedirs(cfg.out, exist_ok=True)
+    ckpt_path = os.path.join(cfg.out, "ckpt.pt")
+    log_path = os.path.join(cfg.out, "log.jsonl")
+
+    ds = WaypointDataset(cfg.data, cfg.dataset_config(), seed=cfg.seed)
+    spe = len(batch_order(len(ds), cfg.batch_size, cfg.seed, 0))  # steps per epoch
+    p = preset(cfg.preset)
+    if cfg.steps is not None:
+        total = int(cfg.steps)
+    elif cfg.epochs is not None:
+        total = int(cfg.epochs) * spe
+    elif p["steps"] is not None:
+        total = int(p["steps"])
+    else:
+        total = int(p["epochs"]) * spe
+    if total < 1:
+        raise ValueError("the run has 0 steps; set --steps or --epochs >= 1")
+
+    torch.manual_seed(cfg.seed)
+    model = WaypointPolicy(pcfg).to(dev)
+    ema = copy.deepcopy(model).eval()
+    for q in ema.parameters():
+        q.requires_grad_(False)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    step = 0
+    cfg_dict = asdict(cfg)
+    if os.path.exists(ckpt_path):
+        ck = load_checkpoint(ckpt_path, map_location=dev)
+        old = {k: v for k, v in ck["train_config"].items() if k not in _RESUME_FREE}
+        new = {k: v for k, v in cfg_dict.items() if k not in _RESUME_FREE}
+        if old != new:
+            diff = sorted(k for k in new if old.get(k) != new[k])
+            raise ValueError(f"{ckpt_path} was trained with a different config (differs in {diff}); "
+                             "use another --out or delete the run directory")
+        model.load_state_dict(ck["model"])
+        ema.load_state_dict(ck["ema"])
+        opt.load_state_dict(ck["optimizer"])
+        step = int(ck["step"])
+        if "torch_rng" in ck:  # the dropout masks continue as in an uninterrupted run
+            torch.set_rng_state(ck["torch_rng"].cpu())
+        _truncate_log(log_path, step)
+    atomic_write_text(os.path.join(cfg.out, "config.json"), json.dumps({"train": cfg_dict, "policy": pcfg.to_dict()}, indent=2))
+    atomic_write_text(os.path.join(cfg.out, "dataset.json"), json.dumps(ds.describe(), indent=2))
+
+    def save():
+        atomic_torch_save({
+            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(), "step": step,
+            "total_steps": total, "train_config": cfg_dict, "policy_config": pcfg.to_dict(), "code_version": code_version(),
+            "task": ds.task, "controller": ds.controller, "dataset": ds.describe(), "torch": torch.__version__,
+            "torch_rng": torch.get_rng_state(),
+        }, ckpt_path)
+
+    def batches_from(step0: int) -> Iterator[Dict[str, torch.Tensor]]:
+        epoch, b = divmod(step0, spe)
+        loader_kw = dict(collate_fn=collate, num_workers=cfg.num_workers)
+        while True:
+            ds.set_epoch(epoch)
+            order = batch_order(len(ds), cfg.batch_size, cfg.seed, epoch)[b:]
+            if cfg.num_workers > 0:
+                yield from torch.utils.data.DataLoader(ds, batch_sampler=[o.tolist() for o in order], **loader_kw)
+            else:
+                for o in order:
+                    yield collate([ds[int(i)] for i in o])
+            epoch, b = epoch + 1, 0
+
+    t0 = time.time()
+    start_step = step
+    last: Dict[str, float] = {}
+    if step < total:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, initial=step, desc=f"train {cfg.method}", disable=not cfg.progress, dynamic_ncols=True)
+        model.train()
+        it = batches_from(step)
+        acc: Dict[str, float] = {}
+        n_acc = 0
+        end = total if cfg.stop_after is None else min(total, step + int(cfg.stop_after))
+        with open(log_path, "a") as log:
+            while step < end:
+                batch = _to(next(it), dev)
+                lr = cosine_lr(step, total, cfg.lr)
+                for g in opt.param_groups:
+                    g["lr"] = lr
+                with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                    loss, terms = model.loss(batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                opt.step()
+                ema_update(ema, model, ema_decay(step, cfg.ema_power, cfg.ema_max))
+                step += 1
+                for k, v in terms.items():
+                    acc[k] = acc.get(k, 0.0) + float(v.detach())
+                acc["loss"] = acc.get("loss", 0.0) + float(loss.detach())
+                acc["grad_norm"] = acc.get("grad_norm", 0.0) + float(gnorm)
+                n_acc += 1
+                bar.update(1)
+                if step % cfg.log_every == 0 or step == end:
+                    last = {k: v / n_acc for k, v in acc.items()}
+                    el = time.time() - t0
+                    rec = {"step": step, "epoch": step / spe, "lr": lr, **last, "elapsed_s": el,
+                           "samples_per_s": (step - start_step) * cfg.batch_size / max(el, 1e-9)}
+                    log.write(json.dumps(rec) + "\n")
+                    log.flush()
+                    bar.set_postfix(loss=f"{last['loss']:.3f}")
+                    acc, n_acc = {}, 0
+                if step % cfg.ckpt_every == 0 or step == end:
+                    save()
+        bar.close()
+    elif not last:
+        last = _last_log(log_path)
+    wall = time.time() - t0
+    return {"out": cfg.out, "ckpt": ckpt_path, "steps": step, "total_steps": total, "steps_per_epoch": spe,
+            "epochs": step / spe, "resumed_from": start_step, "wall_s": wall,
+            "samples_per_s": (step - start_step) * cfg.batch_size / wall if step > start_step else None,
+            "final": last, "dataset": ds.describe(), "parameters": count_parameters(model), "device": str(dev)}
+
+
+_RESUME_FREE = {"progress", "log_every", "ckpt_every", "num_workers", "threads", "device", "stop_after"}
+"""Config fields that may differ when resuming a run."""
+
+
+def _truncate_log(path: str, step: int) -> None:
+    """Drop log lines written after the checkpoint's step (they will be redone)."""
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = [ln for ln in f if ln.strip()]
+    keep = [ln for ln in lines if json.loads(ln).get("step", 0) <= step]
+    atomic_write_text(path, "".join(keep))
+
+
+def _last_log(path: str) -> Dict[str, float]:
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        lines = [ln for ln in f if ln.strip()]
+    return json.loads(lines[-1]) if lines else {}
+
+
+def main(argv=None) -> None:
+    import tyro
+
+    cfg = tyro.cli(TrainConfig, args=argv)
+    print(json.dumps(run(cfg), indent=2, default=str))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""The waypoint losses against independent numpy computations (paper eqs. 1-3, appendix A)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sphinx_lab.policies import losses
+
+
+def _soft_target_loop(xyz, click, r):
+    """Independent per-point loop: w = r - d inside r, / max, / sum."""
+    out = np.zeros(xyz.shape[:2])
+    for b in range(xyz.shape[0]):
+        w = np.array([max(r - math.dist(p, click[b]), 0.0) for p in xyz[b]])
+        if w.max() == 0:
+            w[np.argmin([math.dist(p, click[b]) for p in xyz[b]])] = 1.0
+        w = w / w.max()
+        out[b] = w / w.sum()
+    return out
+
+
+def _rand(seed=0, B=3, N=50):
+    g = np.random.default_rng(seed)
+    xyz = g.uniform(-0.1, 0.1, size=(B, N, 3))
+    click = xyz[:, 0] + g.normal(0, 0.01, size=(B, 3))
+    return xyz, click
+
+
+def test_soft_target_matches_loop_and_is_normalised():
+    xyz, click = _rand()
+    xyz[2] += 1.0  # third sample: no point within r -> one-hot fallback on the nearest point
+    got = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05).numpy()
+    ref = _soft_target_loop(xyz, click, 0.05)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    np.testing.assert_allclose(got.sum(1), 1.0, atol=1e-12)
+    d = np.linalg.norm(xyz - click[:, None], axis=-1)
+    assert (got[:2][d[:2] > 0.05] == 0).all()  # zero outside the radius
+    assert got[2].max() == 1.0 and (got[2] > 0).sum() == 1
+    # weights decrease with distance inside r
+    b = 0
+    inside = d[b] <= 0.05
+    order = np.argsort(d[b][inside])
+    assert np.all(np.diff(got[b][inside][order]) <= 1e-12)
+
+
+def test_soft_target_without_fallback_and_errors():
+    xyz, click = _rand(B=1)
+    xyz += 1.0
+    t = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05, fallback_nearest=False)
+    assert float(t.abs().sum()) == 0.0
+    with pytest.raises(ValueError, match="expects xyz"):
+        losses.soft_salient_target(torch.zeros(2, 5), torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="radius"):
+        losses.soft_salient_target(torch.zeros(1, 5, 3), torch.zeros(1, 3), radius=0.0)
+
+
+def test_salient_loss_is_cross_entropy_with_mask():
+    g = np.random.default_rng(1)
+    logits = g.normal(size=(4, 30))
+    tgt = g.uniform(size=(4, 30))
+    tgt /= tgt.sum(1, keepdims=True)
+    logp = logits - np.log(np.exp(logits).sum(1, keepdims=True))
+    per = -(tgt * logp).sum(1)
+    got = losses.salient_loss(torch.tensor(logits), torch.tensor(tgt))
+    assert float(got) == pytest.approx(per.mean(), rel=1e-6)
+    valid = torch.tensor([1.0, 0.0, 1.0, 0.0])
+    got = losses.salient_loss(torch.tensor(logits), torch.tensor(tgt), valid)
+    assert float(got) == pytest.approx(per[[0, 2]].mean(), rel=1e-6)
+    assert float(losses.salient_loss(torch.tensor(logits), torch.tensor(tgt), torch.zeros(4))) == 0.0
+
+
+def test_offset_loss_soft_and_paper_mask():
+    xyz, click = _rand(2, B=2, N=40)
+    wp = click + np.array([0.0, 0.0, 0.1])
+    tgt = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05).numpy()
+    g = np.random.default_rng(3)
+    pred = g.normal(0, 0.05, size=xyz.shape)
+    e = ((pred - (xyz - wp[:, None])) ** 2).sum(-1)  # (B, N) squared error summed over xyz
+    soft_ref = np.mean([(tgt[b] * e[b]).sum() / tgt[b].sum() for b in range(2)])
+    mask_ref = np.mean([e[b][tgt[b] > 0].mean() for b in range(2)])  # paper eq. 3
+    args = (torch.tensor(pred), torch.tensor(xyz), torch.tensor(wp), torch.tensor(tgt))
+    assert float(losses.offset_loss(*args)) == pytest.approx(soft_ref, rel=1e-6)
+    assert float(losses.offset_loss(*args, weighting="mask")) == pytest.approx(mask_ref, rel=1e-6)
+    assert soft_ref != pytest.approx(mask_ref, rel=1e-3)
+    # the exact offsets (point - waypoint) give zero loss, and point - offset recovers the waypoint
+    exact = torch.tensor(xyz - wp[:, None])
+    assert float(losses.offset_loss(exact, *args[1:])) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="weighting"):
+        losses.offset_loss(*args, weighting="bogus")
+
+
+def test_rotation_position_gripper_mode():
+    g = np.random.default_rng(4)
+    a, b = g.normal(size=(5, 3)), g.normal(size=(5, 3))
+    assert float(losses.rotation_loss(torch.tensor(a), torch.tensor(b))) == pytest.approx(((a - b) ** 2).mean(), rel=1e-6)
+    assert float(losses.position_loss(torch.tensor(a), torch.tensor(b))) == pytest.approx(((a - b) ** 2).mean(), rel=1e-6)
+    logit = g.normal(size=6)
+    gt = np.array([1, 0, 1, 1, 0, 0], float)
+    p = 1 / (1 + np.exp(-logit))
+    bce = -(gt * np.log(p) + (1 - gt) * np.log(1 - p)).mean()
+    assert float(losses.gripper_loss(torch.tensor(logit), torch.tensor(gt))) == pytest.approx(bce, rel=1e-6)
+    ml = g.normal(size=(6, 3))
+    y = np.array([0, 1, 2, 2, 0, 1])
+    nll = -np.mean([ml[i, y[i]] - np.log(np.exp(ml[i]).sum()) for i in range(6)])
+    assert float(losses.mode_loss(torch.tensor(ml), torch.tensor(y))) == pytest.approx(nll, rel=1e-6)
