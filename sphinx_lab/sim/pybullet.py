@@ -9,7 +9,8 @@ the ManiSkill backend (:mod:`sphinx_lab.sim.base`):
 * **TCP**: the ManiSkill ``panda_hand_tcp`` frame, 0.1034 m below the hand. PyBullet's link 11
   ``panda_grasptarget`` sits 0.105 m below the hand, so the backend shifts it by 1.6 mm.
 * **Home**: the spec's ``home_qpos`` if it has one, else ManiSkill's Panda keyframe ``rest``.
-* **Scene**: exactly the spec's bodies (the table is one of them) plus a floor 0.92 m below.
+* **Scene**: exactly the spec's bodies (the table is one of them), as on ManiSkill; no floor
+  (a floor box in view costs TinyRenderer ~2.5 ms per image).
 * **Cameras**: the spec's intrinsics (``CameraSpec.intrinsic()``) and extrinsics
   (``cam2world_cv()``; the wrist camera rides on the TCP at ``mount_pose``), rendered with
   TinyRenderer in DIRECT mode; the fused cloud is cropped to the spec's box and FPS'd to
@@ -335,12 +336,6 @@ class PyBulletBackend(SimBackend):
                                     numSolverIterations=prm.solver_iterations, deterministicOverlappingPairs=1,
                                     physicsClientId=cid)
         p.setGravity(0, 0, prm.gravity, physicsClientId=cid)
-
-        # a floor far below the table (as ManiSkill's ground) catches anything that falls off;
-        # the table itself is a body of the task's scene
-        floor = Body("floor", (Box((5.0, 5.0, 0.01), color=(0.85, 0.85, 0.85, 1.0)),), kind="static",
-                     pose=Pose((0.0, 0.0, -0.9196 - 0.01)))
-        self._floor = self._make_body(floor, floor.pose)[0]
 
         # robot
         self.robot = p.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True,
