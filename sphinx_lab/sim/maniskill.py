@@ -1,0 +1,499 @@
+"""ManiSkill3 / SAPIEN backend: builds any :class:`sphinx_lab.spec.TaskSpec` as a ManiSkill env.
+
+Two layers:
+
+* :class:`SphinxLabEnv` is an ordinary ManiSkill ``BaseEnv``. It builds the spec's scene from
+  primitives (boxes, cylinders, convex meshes, compound bodies, a prismatic-drawer articulation),
+  a Panda *without* the stock wrist-camera mesh (the wrist camera is mounted on the TCP link with
+  no visual at all, so it costs nothing to render; NOTES §1: the 425k-triangle ``d415.stl`` makes
+  every camera 2-3x slower on CPU), the spec's cameras and its initial-state randomization.
+  ``SphinxLab-Can-v1``, ``SphinxLab-Square-v1`` and ``SphinxLab-Drawer-v1`` are registered with
+  ``@register_env``, so ManiSkill users can ``gym.make("SphinxLab-Can-v1")``.
+* :class:`ManiSkillBackend` (registered as backend ``"maniskill"``) wraps such an env behind the
+  simulator-free :class:`sphinx_lab.sim.base.SimBackend` interface: absolute world-frame TCP
+  targets, on-demand capture of the fused/cropped cloud + wrist image, and IK-failure detection.
+
+Conventions handled here (so task code never sees them): ManiSkill cylinders lie along local x
+(spec cylinders along z); ``pd_ee_pose`` takes targets in the robot-base frame as intrinsic XYZ
+Euler angles (transforms3d ``"rxyz"``, float64) and a gripper in [-1 closed, +1 open]; SAPIEN
+cameras look along +x with z up, OpenCV cameras along +z with y down.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+from sphinx_lab.sim import render_device
+
+_DEVICE = render_device.configure()  # must run before sapien / mani_skill are imported
+
+import gymnasium as gym  # noqa: E402
+import sapien  # noqa: E402
+import torch  # noqa: E402
+import transforms3d  # noqa: E402
+from mani_skill import PACKAGE_ASSET_DIR  # noqa: E402
+from mani_skill.agents.registration import register_agent  # noqa: E402
+from mani_skill.agents.robots.panda.panda import Panda  # noqa: E402
+from mani_skill.envs.sapien_env import BaseEnv  # noqa: E402
+from mani_skill.sensors.camera import CameraConfig  # noqa: E402
+from mani_skill.utils.registration import register_env  # noqa: E402
+from mani_skill.utils.structs.pose import Pose as MSPose  # noqa: E402
+from mani_skill.utils.structs.types import SimConfig as MSSimConfig  # noqa: E402
+
+from sphinx_lab.geometry import fps, fuse_and_crop, matrix_to_quat, quat_to_matrix  # noqa: E402
+from sphinx_lab.sim.base import IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend  # noqa: E402
+from sphinx_lab.spec import (ROBOT_BASE_POS, Body, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation,  # noqa: E402
+                             SimState, TaskSpec)
+
+# OpenCV camera axes (x right, y down, z forward) -> SAPIEN camera axes (x forward, y left, z up):
+# the columns are SAPIEN's x, y, z written in OpenCV coordinates.
+_CV_TO_SAPIEN = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+# spec cylinder (axis z) -> ManiSkill cylinder (axis x): rotate -90 deg about y, so local x maps to z
+_CYL_FIX = Pose.from_arrays((0, 0, 0), (np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0))
+_FINGER_OPEN = 0.04  # Panda finger joint position (metres) when fully open
+
+
+def _sp(p: Pose) -> sapien.Pose:
+    return sapien.Pose(p=np.asarray(p.p, dtype=np.float32), q=np.asarray(p.q, dtype=np.float32))
+
+
+def _from_ms(pose) -> Pose:
+    """A (batched, 1 env) ManiSkill Pose -> spec Pose."""
+    raw = pose.raw_pose.detach().cpu().numpy().reshape(-1, 7)[0].astype(np.float64)
+    return Pose.from_arrays(raw[:3], raw[3:])
+
+
+def _cv_to_sapien_pose(T_cv: np.ndarray) -> sapien.Pose:
+    """4x4 OpenCV camera pose -> SAPIEN camera pose (same optical centre, SAPIEN axes)."""
+    R = T_cv[:3, :3] @ _CV_TO_SAPIEN
+    return sapien.Pose(p=T_cv[:3, 3].astype(np.float32), q=matrix_to_quat(R).astype(np.float32))
+
+
+def _shape_volume(s) -> float:
+    if isinstance(s, Box):
+        return 8.0 * float(np.prod(s.half_size))
+    if isinstance(s, Cylinder):
+        return float(np.pi * s.radius ** 2 * 2 * s.half_length)
+    if isinstance(s, ConvexMesh):
+        import trimesh
+
+        return float(trimesh.Trimesh(np.asarray(s.vertices), np.asarray(s.faces)).convex_hull.volume)
+    raise TypeError(f"unsupported shape {type(s).__name__}")
+
+
+def _mesh_file(s: ConvexMesh) -> str:
+    """Write a convex mesh to a content-addressed .obj in the temp dir (atomically); return its path."""
+    import trimesh
+
+    blob = np.asarray(s.vertices, dtype=np.float64).tobytes() + np.asarray(s.faces, dtype=np.int64).tobytes()
+    d = os.path.join(tempfile.gettempdir(), "sphinx_lab_meshes")
+    os.makedirs(d, exist_ok=True)
+    path = os.path.join(d, hashlib.sha1(blob).hexdigest()[:16] + ".obj")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp.obj"
+        trimesh.Trimesh(np.asarray(s.vertices), np.asarray(s.faces)).export(tmp)
+        os.replace(tmp, path)
+    return path
+
+
+def _add_shapes(builder, shapes, density: float, material, collision: bool = True) -> None:
+    """Add the spec shapes (collision + visual) to an actor or link builder."""
+    for s in shapes:
+        col = list(s.color)
+        if isinstance(s, Box):
+            if collision:
+                builder.add_box_collision(pose=_sp(s.pose), half_size=s.half_size, material=material, density=density)
+            builder.add_box_visual(pose=_sp(s.pose), half_size=s.half_size, material=sapien.render.RenderMaterial(base_color=col))
+        elif isinstance(s, Cylinder):
+            p = _sp(s.pose * _CYL_FIX)
+            if collision:
+                builder.add_cylinder_collision(pose=p, radius=s.radius, half_length=s.half_length, material=material, density=density)
+            builder.add_cylinder_visual(pose=p, radius=s.radius, half_length=s.half_length,
+                                        material=sapien.render.RenderMaterial(base_color=col))
+        elif isinstance(s, ConvexMesh):
+            f = _mesh_file(s)
+            if collision:
+                builder.add_convex_collision_from_file(f, pose=_sp(s.pose), material=material, density=density)
+            builder.add_visual_from_file(f, pose=_sp(s.pose), material=sapien.render.RenderMaterial(base_color=col))
+        else:
+            raise TypeError(f"unsupported shape {type(s).__name__}; use Box, Cylinder or ConvexMesh")
+
+
+def _density(shapes, mass: Optional[float], density: float) -> float:
+    if mass is None:
+        return density
+    vol = sum(_shape_volume(s) for s in shapes)
+    return float(mass) / vol
+
+
+def _quat_x_to(axis) -> np.ndarray:
+    """Quaternion (wxyz) rotating the unit x axis onto ``axis``."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    x = np.array([1.0, 0.0, 0.0])
+    c = float(np.dot(x, a))
+    if c < -1 + 1e-9:
+        return np.array([0.0, 0.0, 0.0, 1.0])  # 180 deg about z
+    v = np.cross(x, a)
+    q = np.array([1.0 + c, *v])
+    return q / np.linalg.norm(q)
+
+
+# ----------------------------------------------------------------------------------------------
+# A Panda that is cheap to render
+# ----------------------------------------------------------------------------------------------
+
+
+def _light_panda_urdf() -> str:
+    """Write (once, atomically) a copy of ManiSkill's ``panda_v2.urdf`` whose link visuals are the
+    low-poly collision meshes (about 200 triangles a link instead of ~30k), and return its path.
+
+    Rendering on a CPU (lavapipe) costs in proportion to the triangles drawn, and the stock visual
+    meshes dominate every camera image. Joints, collisions and inertias are unchanged."""
+    import re
+    import shutil
+
+    src_dir = os.path.join(PACKAGE_ASSET_DIR, "robots", "panda")
+    with open(os.path.join(src_dir, "panda_v2.urdf")) as f:
+        xml = f.read()
+    mesh_dir = os.path.join(src_dir, "franka_description", "meshes")
+    grey = '<material name="sphinx_grey"><color rgba="0.92 0.92 0.92 1"/></material>'
+    xml = re.sub(r'<mesh filename="franka_description/meshes/visual/(link\d|hand)\.glb"/>\s*</geometry>',
+                 lambda m: f'<mesh filename="{mesh_dir}/collision/{m.group(1)}.stl"/></geometry>{grey}', xml)
+    xml = xml.replace('filename="franka_description/', f'filename="{src_dir}/franka_description/')
+    d = os.path.join(tempfile.gettempdir(), "sphinx_lab_assets")
+    os.makedirs(d, exist_ok=True)
+    path = os.path.join(d, f"panda_light_{hashlib.sha1(xml.encode()).hexdigest()[:10]}.urdf")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as f:
+            f.write(xml)
+        os.replace(tmp, path)
+        srdf = os.path.join(src_dir, "panda_v2.srdf")
+        if os.path.exists(srdf):
+            tmp = f"{path[:-5]}.srdf.{os.getpid()}.tmp"
+            shutil.copyfile(srdf, tmp)
+            os.replace(tmp, path[:-5] + ".srdf")
+    return path
+
+
+@register_agent()
+class PandaLight(Panda):
+    """ManiSkill's Panda with low-poly visuals and no wrist-camera mesh (see :func:`_light_panda_urdf`).
+    The wrist camera is a sensor of :class:`SphinxLabEnv` mounted on the TCP link."""
+
+    uid = "panda_sphinx_light"
+    urdf_path = _light_panda_urdf()
+
+
+# ----------------------------------------------------------------------------------------------
+# The ManiSkill environment
+# ----------------------------------------------------------------------------------------------
+
+
+class SphinxLabEnv(BaseEnv):
+    """A ManiSkill env built from a sphinx-lab task spec (see the module docstring).
+
+    Pass ``spec=`` (a :class:`TaskSpec`) or use a registered subclass (``SphinxLab-Can-v1`` ...).
+    ``camera_size`` / ``wrist_size`` override the spec's camera resolutions. The episode's
+    initial state is ``spec.initial_state(seed)`` for the seed given to ``reset``.
+    """
+
+    SUPPORTED_ROBOTS = ["panda_sphinx_light", "panda"]
+    task_name: str = ""
+
+    def __init__(self, *args, spec: Optional[TaskSpec] = None, camera_size: Optional[int] = None,
+                 wrist_size: Optional[int] = None, robot_uids="panda_sphinx_light", **kwargs):
+        if spec is None:
+            import tasks
+
+            if not self.task_name:
+                raise ValueError("SphinxLabEnv needs spec=<TaskSpec>, or use a registered env such as SphinxLab-Can-v1")
+            spec = tasks.get(self.task_name)
+        self.spec = spec
+        self.scene_spec = spec.scene()
+        self._camera_size = camera_size
+        self._wrist_size = wrist_size
+        self._episode_init = None
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # -- configuration ---------------------------------------------------------------------
+    @property
+    def _default_sim_config(self):
+        return MSSimConfig(sim_freq=100, control_freq=20)
+
+    @property
+    def _default_sensor_configs(self):
+        out = []
+        for c in self.scene_spec.external_cameras():
+            w = h = self._camera_size or None
+            out.append(CameraConfig(c.name, _cv_to_sapien_pose(c.cam2world_cv()), w or c.width, h or c.height,
+                                    fov=float(np.deg2rad(c.fov_y_deg)), near=c.near, far=c.far))
+        wc = self.scene_spec.wrist_camera()
+        if wc is not None:
+            s = self._wrist_size
+            out.append(CameraConfig(wc.name, _cv_to_sapien_pose(wc.mount_pose.matrix()), s or wc.width, s or wc.height,
+                                    fov=float(np.deg2rad(wc.fov_y_deg)), near=wc.near, far=wc.far, mount=self.agent.tcp))
+        return out
+
+    @property
+    def _default_human_render_camera_configs(self):
+        cams = self.scene_spec.external_cameras()
+        c = cams[0]
+        return CameraConfig("render_camera", _cv_to_sapien_pose(c.cam2world_cv()), 256, 256,
+                            fov=float(np.deg2rad(c.fov_y_deg)), near=c.near, far=c.far)
+
+    # -- building ---------------------------------------------------------------------------
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE_POS)))
+
+    def _load_scene(self, options: dict):
+        self.bodies: Dict[str, Any] = {}
+        self.articulations: Dict[str, Any] = {}
+        for b in self.scene_spec.bodies:
+            self.bodies[b.name] = self._build_body(b)
+        for a in self.scene_spec.articulations:
+            self.articulations[a.name] = self._build_articulation(a)
+
+    def _build_body(self, b: Body):
+        mat = sapien.physx.PhysxMaterial(static_friction=b.friction, dynamic_friction=b.friction, restitution=b.restitution)
+        builder = self.scene.create_actor_builder()
+        _add_shapes(builder, b.shapes, _density(b.shapes, b.mass, b.density), mat)
+        builder.initial_pose = _sp(b.pose)
+        if b.kind == "static":
+            return builder.build_static(name=b.name)
+        if b.kind == "kinematic":
+            return builder.build_kinematic(name=b.name)
+        if b.kind == "dynamic":
+            return builder.build(name=b.name)
+        raise ValueError(f"body '{b.name}': kind must be 'dynamic', 'static' or 'kinematic', not '{b.kind}'")
+
+    def _build_articulation(self, a: PrismaticArticulation):
+        mat = sapien.physx.PhysxMaterial(static_friction=a.friction, dynamic_friction=a.friction, restitution=0.0)
+        ab = self.scene.create_articulation_builder()
+        base = ab.create_link_builder()
+        base.set_name(f"{a.name}_base")
+        _add_shapes(base, a.base_shapes, 1000.0, mat)
+        link = ab.create_link_builder(base)
+        link.set_name(f"{a.name}_{a.joint_name}")
+        link.set_joint_name(a.joint_name)
+        _add_shapes(link, a.link_shapes, _density(a.link_shapes, a.link_mass, 1000.0), mat)
+        jp = sapien.Pose(p=[0, 0, 0], q=_quat_x_to(a.axis).astype(np.float32))  # joint x axis = spec axis
+        link.set_joint_properties("prismatic", limits=[[0.0, a.limit]], pose_in_parent=jp, pose_in_child=jp,
+                                  friction=a.joint_friction, damping=a.damping)
+        ab.initial_pose = _sp(a.pose)
+        return ab.build(name=a.name, fix_root_link=True)
+
+    # -- episodes ---------------------------------------------------------------------------
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        seed = int(self._episode_seed[0]) if self._episode_seed is not None else 0
+        init = self.spec.initial_state(seed)
+        self._episode_init = init
+        for name, pose in init.object_poses.items():
+            if name not in self.bodies:
+                raise KeyError(f"initial state names body '{name}', which the scene of task '{self.spec.name}' lacks")
+            self.bodies[name].set_pose(MSPose.create_from_pq(p=[list(pose.p)], q=[list(pose.q)]))
+            if self.bodies[name].px_body_type == "dynamic":
+                self.bodies[name].set_linear_velocity(torch.zeros(1, 3))
+                self.bodies[name].set_angular_velocity(torch.zeros(1, 3))
+        for a in self.scene_spec.articulations:
+            art = self.articulations[a.name]
+            pose = init.articulation_poses.get(a.name, a.pose)
+            art.set_root_pose(MSPose.create_from_pq(p=[list(pose.p)], q=[list(pose.q)]))
+            q = float(init.joint_positions.get(a.joint_name, 0.0))
+            art.set_qpos(torch.tensor([[q]], dtype=torch.float32))
+            art.set_qvel(torch.zeros(1, 1))
+        home = getattr(self.spec, "home_qpos", None)
+        if home is None:
+            home = self.agent.keyframes["rest"].qpos
+        self.agent.robot.set_qpos(torch.tensor([list(home)], dtype=torch.float32))
+        self.agent.robot.set_qvel(torch.zeros(1, len(home)))
+        self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE_POS)))
+
+    # -- state and evaluation -----------------------------------------------------------------
+    def sim_state(self) -> SimState:
+        """The task-visible state (object poses, joints, TCP pose, measured gripper)."""
+        objs = {b.name: _from_ms(self.bodies[b.name].pose) for b in self.scene_spec.bodies if b.kind != "static"}
+        joints, art_poses = {}, {}
+        for a in self.scene_spec.articulations:
+            art = self.articulations[a.name]
+            joints[a.joint_name] = float(art.get_qpos().reshape(-1)[0])
+            art_poses[a.name] = _from_ms(art.root.pose)
+        qpos = self.agent.robot.get_qpos().reshape(-1).cpu().numpy()
+        grip = float(np.clip((qpos[-1] + qpos[-2]) / (2 * _FINGER_OPEN), 0.0, 1.0))
+        return SimState(object_poses=objs, joint_positions=joints, articulation_poses=art_poses,
+                        ee_pose=_from_ms(self.agent.tcp.pose), gripper=grip, step=int(self.elapsed_steps.reshape(-1)[0]))
+
+    def evaluate(self):
+        return {"success": torch.tensor([bool(self.spec.success(self.sim_state()))])}
+
+    def _get_obs_extra(self, info: dict):
+        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+
+    def compute_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+
+def _make_registered(task: str, env_id: str):
+    cls = type(f"SphinxLab{task.capitalize()}Env", (SphinxLabEnv,), {"task_name": task,
+                                                                    "__doc__": f"The sphinx-lab '{task}' task (see tasks/{task}.py)."})
+    import tasks
+
+    max_steps = tasks.get(task).max_steps
+    return register_env(env_id, max_episode_steps=max_steps)(cls)
+
+
+ENV_IDS = {"can": "SphinxLab-Can-v1", "square": "SphinxLab-Square-v1", "drawer": "SphinxLab-Drawer-v1"}
+"""Task name -> registered ManiSkill env id."""
+SphinxLabCanEnv = _make_registered("can", ENV_IDS["can"])
+SphinxLabSquareEnv = _make_registered("square", ENV_IDS["square"])
+SphinxLabDrawerEnv = _make_registered("drawer", ENV_IDS["drawer"])
+
+
+# ----------------------------------------------------------------------------------------------
+# The SimBackend
+# ----------------------------------------------------------------------------------------------
+
+
+@register_backend("maniskill")
+class ManiSkillBackend(SimBackend):
+    """ManiSkill3 backend for any task spec. See the module docstring.
+
+    >>> sim = ManiSkillBackend(tasks.get("can"), SimConfig())
+    >>> state = sim.reset(0); obs = sim.capture(); info = sim.apply(state.ee_pose, 1.0)
+    """
+
+    name = "maniskill"
+
+    def __init__(self, spec: TaskSpec, cfg: Optional[SimConfig] = None):
+        super().__init__(spec, cfg)
+        c = self.cfg
+        if c.sim_freq % c.control_freq:
+            raise ValueError(f"sim_freq ({c.sim_freq}) must be a multiple of control_freq ({c.control_freq})")
+        self.env = SphinxLabEnv(
+            spec=spec, obs_mode="none", reward_mode="none", control_mode="pd_ee_pose",
+            sim_backend=_DEVICE.sim_backend, render_backend=_DEVICE.render_backend,
+            camera_size=c.camera_size, wrist_size=c.wrist_size,
+            sim_config=dict(sim_freq=c.sim_freq, control_freq=c.control_freq),
+        )
+        self._scene = self.spec.scene()
+        self._ext = [cam.name for cam in self._scene.external_cameras()]
+        wc = self._scene.wrist_camera()
+        self._wrist = wc.name if wc is not None else None
+        self._arm = self.env.agent.controller.controllers["arm"]
+        self._base_T = _from_ms(self.env.agent.robot.pose).matrix()
+        self._fps_rng = np.random.default_rng(0)
+        self._grip_cmd = 1.0
+
+    # -- SimBackend -----------------------------------------------------------------------
+    def reset(self, seed: int) -> SimState:
+        self.env.reset(seed=int(seed))
+        self._fps_rng = np.random.default_rng([int(seed), 0xF95])
+        self._grip_cmd = 1.0
+        return self.get_state()
+
+    def get_state(self) -> SimState:
+        return self.env.sim_state()
+
+    def _action(self, ee_target: Pose, gripper: float) -> np.ndarray:
+        T = np.linalg.inv(self._base_T) @ ee_target.matrix()  # (4, 4) target in the robot-base frame
+        euler = transforms3d.euler.mat2euler(T[:3, :3].astype(np.float64), axes="rxyz")
+        g = 2.0 * float(np.clip(gripper, 0.0, 1.0)) - 1.0
+        return np.array([*T[:3, 3], *euler, g], dtype=np.float32)
+
+    def apply(self, ee_target: Pose, gripper: float) -> StepInfo:
+        if not isinstance(ee_target, Pose):
+            raise TypeError(f"ee_target must be a sphinx_lab.spec.Pose, got {type(ee_target).__name__}")
+        a = self._action(ee_target, gripper)
+        if not np.isfinite(a).all():
+            raise ValueError(f"non-finite ee target {ee_target}")
+        self.env.step(torch.from_numpy(a)[None])
+        self._grip_cmd = float(gripper)
+        info = self._ik_check(ee_target)
+        if not info.ik_ok and self.cfg.raise_on_ik_failure:
+            raise IKError(f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()} "
+                          f"q={np.round(ee_target.qa, 4).tolist()} (error {info.ik_error:.4f} m); the target is out of "
+                          "the arm's reach or in collision with its joint limits: move it closer to the robot")
+        return info
+
+    def _ik_check(self, ee_target: Pose) -> StepInfo:
+        """Compare the TCP of the IK solution the controller chose with the target."""
+        arm = self._arm
+        failed = arm._target_qpos is arm._start_qpos  # ManiSkill's controller falls back to holding still
+        kin = arm.kinematics
+        q_full = self.env.agent.robot.get_qpos()[0, kin.pmodel_active_joint_indices].cpu().numpy().astype(np.float64)
+        tq = arm._target_qpos.reshape(-1).cpu().numpy().astype(np.float64)
+        q_full[kin.pmodel_controlled_joint_indices.cpu().numpy()] = tq
+        kin.pmodel.compute_forward_kinematics(q_full)
+        p = kin.pmodel.get_link_pose(kin.end_link_idx)  # in the robot-base frame
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(np.asarray(p.q, dtype=np.float64))
+        T[:3, 3] = p.p
+        Tw = self._base_T @ T
+        err = float(np.linalg.norm(Tw[:3, 3] - ee_target.pa))
+        ok = (not failed) and err <= self.cfg.ik_tol
+        return StepInfo(ik_ok=bool(ok), ik_error=err)
+
+    def capture(self) -> Observation:
+        env = self.env
+        env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        sensors = env.scene.sensors
+        for uid in self._ext + ([self._wrist] if self._wrist else []):
+            sensors[uid].capture()
+        views = []
+        for uid in self._ext:
+            s = sensors[uid]
+            o = s.get_obs(rgb=True, depth=False, position=True, segmentation=False)
+            pos = o["position"][0].cpu().numpy().astype(np.float64) / 1000.0  # (H, W, 3) OpenGL camera frame
+            rgb = o["rgb"][0].cpu().numpy()[..., :3].astype(np.uint8)  # (H, W, 3)
+            M = s.camera.get_model_matrix()[0].cpu().numpy().astype(np.float64)  # (4, 4) cam(GL) -> world
+            valid = pos[..., 2] < 0  # background has z = 0
+            xyz = pos @ M[:3, :3].T + M[:3, 3]
+            xyz[~valid] = np.nan
+            views.append((xyz, rgb))
+        xyz, rgb = fuse_and_crop(views, self._scene.crop_min, self._scene.crop_max)  # (M, 3)
+        count = int(len(xyz))
+        n = self.cfg.num_points
+        if count == 0:
+            raise RuntimeError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras")
+        idx = fps(xyz, n, rng=self._fps_rng)
+        if self._wrist:
+            w = sensors[self._wrist].get_obs(rgb=True, depth=False, position=False, segmentation=False)
+            wrist = w["rgb"][0].cpu().numpy()[..., :3].astype(np.uint8)
+        else:
+            wrist = np.zeros((self.cfg.wrist_size, self.cfg.wrist_size, 3), np.uint8)
+        st = self.get_state()
+        return Observation(points_xyz=xyz[idx].astype(np.float32), points_rgb=rgb[idx], points_count=count,
+                           wrist_rgb=wrist, ee_pos=st.ee_pose.pa.copy(), ee_quat=st.ee_pose.qa.copy(), gripper=st.gripper)
+
+    def camera_info(self) -> Dict[str, Any]:
+        out = {}
+        for uid, s in self.env.scene.sensors.items():
+            p = s.get_params()
+            gl = p["cam2world_gl"][0].cpu().numpy().astype(np.float64)
+            cv = gl.copy()
+            cv[:3, 1:3] *= -1  # OpenGL (y up, z back) -> OpenCV (y down, z forward)
+            out[uid] = {"intrinsic": p["intrinsic_cv"][0].cpu().numpy().tolist(), "cam2world_cv": cv.tolist(),
+                        "width": int(s.config.width), "height": int(s.config.height),
+                        "mount": "hand" if uid == self._wrist else "world"}
+        return out
+
+    def render_rgb(self, camera: str) -> np.ndarray:
+        """RGB image (H, W, 3) of one of the spec's cameras right now (for docs and debugging)."""
+        env = self.env
+        env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        s = env.scene.sensors[camera]
+        s.capture()
+        return s.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"][0].cpu().numpy()[..., :3].astype(np.uint8)
+
+    def close(self) -> None:
+        if getattr(self, "env", None) is not None:
+            self.env.close()
+            self.env = None

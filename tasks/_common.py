@@ -1,0 +1,138 @@
+"""Scene facts shared by the tasks: the table, the cameras, the robot's home posture and small
+geometry helpers for the scripted demonstrators. Simulator-free (numpy + ``sphinx_lab.spec``).
+
+Everything a backend needs to rebuild a scene identically lives here or in the task files, never
+in a backend: table size, camera poses and intrinsics, crop box, home joint positions.
+"""
+from __future__ import annotations
+
+from typing import Sequence, Tuple
+
+import numpy as np
+
+from sphinx_lab.geometry import top_down_quat
+from sphinx_lab.spec import Body, Box, CameraSpec, Pose, ROBOT_BASE_POS
+
+# ----------------------------------------------------------------------------------------------
+# Robot
+# ----------------------------------------------------------------------------------------------
+
+HOME_QPOS: Tuple[float, ...] = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
+"""Panda home joint positions (7 arm joints + 2 finger joints, metres for the fingers).
+
+This is ManiSkill's ``rest`` keyframe; its TCP sits at about (0.0, 0.0, 0.18) in the world with
+the tool pointing straight down (``geometry.TOOL_DOWN``) and the gripper open."""
+
+GRIPPER_OPEN_WIDTH = 0.08
+"""Panda finger opening (metres) at gripper = 1.0."""
+
+# ----------------------------------------------------------------------------------------------
+# Table
+# ----------------------------------------------------------------------------------------------
+
+TABLE_HALF_SIZE = (0.75, 0.8, 0.02)
+"""Half extents of the table box; its top face is the plane z = 0."""
+TABLE_CENTER_X = -0.25
+"""The table extends from x = -1.0 (behind the robot base) to x = 0.5."""
+
+
+def table_body() -> Body:
+    """The static table: one box whose top face is z = 0."""
+    hx, hy, hz = TABLE_HALF_SIZE
+    return Body(
+        name="table",
+        shapes=(Box((hx, hy, hz), Pose((0.0, 0.0, -hz)), color=(0.82, 0.74, 0.62, 1.0)),),
+        kind="static",
+        friction=0.6,
+        pose=Pose((TABLE_CENTER_X, 0.0, 0.0)),
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Cameras and workspace
+# ----------------------------------------------------------------------------------------------
+
+CAMERA_TARGET = (-0.05, 0.0, 0.05)
+"""Where both external cameras look (the middle of the workspace, just above the table)."""
+
+
+def external_cameras(size: int = 128, eye=(0.42, 0.52, 0.55), target=CAMERA_TARGET) -> Tuple[CameraSpec, CameraSpec]:
+    """Two RGB-D cameras mirrored about the xz plane: ``eye`` and ``eye`` with y negated.
+
+    The default puts them in front of the robot, 45 deg left and right, about 0.9 m from the
+    workspace centre."""
+    left = CameraSpec("cam_left", width=size, height=size, fov_y_deg=60.0, eye=tuple(eye), target=tuple(target))
+    right = CameraSpec("cam_right", width=size, height=size, fov_y_deg=60.0, eye=(eye[0], -eye[1], eye[2]), target=tuple(target))
+    return left, right
+
+
+def wrist_camera(size: int = 96) -> CameraSpec:
+    """The hand camera: 8 cm ahead of the fingers along the tool x axis and 11 cm up the tool
+    z axis, looking at a point 4 cm beyond the TCP (OpenCV axes, relative to the TCP frame)."""
+    from sphinx_lab.geometry import look_at_cv, matrix_to_quat
+
+    T = look_at_cv(eye=(0.08, 0.0, -0.11), target=(0.0, 0.0, 0.04), up=(-1.0, 0.0, 0.0))  # (4, 4) cam -> tcp
+    return CameraSpec(
+        "wrist", width=size, height=size, fov_y_deg=70.0, near=0.01, far=2.0, mount="hand",
+        mount_pose=Pose.from_arrays(T[:3, 3], matrix_to_quat(T[:3, :3])),
+    )
+
+
+def cameras(**kw) -> Tuple[CameraSpec, ...]:
+    """The two external cameras (``kw`` goes to :func:`external_cameras`) and the wrist camera."""
+    return (*external_cameras(**kw), wrist_camera())
+
+
+CROP_MIN = (-0.40, -0.45, 0.004)
+"""Workspace crop box (world frame), lower corner; z > 0 crops the table away."""
+CROP_MAX = (0.45, 0.45, 0.45)
+"""Workspace crop box, upper corner."""
+
+# ----------------------------------------------------------------------------------------------
+# Demonstrator helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def yaw_of(q) -> float:
+    """Rotation about world z of a (mostly upright) body with wxyz quaternion ``q``."""
+    w, x, y, z = (float(c) for c in q)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def rot2d(yaw: float) -> np.ndarray:
+    """(2, 2) rotation by ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def grasp_pose(pos: Sequence[float], yaw: float) -> Pose:
+    """A top-down TCP pose at ``pos`` whose tool x axis points along world ``yaw``
+    (the fingers then close along the perpendicular direction)."""
+    return Pose.from_arrays(pos, top_down_quat(yaw))
+
+
+def in_box(p, lo, hi) -> bool:
+    p = np.asarray(p, dtype=np.float64)
+    return bool((p >= np.asarray(lo)).all() and (p <= np.asarray(hi)).all())
+
+
+def uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def disc_point(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """A uniform random point (2,) in a disc of ``radius`` (a human "click" jitter)."""
+    r = radius * np.sqrt(rng.uniform())
+    a = rng.uniform(0, 2 * np.pi)
+    return np.array([r * np.cos(a), r * np.sin(a)])
+
+
+__all__ = [
+    "HOME_QPOS", "GRIPPER_OPEN_WIDTH", "ROBOT_BASE_POS", "table_body", "cameras", "external_cameras", "wrist_camera",
+    "CROP_MIN", "CROP_MAX", "yaw_of", "rot2d", "wrap_pi", "grasp_pose", "in_box", "uniform", "disc_point",
+]
