@@ -140,21 +140,22 @@ def run_demo(sim, spec, seed):
     state = sim.reset(seed)
     ctl = WaypointController(ControllerConfig())
     grip, ks, path = 1.0, [], [state.ee_pose.pa]
+    last_cmd = state.ee_pose  # each segment is interpolated from the last *commanded* pose
     for seg in spec.solve(state, spec.demo_rng(seed)):
         if isinstance(seg, DenseSegment):
             for k in range(seg.max_steps):
                 cmd = seg.act(state)
                 if cmd is None:
                     break
-                sim.apply(*cmd); state = sim.get_state(); path.append(state.ee_pose.pa); grip = cmd[1]
+                sim.apply(*cmd); state = sim.get_state(); path.append(state.ee_pose.pa); last_cmd, grip = cmd
             ks.append(k)
             continue
-        ctl.start(state.ee_pose, seg.pose, seg.gripper, grip)
-        while (cmd := ctl.step(state.ee_pose)) is not None:
+        ctl.start(last_cmd, seg.pose, seg.gripper, grip)
+        while (cmd := ctl.step(state.ee_pose)) is not None:  # the reached test uses the measured pose
             sim.apply(*cmd)
             state = sim.get_state()
             path.append(state.ee_pose.pa)
-        grip = seg.gripper
+        grip, last_cmd = seg.gripper, seg.pose
         ks.append(ctl.k)
     return bool(spec.success(state)), ks, np.array(path)
 

@@ -23,7 +23,7 @@ NOTEBOOKS = {
     "01_tour.py": (["tasks.can"], False),
     "02_tasks_and_demos.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.sim.maniskill"], True),
     "03_hybrid_episode.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder"], True),
-    "04_salient_points.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.policies.losses"], True),
+    "04_salient_points.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder", "sphinx_lab.policies.losses"], True),
     "05_waypoint_transformer.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.policies.waypoint",
                                     "sphinx_lab.train"], True),
     "06_temporal_augmentation.py": (["sphinx_lab.sim.pybullet", "sphinx_lab.generate", "sphinx_lab.data.waypoint_dataset",
