@@ -28,7 +28,7 @@ NOTEBOOKS = {
                                     "sphinx_lab.train"], True),
     "06_temporal_augmentation.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder",
                                      "sphinx_lab.data.waypoint_dataset", "sphinx_lab.train"], True),
-    "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate"], True),
+    "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate", "sphinx_lab.generate"], True),
 }
 
 CELL_TIMEOUT_S = 300
