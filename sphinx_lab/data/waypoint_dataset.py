@@ -148,6 +148,9 @@ class WaypointDataset(Dataset):
                 self.counts["terminate_mode_only"] += len(te)
                 sel += [(t, 0, "dense") for t in de] + [(t, 0, "term") for t in te]
             for t, v, kd in sel:
+                if v and not np.isfinite(s["salient"][t]).all():
+                    raise DatasetError(self.path, f"waypoint step {t} has no finite salient click", ep.name, "salient",
+                                       hint="every waypoint segment needs a salient point; regenerate the dataset")
                 c = int(s["points_count"][t])
                 xyz.append(s["points_xyz"][t][:c].astype(np.float32))
                 rgb.append(s["points_rgb"][t][:c])
@@ -155,7 +158,7 @@ class WaypointDataset(Dataset):
                 proprio.append(np.concatenate([s["ee_pos"][t], geometry.tool_euler(s["ee_quat"][t].astype(np.float64)),
                                                [s["gripper"][t]]]).astype(np.float32))
                 wp.append(s["waypoint"][t].astype(np.float32))
-                click.append(s["salient"][t].astype(np.float32))
+                click.append(np.nan_to_num(s["salient"][t].astype(np.float32)))  # dense steps have no click (NaN)
                 mode.append(int(m[t]))
                 valid.append(v)
                 kind.append(kd)

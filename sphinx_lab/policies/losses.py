@@ -23,6 +23,7 @@ def _masked_mean(per_sample: torch.Tensor, valid: Optional[torch.Tensor]) -> tor
     if valid is None:
         return per_sample.mean()
     w = valid.to(per_sample.dtype)
+    per_sample = torch.where(w > 0, per_sample, torch.zeros_like(per_sample))  # a NaN in a masked sample stays out
     return (per_sample * w).sum() / w.sum().clamp(min=1.0)
 
 

@@ -1,0 +1,112 @@
+"""Closed-loop evaluation: the Wilson interval, and real rollouts in the simulators."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from sphinx_lab.evaluate import EvalConfig, controller_config, rollout, run, wilson_interval
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-4)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+    lo, hi = wilson_interval(40, 50)
+    assert lo < 0.8 < hi
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_controller_config_from_recording():
+    c = controller_config({"delta": 0.02, "settle_steps": 4, "unknown_key": 1}, speed=2.0)
+    assert c.delta == 0.02 and c.settle_steps == 4 and c.speed == 2.0
+
+
+def _backend_ok(name):
+    if name == "maniskill":
+        from sphinx_lab.sim import render_device
+
+        dev = render_device.configure()
+        if dev is not None and hasattr(dev, "usable") and not dev.usable:
+            pytest.skip("no Vulkan device for SAPIEN (see `sphinx-lab doctor`)")
+    try:
+        import tasks
+        from sphinx_lab.sim.base import make_backend
+
+        return tasks, make_backend
+    except ImportError as e:  # pragma: no cover
+        pytest.skip(f"backend {name} unavailable: {e}")
+
+
+class ScriptedWaypointPolicy:
+    """Replays the task's scripted waypoints through ``predict`` (then terminates): checks that the
+    evaluation loop itself (capture -> predict -> controller -> apply -> success) works."""
+
+    def __init__(self, segments):
+        self.segments = list(segments)
+        self.i = 0
+
+    def predict(self, obs, rng=None):
+        from sphinx_lab.geometry import tool_euler
+
+        if self.i >= len(self.segments):
+            return {"mode": 2, "pos": obs.ee_pos, "quat": obs.ee_quat, "euler": tool_euler(obs.ee_quat), "gripper": obs.gripper,
+                    "mode_probs": np.array([0, 0, 1.0])}
+        s = self.segments[self.i]
+        self.i += 1
+        return {"mode": 0, "pos": s.pose.pa, "quat": s.pose.qa, "euler": tool_euler(s.pose.qa), "gripper": s.gripper,
+                "mode_probs": np.array([1.0, 0, 0])}
+
+
+@pytest.mark.sim
+def test_closed_loop_with_scripted_waypoints_succeeds_pybullet():
+    tasks, make_backend = _backend_ok("pybullet")
+    from sphinx_lab.controller import ControllerConfig
+    from sphinx_lab.sim.base import SimConfig
+
+    spec = tasks.get("can")
+    sim = make_backend("pybullet", spec, SimConfig(num_points=512))
+    try:
+        seed = 100_000
+        state = sim.reset(seed)
+        segs = spec.solve(state, spec.demo_rng(seed))
+        pol = ScriptedWaypointPolicy(segs)
+        rec = rollout(sim, pol, ControllerConfig(), seed, spec.max_steps, 30, np.random.default_rng(0))
+    finally:
+        sim.close()
+    assert rec["success"], rec["reason"]
+    assert rec["renders"] == rec["decisions"] <= len(segs) + 1  # one render per decision, none per control step
+    assert rec["steps"] == sum(w.get("k", 0) for w in rec["waypoints"]) > 0
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("backend", ["pybullet", "maniskill"])
+def test_eval_run_writes_results_and_resumes(tmp_path, backend):
+    """Record one real Can demo, train the smoke preset on it, evaluate 1 short episode."""
+    tasks, make_backend = _backend_ok(backend)
+    from sphinx_lab.data.format import DatasetWriter
+    from sphinx_lab.recorder import record_episode
+    from sphinx_lab.sim.base import SimConfig
+    from sphinx_lab.train import TrainConfig
+    from sphinx_lab.train import run as train_run
+
+    spec = tasks.get("can")
+    data = str(tmp_path / "can.h5")
+    with make_backend(backend, spec, SimConfig(num_points=512)) as sim:
+        ep, info = record_episode(sim, spec, 0)
+    assert info["success"], info["error"]
+    DatasetWriter(data, task=spec.name, task_spec_hash=spec.spec_hash(), backend=backend).append(ep)
+    train_run(TrainConfig(data=data, out=str(tmp_path / "run"), preset="smoke", steps=3, progress=False, threads=1))
+    cfg = EvalConfig(ckpt=str(tmp_path / "run"), episodes=1, backend=backend, max_steps=40, max_decisions=5, progress=False,
+                     num_points=512, plot=1)
+    s = run(cfg)
+    assert s["episodes"] == 1 and s["task"] == "can" and 0.0 <= s["success_rate"] <= 1.0
+    assert s["wilson95"][0] <= s["success_rate"] <= s["wilson95"][1]
+    out = tmp_path / "run" / f"eval_{backend}"
+    rec = json.load(open(out / "episodes" / "ep_0100000.json"))
+    assert rec["steps"] <= 40 and rec["renders"] == rec["decisions"] <= 5
+    assert rec["reason"] in ("success", "terminate", "dense_requested", "step_cap", "decision_cap")
+    assert (out / "prediction_0100000.png").exists() and (out / "summary.json").exists()
+    again = run(cfg)  # resumes: nothing new to run
+    assert again["new_episodes"] == 0 and again["episodes"] == 1
