@@ -92,12 +92,16 @@ class PyBulletParams:
 
     grip_force: float = 50.0
     """Maximum force of each finger motor (N); >= 40 N is needed to pull the drawer."""
+    gear_force: float = 500.0
+    """Maximum force of the gear constraint that keeps the two fingers symmetric (N). At 50 N a
+    finger dragging on the table stalls while the other closes alone, shoving a thin handle."""
     finger_friction: float = 2.0
     """Lateral friction of the finger pads (ManiSkill's gripper material uses 2.0)."""
     spinning_friction: float = 0.001
     """Torsional friction of every task body (stops grasped objects from pivoting freely)."""
-    arm_position_gain: float = 0.3
-    """``positionGain`` of the arm joints' position motors."""
+    arm_position_gain: float = 0.05
+    """``positionGain`` of the arm joints' position motors. 0.05 reproduces ManiSkill's
+    ``pd_ee_pose`` tracking: ~16 mm lag behind a 1.1 cm/step line at 20 Hz, ~1 mm after 5 hold steps."""
     arm_velocity_gain: float = 1.0
     """``velocityGain`` of the arm joints' position motors."""
     finger_position_gain: float = 0.2
@@ -254,13 +258,29 @@ class PyBulletBackend(SimBackend):
 
     # -- assets --------------------------------------------------------------------------------
     def _write_lowpoly_urdf(self, src: str) -> str:
-        """Copy the Panda URDF with every visual mesh replaced by its collision mesh (low poly)."""
+        """Write this backend's Panda: ``pybullet_data``'s URDF with
+
+        * every visual mesh replaced by its collision mesh (low poly, for TinyRenderer speed);
+        * the fingers' soft contact (``<contact>`` stiffness 3e4) removed, which let a 50 N grip
+          sink 1.7 mm into objects and let held objects turn in the fingers;
+        * if ManiSkill is installed, its ``panda_v2.urdf`` link inertias (``pybullet_data``'s are
+          0.1 kg m^2 placeholders) and finger collision boxes (flat rubber pads), so both
+          backends simulate the same robot.
+        """
         mesh_dir = os.path.join(os.path.dirname(src), "meshes")
         with open(src) as f:
             text = f.read()
         text = text.replace("package://meshes/visual/", "package://meshes/collision/")
         text = text.replace("package://meshes/", mesh_dir + os.sep)
-        # keep every visual in one colour family; the collision meshes carry no textures
+        text = re.sub(r"\s*<contact>.*?</contact>", "", text, flags=re.S)
+        ms = maniskill_panda_urdf()
+        if ms is not None:
+            with open(ms) as f:
+                ms_text = f.read()
+            for link in [f"panda_link{i}" for i in range(8)] + ["panda_hand"]:
+                text = _graft_link(text, ms_text, link, inertial=True, collisions=False)
+            for link in ("panda_leftfinger", "panda_rightfinger"):
+                text = _graft_link(text, ms_text, link, inertial=False, collisions=True)
         dst = os.path.join(self._tmp, "panda_lowpoly.urdf")
         tmp = dst + ".tmp"
         with open(tmp, "w") as f:
@@ -344,7 +364,7 @@ class PyBulletBackend(SimBackend):
             p.resetJointState(self.robot, j, q, 0.0, physicsClientId=cid)
         gear = p.createConstraint(self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0],
                                   [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=prm.grip_force, physicsClientId=cid)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=prm.gear_force, physicsClientId=cid)
         for j in FINGER_JOINTS:
             p.changeDynamics(self.robot, j, lateralFriction=prm.finger_friction, physicsClientId=cid)
         self._q_target = np.array(self._home[:7])
@@ -637,6 +657,43 @@ class PyBulletBackend(SimBackend):
             self.close()
         except Exception:
             pass
+
+
+def maniskill_panda_urdf() -> Optional[str]:
+    """Path of ManiSkill's ``panda_v2.urdf`` if ManiSkill is installed (found without importing it,
+    which would load torch and SAPIEN), else None."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("mani_skill")
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    path = os.path.join(list(spec.submodule_search_locations)[0], "assets", "robots", "panda", "panda_v2.urdf")
+    return path if os.path.exists(path) else None
+
+
+def _link_block(text: str, link: str) -> Optional[re.Match]:
+    return re.search(r'<link name="%s">.*?</link>' % re.escape(link), text, flags=re.S)
+
+
+def _graft_link(dst: str, src: str, link: str, inertial: bool, collisions: bool) -> str:
+    """Copy link ``link``'s ``<inertial>`` (and, if ``collisions``, its ``<collision>`` elements)
+    from URDF text ``src`` into URDF text ``dst``; links missing in either are left as they are."""
+    d, s = _link_block(dst, link), _link_block(src, link)
+    if d is None or s is None:
+        return dst
+    block, sblock = d.group(0), s.group(0)
+    si = re.search(r"<inertial>.*?</inertial>", sblock, flags=re.S)
+    if inertial and si is not None:
+        block = re.sub(r"<inertial>.*?</inertial>", lambda _: si.group(0), block, count=1, flags=re.S)
+    if collisions:
+        cols = re.findall(r"<collision>.*?</collision>", sblock, flags=re.S)
+        if cols:
+            block = re.sub(r"\s*<collision>.*?</collision>", "", block, flags=re.S)
+            block = block.replace("</link>", "\n    " + "\n    ".join(cols) + "\n  </link>")
+    return dst[:d.start()] + block + dst[d.end():]
 
 
 def _inverse(T: Pose) -> Pose:
