@@ -146,7 +146,7 @@ plt.show()
 from sphinx_lab.controller import linear_step as reference_linear_step
 from sphinx_lab.exercises import load, try_check
 
-USE_SOLUTIONS = False
+USE_SOLUTIONS = os.environ.get("SPHINX_LAB_NB_SOLUTIONS") == "1"  # True: run exercises/solutions/ instead of your stub
 passed = try_check("linear_step", solution=USE_SOLUTIONS)
 linear_step = load("linear_step", USE_SOLUTIONS) if passed else reference_linear_step
 print("using", "your function" if passed and not USE_SOLUTIONS else ("the solution" if passed else "the library's reference"))

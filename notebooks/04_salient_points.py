@@ -81,7 +81,7 @@ print(f"cloud of {len(xyz)} points; click {np.round(click, 3)}; nearest cloud po
 from sphinx_lab.exercises import load, try_check
 from sphinx_lab.policies.losses import soft_salient_target as reference_soft_salient_target
 
-USE_SOLUTIONS = False
+USE_SOLUTIONS = os.environ.get("SPHINX_LAB_NB_SOLUTIONS") == "1"  # True: run exercises/solutions/ instead of your stub
 passed = try_check("soft_salient_target", solution=USE_SOLUTIONS)
 soft_salient_target = load("soft_salient_target", USE_SOLUTIONS) if passed else reference_soft_salient_target
 print("using", "your function" if passed and not USE_SOLUTIONS else ("the solution" if passed else "the library's reference"))

@@ -136,7 +136,7 @@ for k, v in pred.items():
 # %%
 from sphinx_lab.exercises import load, try_check
 
-USE_SOLUTIONS = False
+USE_SOLUTIONS = os.environ.get("SPHINX_LAB_NB_SOLUTIONS") == "1"  # True: run exercises/solutions/ instead of your stub
 passed = try_check("offset_loss", solution=USE_SOLUTIONS)
 if passed:
     mine = load("offset_loss", USE_SOLUTIONS)

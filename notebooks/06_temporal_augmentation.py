@@ -90,7 +90,7 @@ print(f"{len(episodes)} episodes, {sum(e.num_steps for e in episodes)} steps")
 # %%
 from sphinx_lab.exercises import load, try_check
 
-USE_SOLUTIONS = False
+USE_SOLUTIONS = os.environ.get("SPHINX_LAB_NB_SOLUTIONS") == "1"  # True: run exercises/solutions/ instead of your stub
 passed = try_check("temporal_aug_indices", solution=USE_SOLUTIONS)
 ta_indices = load("temporal_aug_indices", USE_SOLUTIONS) if passed else reference_temporal_aug_indices
 print("using", "your function" if passed and not USE_SOLUTIONS else ("the solution" if passed else "the library's reference"))

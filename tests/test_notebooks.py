@@ -78,16 +78,20 @@ def test_no_committed_notebook_outputs():
     assert _tracked_ipynb_have_no_outputs() == []
 
 
-def execute_notebook(path: Path, workdir: Path, budget: str = "smoke"):
-    """Execute ``path`` (a percent script) in a fresh kernel with cwd = repo root; returns the notebook."""
+def execute_notebook(path: Path, workdir: Path, budget: str = "smoke", solutions: bool = False):
+    """Execute ``path`` (a percent script) in a fresh kernel with cwd = repo root; returns the notebook.
+
+    ``solutions`` sets ``SPHINX_LAB_NB_SOLUTIONS=1``: the exercise cells use ``exercises/solutions/``.
+    """
     import jupytext
     import nbclient
 
     nb = jupytext.read(path)
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    env_keep = {k: os.environ.get(k) for k in ("SPHINX_LAB_NB_BUDGET", "SPHINX_LAB_NB_OUT", "MPLBACKEND")}
+    env_keep = {k: os.environ.get(k) for k in ("SPHINX_LAB_NB_BUDGET", "SPHINX_LAB_NB_OUT", "SPHINX_LAB_NB_SOLUTIONS",
+                                               "MPLBACKEND")}
     os.environ.pop("MPLBACKEND", None)  # let ipykernel use its inline backend (figures become PNG outputs)
-    os.environ.update(SPHINX_LAB_NB_BUDGET=budget, SPHINX_LAB_NB_OUT=str(workdir))
+    os.environ.update(SPHINX_LAB_NB_BUDGET=budget, SPHINX_LAB_NB_OUT=str(workdir), SPHINX_LAB_NB_SOLUTIONS="1" if solutions else "0")
     try:
         client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
                                          resources={"metadata": {"path": str(ROOT)}})
@@ -101,12 +105,12 @@ def execute_notebook(path: Path, workdir: Path, budget: str = "smoke"):
     return nb
 
 
-def _run(name, tmp_path):
+def _run(name, tmp_path, solutions=False):
     mods, _ = NOTEBOOKS[name]
     missing = _missing(mods)
     if missing:
         pytest.skip(f"{name} needs {', '.join(missing)}, which is not built yet")
-    nb = execute_notebook(NB_DIR / name, tmp_path)
+    nb = execute_notebook(NB_DIR / name, tmp_path, solutions=solutions)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
     return nb
@@ -142,4 +146,18 @@ def test_notebook_executes(name, tmp_path):
     assert _images(nb) >= 1, f"{name} drew no figure"
     text = _text(nb)
     assert "budget: smoke" in text
-    assert "NB-CHECK-FAILED" not in text
+    for ex in EXERCISES_IN.get(name, []):  # the blank stubs fail their check inside the notebook, which goes on
+        assert f"NOT YET: check_{ex} failed" in text
+
+
+EXERCISES_IN = {"03_hybrid_episode.py": ["linear_step"], "04_salient_points.py": ["soft_salient_target"],
+                "05_waypoint_transformer.py": ["offset_loss", "topk_readout"],
+                "06_temporal_augmentation.py": ["temporal_aug_indices"]}
+
+
+@pytest.mark.sim
+def test_notebook_03_with_solutions(tmp_path):
+    """With SPHINX_LAB_NB_SOLUTIONS=1 the exercise passes and the replay uses the solution."""
+    text = _text(_run("03_hybrid_episode.py", tmp_path, solutions=True))
+    assert "PASS linear_step" in text and "using the solution" in text
+    assert "max difference to the recorded commands" in text
