@@ -222,14 +222,18 @@ for j, name in enumerate(names):
     wp_pred = topk_readout(xyz[0].double(), out["salient_logit"][0].double(), out["offset"][0].double(), 3).numpy()
     err = float(np.linalg.norm(wp_pred - s["waypoint"][t, :3]))
     errors.append(err)
-    for ax, val, title in ((axs[0, j], label, f"{name}: label"), (axs[1, j], prob, f"predicted · err {err * 100:.1f} cm")):
-        X = xyz[0].numpy()
-        ax.scatter(X[:, 0], X[:, 1], c=val, cmap="Reds", s=8, vmin=0, vmax=max(val.max(), 1e-9))
+    X = xyz[0].numpy()
+    for ax, val, thr, title in ((axs[0, j], label, 0.0, f"{name}: label"),
+                                (axs[1, j], prob, 2.0 / NUM_POINTS, f"predicted · err {err * 100:.1f} cm")):
+        hot = val > thr  # labelled points; predicted: more than twice the uniform probability
+        ax.scatter(X[~hot, 0], X[~hot, 1], c="lightgrey", s=6)
+        ax.scatter(X[hot, 0], X[hot, 1], c=val[hot], cmap="Reds", s=12, vmin=0, vmax=max(val.max(), 1e-9))
         ax.plot(*s["salient"][t, :2], "m*", ms=10)
         ax.plot(*s["waypoint"][t, :2], "kx", ms=8)
         ax.plot(*wp_pred[:2], "b+", ms=10)
         ax.set_aspect("equal"); ax.set_xticks([]); ax.set_yticks([]); ax.set_title(title, fontsize=9)
-fig.suptitle("top view; magenta star: click, black x: demo waypoint, blue +: top-3 read-out", fontsize=10)
+fig.suptitle("top view; red: label p > 0 (top) / predicted p > 2/N (bottom); magenta star: click, "
+             "black x: demo waypoint, blue +: top-3 read-out", fontsize=10)
 plt.show()
 print("waypoint position error per waypoint (cm):", np.round(np.array(errors) * 100, 1).tolist())
 

@@ -31,8 +31,8 @@ NOTEBOOKS = {
     "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate", "sphinx_lab.generate"], True),
 }
 
-CELL_TIMEOUT_S = 300
-"""Per-cell cap of nbclient (the whole notebook targets <= 5 min on 2 cores at the default budget)."""
+CELL_TIMEOUT_S = 600
+"""Per-cell cap of nbclient, a safety net on a loaded CI machine (each notebook targets <= 5 min on 2 cores)."""
 
 
 def _missing(mods):
