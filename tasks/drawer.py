@@ -22,10 +22,10 @@ OPEN_DISTANCE = 0.12
 """Success: the drawer is pulled out by more than this (metres)."""
 HANDLE_HALF = (0.008, 0.008, 0.045)
 """Half extents of the vertical handle bar (1.6 cm thick, 9 cm tall)."""
-HANDLE_STANDOFF = 0.03
+HANDLE_STANDOFF = 0.04
 """Gap between the drawer's front panel and the handle bar's centre line."""
 
-CAB_X = (0.12, 0.27)
+CAB_X = (0.17, 0.31)
 """Range of the cabinet centre's x position (its front face is 12 cm nearer the robot)."""
 CAB_Y = (-0.12, 0.12)
 """Range of the cabinet centre's y position."""
@@ -79,12 +79,18 @@ def _drawer_shapes():
     )
 
 
-def horizontal_grasp_quat(yaw: float) -> np.ndarray:
-    """TCP orientation for a horizontal grasp of a vertical bar: tool z along world ``yaw``
-    (into the cabinet), fingers closing horizontally (tool y), tool x pointing down."""
-    z = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    y = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    x = np.cross(y, z)
+def bar_grasp_quat(yaw: float, pitch: float) -> np.ndarray:
+    """TCP orientation for grasping a vertical bar from the front: tool z points along world
+    ``yaw`` (into the cabinet), tilted down by ``pitch``; the fingers close horizontally (tool y),
+    so the bar lies in the finger pads' plane. ``pitch = pi/2`` is the top-down home orientation.
+
+    A Panda cannot point its hand straight ahead this close to its base without hitting joint
+    limits (joint 6 would need > 3.75 rad), so the demonstrator tilts the tool 35-50 deg down.
+    The hand still *moves* horizontally."""
+    c, s = np.cos(pitch), np.sin(pitch)
+    z = np.array([c * np.cos(yaw), c * np.sin(yaw), -s])
+    x = np.array([s * np.cos(yaw), s * np.sin(yaw), c])
+    y = np.cross(z, x)
     return matrix_to_quat(np.stack([x, y, z], axis=1))
 
 
@@ -94,7 +100,7 @@ class Task(TaskSpec):
     approach and pull the drawer out of its cabinet (a fixed base with one prismatic joint).
 
     **Randomizations:**
-    - the cabinet's centre is uniform in x [0.12, 0.27] x y [-0.12, 0.12] (15 x 24 cm) and its yaw in
+    - the cabinet's centre is uniform in x [0.17, 0.31] x y [-0.12, 0.12] (14 x 24 cm) and its yaw in
       [-0.3, 0.3] rad (it always faces the robot roughly);
     - the cabinet stands on a pedestal whose height puts its bottom 6 to 14 cm above the table;
     - the drawer starts closed.
@@ -149,12 +155,12 @@ class Task(TaskSpec):
             return tuple(cab.transform_point(local) + shift * out)
 
         g_yaw = yaw + rng.normal(0, 0.04)
-        q = horizontal_grasp_quat(g_yaw)
-        grasp = h + out * rng.uniform(-0.004, 0.004) + np.array([0, 0, rng.uniform(-0.015, 0.015)])
+        q = bar_grasp_quat(g_yaw, rng.uniform(np.deg2rad(45), np.deg2rad(60)))
+        grasp = h + out * rng.uniform(0.0, 0.006) + np.array([0, 0, rng.uniform(-0.015, 0.015)])
         pre = grasp + out * rng.uniform(0.08, 0.12)
         pull_d = rng.uniform(0.16, 0.185)
         pulled = grasp + out * pull_d
-        back = pulled + out * rng.uniform(0.04, 0.07) + np.array([0, 0, rng.uniform(0.0, 0.04)])
+        back = pulled + out * rng.uniform(0.03, 0.05) + np.array([0, 0, rng.uniform(0.01, 0.04)])
         P = lambda x: Pose.from_arrays(x, q)
         return [
             WaypointSegment(P(pre), 1.0, click(0.0), "approach"),

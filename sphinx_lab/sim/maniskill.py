@@ -389,6 +389,7 @@ class ManiSkillBackend(SimBackend):
         self._wrist = wc.name if wc is not None else None
         self._arm = self.env.agent.controller.controllers["arm"]
         self._base_T = _from_ms(self.env.agent.robot.pose).matrix()
+        self._qlimits = self.env.agent.robot.get_qlimits()[0].cpu().numpy().astype(np.float64)  # (dof, 2)
         self._fps_rng = np.random.default_rng(0)
         self._grip_cmd = 1.0
 
@@ -430,6 +431,10 @@ class ManiSkillBackend(SimBackend):
         kin = arm.kinematics
         q_full = self.env.agent.robot.get_qpos()[0, kin.pmodel_active_joint_indices].cpu().numpy().astype(np.float64)
         tq = arm._target_qpos.reshape(-1).cpu().numpy().astype(np.float64)
+        # pinocchio's CLIK ignores joint limits; PhysX then stops the joint at its limit
+        lim = self._qlimits[arm.active_joint_indices.cpu().numpy()]  # (7, 2)
+        if (tq < lim[:, 0] - 1e-3).any() or (tq > lim[:, 1] + 1e-3).any():
+            failed = True
         q_full[kin.pmodel_controlled_joint_indices.cpu().numpy()] = tq
         kin.pmodel.compute_forward_kinematics(q_full)
         p = kin.pmodel.get_link_pose(kin.end_link_idx)  # in the robot-base frame
