@@ -45,9 +45,11 @@ import torch
 
 import tasks
 from sphinx_lab import geometry as G
-from sphinx_lab.data.format import DatasetWriter, HybridDataset
+from sphinx_lab.data.format import HybridDataset
 from sphinx_lab.data.waypoint_dataset import temporal_aug_indices as reference_temporal_aug_indices
 from sphinx_lab.recorder import record_episode
+from sphinx_lab.generate import GenerateConfig
+from sphinx_lab.generate import run as generate
 from sphinx_lab.sim.base import SimConfig, make_backend
 
 TASK = "can"
@@ -56,26 +58,16 @@ STORED_POINTS = 1024
 spec = tasks.get(TASK)
 
 
-def make_dataset(path: Path, demos: int) -> Path:
-    """Record successful demos of seeds 0, 1, ... until ``demos`` are committed (resumable;
-    the same file as notebook 05's)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    w = DatasetWriter(str(path), task=spec.name, task_spec_hash=spec.spec_hash(), backend="pybullet")
-    done = set(w.committed_seeds())
-    sim = make_backend("pybullet", spec, SimConfig(num_points=STORED_POINTS))
-    seed = 0
-    while len(done) < demos:
-        if seed not in done:
-            ep, info = record_episode(sim, spec, seed)
-            if info["success"]:
-                w.append(ep)
-                done.add(seed)
-        seed += 1
-    sim.close()
+def make_dataset(demos: int) -> Path:
+    """The notebooks' shared dataset: ``demos`` successful scripted demos of seeds 0, 1, ...
+    recorded with PyBullet by the kit's generator (resumable: existing episodes are kept)."""
+    path = OUT / "data" / f"{TASK}_pybullet_{demos}demos.h5"
+    generate(GenerateConfig(task=TASK, backend="pybullet", episodes=demos, seed=0, out=str(path),
+                            num_points=STORED_POINTS, progress=False))
     return path
 
 
-DATA = make_dataset(OUT / "data" / f"{TASK}_pybullet_{STORED_POINTS}.h5", DEMOS)
+DATA = make_dataset(DEMOS)
 hd = HybridDataset(str(DATA))
 FIELDS = ("mode", "segment_start", "segment_len", "segment_id", "ee_pos", "gripper", "waypoint")
 episodes = [hd.load(i, fields=FIELDS) for i in range(len(hd))]

@@ -24,9 +24,9 @@ NOTEBOOKS = {
     "02_tasks_and_demos.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.sim.maniskill"], True),
     "03_hybrid_episode.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder"], True),
     "04_salient_points.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder", "sphinx_lab.policies.losses"], True),
-    "05_waypoint_transformer.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder", "sphinx_lab.policies.waypoint",
-                                    "sphinx_lab.train"], True),
-    "06_temporal_augmentation.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder",
+    "05_waypoint_transformer.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.generate",
+                                    "sphinx_lab.policies.waypoint", "sphinx_lab.train"], True),
+    "06_temporal_augmentation.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.generate",
                                      "sphinx_lab.data.waypoint_dataset", "sphinx_lab.train"], True),
     "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate", "sphinx_lab.generate"], True),
 }
