@@ -63,7 +63,9 @@ for key, v in ABLATION.paper.items():
 cmd = [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "smoke",
        "--out", str(ABL_OUT), "--datasets", str(DATASETS), "--no-progress"]
 r = subprocess.run(cmd + ["--dry-run"], capture_output=True, text=True)
-print(r.stdout[-3000:], r.stderr[-2000:])
+print(r.stdout[-3000:])
+if r.returncode != 0:
+    print(r.stderr[-2000:])
 assert r.returncode == 0, "the dry run failed"
 
 # %% [markdown]
@@ -75,7 +77,9 @@ assert r.returncode == 0, "the dry run failed"
 # %%
 t0 = time.time()
 r = subprocess.run(cmd, capture_output=True, text=True)
-print(r.stdout[-4000:], r.stderr[-3000:])
+print(r.stdout[-4000:])
+if r.returncode != 0:
+    print(r.stderr[-3000:])  # progress bars and errors go to stderr
 print(f"exit status {r.returncode} after {time.time() - t0:.0f} s")
 assert r.returncode == 0, "some cells failed; see error.txt in their cell folders"
 
@@ -138,7 +142,9 @@ smoke_eps = int(rows[0]["episodes"]) if rows else 0
 print(f"\nthis smoke run: {smoke_eps} episodes per cell")
 
 # %% [markdown]
-# **Reading the smoke report.** With 2 evaluation episodes per cell, a Wilson interval spans
+# **Reading the smoke report.** The smoke training preset (a one-layer model, 20 optimiser
+# steps on 3 demos) is not meant to solve the task: 0 % everywhere is the expected result. And
+# with 2 evaluation episodes per cell, a Wilson interval spans
 # most of [0, 100] %: the smoke run checks that the pipeline runs end to end and that the report
 # is built, not the paper's claims. Even the paper's 100 episodes per cell are only just enough
 # for its 16-point Can gain and too few for its 11-point Square gain (the numbers above).
