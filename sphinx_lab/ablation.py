@@ -480,8 +480,9 @@ def file_lock(path: os.PathLike, what: str, blocking: bool = False):
 
 
 def task_fingerprint(task: str) -> str:
-    """A hash of the task's definition: its spec hash plus the source of its module, so editing a
-    task (randomization ranges, demonstrator) invalidates the cached datasets built from it."""
+    """A hash of what shapes a task's data: its spec hash, the source of its module and the
+    generator's defaults, so editing a task (randomization ranges, demonstrator) or the generator's
+    defaults invalidates the cached datasets built from them."""
     import importlib
     import inspect
 
@@ -489,7 +490,14 @@ def task_fingerprint(task: str) -> str:
 
     spec = task_registry.get(task)
     src = inspect.getsource(importlib.import_module(type(spec).__module__))
-    return hashlib.sha256((spec.spec_hash() + src).encode()).hexdigest()[:16]
+    gen_defaults = ""
+    try:  # the generator's defaults (controller, points per cloud ...) shape the data too
+        from sphinx_lab import generate
+
+        gen_defaults = json.dumps(asdict(generate.GenerateConfig()), sort_keys=True, default=str)
+    except ImportError:
+        pass
+    return hashlib.sha256((spec.spec_hash() + src + gen_defaults).encode()).hexdigest()[:16]
 
 
 def dataset_path(datasets_dir: os.PathLike, request: Dict[str, Any], fingerprint: str) -> Path:
@@ -573,8 +581,12 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     ckpt = tres.get("ckpt") or tres.get("checkpoint") or str(cell_dir / "train")
     ekw = dict(ckpt=str(ckpt), episodes=int(cfg.eval_episodes), backend=cfg.backend)
     efields = {f.name for f in fields(evaluate.EvalConfig)}
-    if "seed" in efields:
+    if "seed_offset" in efields:  # episode i uses initial-state seed seed_offset + i
+        ekw["seed_offset"] = eval_seed_start(cfg)
+    elif "seed" in efields:
         ekw["seed"] = eval_seed_start(cfg)
+    if "progress" in efields:
+        ekw["progress"] = False
     if "out" in efields:
         ekw["out"] = str(cell_dir / "eval")
     if "task" in efields:
