@@ -351,3 +351,24 @@ def test_bad_input_errors():
             s.apply([0, 0, 0.2], 1.0)
     finally:
         s.close()
+
+
+def test_fast_cloud_path_matches_reference(sim):
+    """capture_cloud (hit pixels only, out-of-view links skipped) gives exactly the cloud of the
+    straightforward path: every link rendered, full back-projection, geometry.fuse_and_crop."""
+    from sphinx_lab.sim.pybullet import backproject_tiny
+
+    sim.reset(6)
+    drive(sim, top_down([0.0, 0.05, 0.1]), 0.5, 10)  # move the arm into the workspace
+    xyz, rgb = sim.capture_cloud()
+    views = []
+    for cam in sim._cameras:
+        if cam.mount == "world":
+            c, depth, T = sim.render(cam)  # nothing hidden
+            views.append((backproject_tiny(depth, cam.intrinsic(), T), c))
+    ref_xyz, ref_rgb = G.fuse_and_crop(views, sim._scene.crop_min, sim._scene.crop_max)
+    assert xyz.shape == ref_xyz.shape and len(xyz) > 1000
+    assert np.allclose(xyz, ref_xyz, atol=1e-6) and np.array_equal(rgb, ref_rgb)
+    # the table lies under the crop box and is skipped by the external cameras
+    table = sim.bodies["table"][0]
+    assert any(b == table for b, _, _ in sim._out_of_view(sim._cameras[0]))

@@ -169,6 +169,22 @@ def backproject_tiny(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray) ->
     return G.backproject_depth(depth, K, cam2world, pixel_offset=0.0)
 
 
+def cropped_points(depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam2world: np.ndarray, crop_min, crop_max
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+    """World points (M, 3) float32 and colours (M, 3) uint8 of one view inside the crop box.
+
+    The same result as :func:`backproject_tiny` followed by :func:`sphinx_lab.geometry.fuse_and_crop`
+    (row-major pixel order), computed on the pixels with a hit only: with the table skipped, most
+    pixels of an external view are background."""
+    v, u = np.nonzero(depth > 0)  # (M,) rows, cols of the pixels with a hit
+    z = depth[v, u]
+    du, dv = TINY_RENDERER_PIXEL_OFFSET
+    pc = np.stack([(u + du - K[0, 2]) / K[0, 0] * z, (v + dv - K[1, 2]) / K[1, 1] * z, z], axis=1)  # (M, 3) camera
+    pw = pc @ cam2world[:3, :3].T + cam2world[:3, 3]  # (M, 3) world
+    keep = (pw >= np.asarray(crop_min)).all(1) & (pw <= np.asarray(crop_max)).all(1)
+    return pw[keep].astype(np.float32), np.asarray(rgb)[v[keep], u[keep]].astype(np.uint8)
+
+
 def _shape_mass_props(shape) -> Tuple[float, np.ndarray, np.ndarray]:
     """Volume, centroid (3,) and inertia tensor about the centroid per unit density (3, 3), in the
     body frame (i.e. with the shape's ``pose`` applied)."""
@@ -389,6 +405,7 @@ class PyBulletBackend(SimBackend):
                                     float(init.joint_positions.get(a.joint_name, 0.0)))
         self._step = 0
         self._built = True
+        self._render_items = self._visual_items()
 
     def _make_body(self, b: Body, pose: Pose) -> Tuple[int, np.ndarray, np.ndarray]:
         """Create a rigid body at ``pose``; returns (body id, centre of mass (3,), inertial quat (4,))."""
@@ -603,11 +620,50 @@ class PyBulletBackend(SimBackend):
         for cam in self._cameras:
             if cam.mount != "world":
                 continue
-            rgb, depth, T = self.render(cam)
-            xyz = backproject_tiny(depth, cam.intrinsic(), T)  # (H, W, 3)
-            views.append((xyz, rgb))
-        sc = self._scene
-        return G.fuse_and_crop(views, sc.crop_min, sc.crop_max)
+            hidden = self._out_of_view(cam)
+            self._set_visible(hidden, False)
+            try:
+                rgb, depth, T = self.render(cam)
+            finally:
+                self._set_visible(hidden, True)
+            views.append(cropped_points(depth, rgb, cam.intrinsic(), T, self._scene.crop_min, self._scene.crop_max))
+        xyz = np.concatenate([v[0] for v in views], 0) if views else np.zeros((0, 3), np.float32)
+        rgb = np.concatenate([v[1] for v in views], 0) if views else np.zeros((0, 3), np.uint8)
+        return xyz, rgb
+
+    def _visual_items(self) -> List[Tuple[int, int, List[Tuple[int, List[float]]]]]:
+        """Every rendered link of the scene: (body id, link index, [(shape index, rgba), ...])."""
+        p, cid = self.p, self._cid
+        items: Dict[Tuple[int, int], List[Tuple[int, List[float]]]] = {}
+        for i in range(p.getNumBodies(physicsClientId=cid)):
+            bid = p.getBodyUniqueId(i, physicsClientId=cid)
+            for vs in p.getVisualShapeData(bid, physicsClientId=cid):
+                shapes = items.setdefault((bid, vs[1]), [])
+                shapes.append((len(shapes), list(vs[7])))
+        return [(b, l, sh) for (b, l), sh in items.items()]
+
+    def _out_of_view(self, cam: CameraSpec) -> List[Tuple[int, int, List[Tuple[int, List[float]]]]]:
+        """The links that can neither add a point to ``cam``'s cropped cloud nor hide one.
+
+        A sight line from the eye to a point in the crop box stays inside the box spanned by the
+        eye and the crop box, so a link whose bounding box misses that box is irrelevant to the
+        cloud: TinyRenderer then skips it (the table under the crop box alone costs ~1.5 ms a view).
+        """
+        p, cid = self.p, self._cid
+        lo = np.minimum(cam.eye, self._scene.crop_min)
+        hi = np.maximum(cam.eye, self._scene.crop_max)
+        out = []
+        for item in self._render_items:
+            a, b = p.getAABB(item[0], item[1], physicsClientId=cid)
+            if np.any(np.asarray(b) < lo) or np.any(np.asarray(a) > hi):
+                out.append(item)
+        return out
+
+    def _set_visible(self, items, visible: bool) -> None:
+        for bid, link, shapes in items:
+            for i, rgba in shapes:
+                c = rgba if visible else [rgba[0], rgba[1], rgba[2], 0.0]
+                self.p.changeVisualShape(bid, link, shapeIndex=i, rgbaColor=c, physicsClientId=self._cid)
 
     def capture(self) -> Observation:
         self._need_built()
