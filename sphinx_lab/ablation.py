@@ -949,6 +949,9 @@ class CellResult:
             ours = "not run"
         elif not self.rates:
             ours = "failed" if self.status == "failed" else "—"
+        elif len(self.rates) == 1:  # no spread over seeds to show: the Wilson 95 % interval instead
+            lo, hi = wilson(self.successes, self.episodes)
+            ours = f"{self.mean:.1f} [{100 * lo:.0f}–{100 * hi:.0f}]"
         else:
             ours = f"{self.mean:.1f} ± {self.std:.1f}"
             if self.status == "partial":
@@ -1132,7 +1135,7 @@ def plot_bars(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
                     ax.bar(x, r.mean, width * 0.95, yerr=r.std if len(r.rates) > 1 else None, capsize=3,
                            color=colors[hi % len(colors)], label=hm.label if xi == 0 else None)
                 else:
-                    ax.text(x, 2, "not run" if r.status == "not run" else "—", rotation=90, ha="center",
+                    ax.text(x, 2, "not run" if r.status == "not run" else "no data", rotation=90, ha="center",
                             va="bottom", fontsize=7, color="gray")
                     if xi == 0:
                         ax.bar(x, 0, width, color=colors[hi % len(colors)], label=hm.label)
@@ -1256,6 +1259,9 @@ def write_report(ablation: Ablation, out: os.PathLike) -> Dict[str, Any]:
     if ablation.table.title:
         md += [f"**{ablation.table.title}** — success rate %, ours mean ± std over seeds (paper's number).", ""]
     md += [table_markdown(ablation, results), ""]
+    if any(len(r.rates) == 1 for r in results.values()):
+        md += ["A cell with one seed shows its success rate and, in brackets, the 95 % Wilson interval "
+               "over its evaluation episodes (there is no spread over seeds to show).", ""]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
     md += [protocol_text(ablation, out, results), ""]

@@ -316,7 +316,8 @@ def test_waypoint_report_shows_not_run_never_a_number(tmp_path):
     rows = {r[0]: r[1:] for r in _table_rows((out / "report.md").read_text())}
     assert rows["Diffusion Policy"] == ["not run (paper 67.5)", "not run (paper 44)", "not run (paper 65)"]
     assert rows["3D Diffusion Policy"][0] == "not run (paper 56)"
-    assert rows["SPHINX"][0] == "50.0 ± 0.0 (paper 93.5)" and rows["SPHINX"][1] == "— (paper 86.5)"
+    # one seed: the Wilson 95 % interval of 1/2 successes is [9.5 %, 90.5 %]
+    assert rows["SPHINX"][0] == "50.0 [9–91] (paper 93.5)" and rows["SPHINX"][1] == "— (paper 86.5)"
 
 
 def test_alpha_curve_plot(tmp_path):
