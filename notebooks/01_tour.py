@@ -41,7 +41,6 @@
 
 # %%
 import os
-from pathlib import Path
 
 BUDGET = os.environ.get("SPHINX_LAB_NB_BUDGET", "teach")  # "smoke" shrinks every notebook for CI
 if BUDGET not in ("smoke", "teach"):

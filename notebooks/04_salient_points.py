@@ -41,7 +41,6 @@ import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend
-from sphinx_lab.spec import MODE_WAYPOINT
 
 TASK, SEED = "can", 0
 spec = tasks.get(TASK)

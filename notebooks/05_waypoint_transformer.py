@@ -60,7 +60,7 @@ from sphinx_lab.generate import run as generate
 from sphinx_lab.sim.base import SimConfig, make_backend
 
 TASK = "can"
-DEMOS = 4 if BUDGET == "smoke" else 10
+DEMOS = 3 if BUDGET == "smoke" else 10
 STORED_POINTS = 1024  # points stored per step in the dataset
 spec = tasks.get(TASK)
 

@@ -52,9 +52,6 @@ def test_solution_passes(name, capsys):
 def test_stub_and_solution_are_apart(name):
     import inspect
 
-    import exercises
-    import exercises.solutions
-
     stub_src = inspect.getsource(load(name, solution=False))
     sol_src = inspect.getsource(load(name, solution=True))
     assert "YOUR CODE HERE" in stub_src and "YOUR CODE HERE" not in sol_src

@@ -105,6 +105,12 @@ def execute_notebook(path: Path, workdir: Path, budget: str = "smoke", solutions
     return nb
 
 
+@pytest.fixture(scope="session")
+def nb_out(tmp_path_factory):
+    """One SPHINX_LAB_NB_OUT for the session: notebooks 05-06 share their generated dataset, as in class."""
+    return tmp_path_factory.mktemp("nb_out")
+
+
 def _run(name, tmp_path, solutions=False):
     mods, _ = NOTEBOOKS[name]
     missing = _missing(mods)
@@ -131,8 +137,8 @@ def _images(nb) -> int:
     return sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
 
 
-def test_notebook_01_tour(tmp_path):
-    nb = _run("01_tour.py", tmp_path)
+def test_notebook_01_tour(nb_out):
+    nb = _run("01_tour.py", nb_out)
     text = _text(nb)
     assert "budget: smoke" in text
     assert "k per waypoint" in text or "steps per waypoint k" in text
@@ -141,8 +147,8 @@ def test_notebook_01_tour(tmp_path):
 
 @pytest.mark.sim
 @pytest.mark.parametrize("name", [n for n in sorted(NOTEBOOKS) if NOTEBOOKS[n][1]])
-def test_notebook_executes(name, tmp_path):
-    nb = _run(name, tmp_path)
+def test_notebook_executes(name, nb_out):
+    nb = _run(name, nb_out)
     assert _images(nb) >= 1, f"{name} drew no figure"
     text = _text(nb)
     assert "budget: smoke" in text
@@ -156,8 +162,8 @@ EXERCISES_IN = {"03_hybrid_episode.py": ["linear_step"], "04_salient_points.py":
 
 
 @pytest.mark.sim
-def test_notebook_03_with_solutions(tmp_path):
+def test_notebook_03_with_solutions(nb_out):
     """With SPHINX_LAB_NB_SOLUTIONS=1 the exercise passes and the replay uses the solution."""
-    text = _text(_run("03_hybrid_episode.py", tmp_path, solutions=True))
+    text = _text(_run("03_hybrid_episode.py", nb_out, solutions=True))
     assert "PASS linear_step" in text and "using the solution" in text
     assert "max difference to the recorded commands" in text

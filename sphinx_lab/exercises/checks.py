@@ -12,17 +12,14 @@ mismatch raises :class:`ExerciseCheckError`, whose message shows
 
 On success a one-line ``PASS`` message is printed and the number of cases is returned.
 
-The exercises and their references:
+The exercises, their references and the notebooks that use them:
 
-=======================  ===================================================  ==========
-exercise                 reference                                            notebook
-=======================  ===================================================  ==========
-``linear_step``          ``sphinx_lab.controller.linear_step``                03
-``soft_salient_target``  ``sphinx_lab.policies.losses.soft_salient_target``   04
-``offset_loss``          ``sphinx_lab.policies.losses.offset_loss``           05
-``topk_readout``         ``sphinx_lab.policies.waypoint.topk_readout``        05
-``temporal_aug_indices`` ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices``  06
-=======================  ===================================================  ==========
+* ``linear_step``: ``sphinx_lab.controller.linear_step`` (notebook 03);
+* ``soft_salient_target``: ``sphinx_lab.policies.losses.soft_salient_target`` (04);
+* ``offset_loss``: ``sphinx_lab.policies.losses.offset_loss`` with ``weighting="mask"``, the
+  paper's eq. 3 (05);
+* ``topk_readout``: ``sphinx_lab.policies.waypoint.topk_readout`` (05);
+* ``temporal_aug_indices``: ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices`` (06).
 
 The cases are generated from a seeded RNG, so a failure is reproducible: ``check_x(fn, seed=s)``.
 """
@@ -30,7 +27,7 @@ from __future__ import annotations
 
 import importlib
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
