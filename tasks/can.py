@@ -66,8 +66,10 @@ class Task(TaskSpec):
       below the top of the bin walls, i.e. the can is in the bin.
 
     **Salient Points:**
-    - approach / grasp / lift: a click on the can's top face (jittered within 2 cm of its centre);
-    - above the bin / release: a click on the bin's floor (jittered within 3 cm of its centre).
+    - approach / grasp / lift: a click on the can's side facing the cameras (jittered over +-34 deg
+      around it and 5.5 cm in height), where the fingers never cover it;
+    - above the bin / release: a click on the top of the bin's far wall (jittered along it), which the
+      hovering can never hides from the cameras.
     """
 
     name = "can"
@@ -102,7 +104,9 @@ class Task(TaskSpec):
         can = state.object_poses["can"].pa
         b = state.object_poses["bin"]
         top = can[2] + CAN_HALF_HEIGHT
-        click_can = np.array([*(can[:2] + C.disc_point(rng, 0.02)), top])  # salient on the can's top face
+        # the click on the can: its side facing the cameras (world +x), which the fingers never cover
+        a = rng.uniform(-0.6, 0.6)
+        click_can = can + np.array([CAN_RADIUS * np.cos(a), CAN_RADIUS * np.sin(a), rng.uniform(-0.035, 0.02)])
         yaw = rng.uniform(-0.6, 0.6)  # any yaw grips a cylinder; people vary it
         grip_depth = rng.uniform(0.02, 0.032)  # TCP below the can's top (the hand touches it at ~0.045)
         g_xy = can[:2] + rng.normal(0, 0.003, 2)  # grasp-pose jitter
@@ -110,7 +114,8 @@ class Task(TaskSpec):
         grasp_z = top - grip_depth
         lift_z = BIN_HEIGHT + 2 * CAN_HALF_HEIGHT - grip_depth + rng.uniform(0.04, 0.08)
         bin_xy = b.pa[:2]
-        click_bin = np.array([*(bin_xy + C.disc_point(rng, 0.03)), BIN_FLOOR])  # salient on the bin floor
+        # the click on the bin: the top of its far (+x) wall, which stays in view while the can hovers
+        click_bin = b.transform_point([BIN_INNER_HALF + BIN_WALL / 2, rng.uniform(-0.7, 0.7) * BIN_INNER_HALF, BIN_HEIGHT])
         above_xy = bin_xy + rng.normal(0, 0.008, 2)
         place_z = BIN_FLOOR + 2 * CAN_HALF_HEIGHT - grip_depth + rng.uniform(0.015, 0.03)
         yaw2 = yaw + rng.uniform(-0.3, 0.3)

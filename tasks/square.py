@@ -89,8 +89,10 @@ class Task(TaskSpec):
       i.e. the nut has slid down around the peg.
 
     **Salient Points:**
-    - approach / grasp / lift: a click on the nut's handle (jittered along the handle and across it);
-    - above the peg / lower and release / retreat: a click on the top face of the peg.
+    - approach / grasp / lift: a click on the handle's top face between the grasp and the ring (jittered
+      along and across the handle);
+    - above the peg / retreat: a click on the peg's top face; lower and release: a click on the peg's
+      side facing the cameras, 2-5 cm below its top (the hovering nut hides the top face).
     """
 
     name = "square"
@@ -125,8 +127,9 @@ class Task(TaskSpec):
         # where along the handle the fingers go (nut frame x), jittered like a person would
         gx = HANDLE_CENTER + rng.uniform(-0.012, 0.012)
         g_xy = nut.pa[:2] + Rn @ np.array([gx, rng.normal(0, 0.002)])  # grasp-pose jitter across the handle
-        click_handle = np.array([*(nut.pa[:2] + Rn @ np.array([HANDLE_CENTER + rng.uniform(-0.025, 0.025),
-                                                               rng.uniform(-0.6, 0.6) * HANDLE_HALF_W])),
+        # the click on the handle: between the fingers and the ring, the part the hand never hides
+        cx = min(gx + rng.uniform(0.012, 0.03), -(HOLE_HALF + RING_WALL) - 0.002)
+        click_handle = np.array([*(nut.pa[:2] + Rn @ np.array([cx, rng.uniform(-0.6, 0.6) * HANDLE_HALF_W])),
                                  2 * NUT_HALF_THICK])  # on the handle's top face
         g_yaw = nyaw + rng.normal(0, 0.03)
         top = 2 * NUT_HALF_THICK
@@ -146,11 +149,13 @@ class Task(TaskSpec):
         low_z = peg_top - rng.uniform(0.02, 0.035)
         retreat_z = low_z + rng.uniform(0.05, 0.09)
         click_peg = np.array([*(peg.pa[:2] + C.rot2d(pyaw) @ rng.uniform(-0.7, 0.7, 2) * PEG_HALF), peg_top])
+        # while the nut hovers over the peg its top is hidden: click the peg's side facing the cameras
+        click_side = peg.transform_point([PEG_HALF, rng.uniform(-0.7, 0.7) * PEG_HALF, peg_top - rng.uniform(0.02, 0.05)])
         return [
             WaypointSegment(C.grasp_pose([*g_xy, approach_z], g_yaw), 1.0, tuple(click_handle), "approach"),
             WaypointSegment(C.grasp_pose([*g_xy, grasp_z], g_yaw), 0.0, tuple(click_handle), "grasp"),
             WaypointSegment(C.grasp_pose([*g_xy, lift_z], g_yaw), 0.0, tuple(click_handle), "lift"),
             WaypointSegment(C.grasp_pose([*above_xy, above_z], t_yaw), 0.0, tuple(click_peg), "above_peg"),
-            WaypointSegment(C.grasp_pose([*above_xy, low_z], t_yaw), 1.0, tuple(click_peg), "lower_release"),
+            WaypointSegment(C.grasp_pose([*above_xy, low_z], t_yaw), 1.0, tuple(click_side), "lower_release"),
             WaypointSegment(C.grasp_pose([*above_xy, retreat_z], t_yaw), 1.0, tuple(click_peg), "retreat"),
         ]

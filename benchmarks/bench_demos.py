@@ -1,0 +1,139 @@
+"""Benchmark the scripted demonstrators: success over many seeds, and dataset generation cost.
+
+    .venv/bin/python benchmarks/bench_demos.py                      # everything (~30 min on 2 cores)
+    .venv/bin/python benchmarks/bench_demos.py --tasks square --seeds 20 --no-generation
+
+1. *Sweep*: for every task, record ``--seeds`` scripted episodes (seeds 0..N-1) on the chosen
+   backend, with the real observation pipeline, and count successes (acceptance: >= 95 % each).
+2. *Generation*: time ``sphinx-lab generate --task square --episodes 50 --workers 2`` into a
+   temporary file and report wall time and file size (acceptance: <= 10 min, <= 1 GB).
+
+Results go to ``benchmarks/results/demos.json`` (written atomically after every task, and an
+interrupted sweep resumes from it: tasks already finished with the same settings are skipped).
+The machine's load average is recorded beside every timing, because other processes share the CPU.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List
+
+
+@dataclass
+class BenchConfig:
+    """Options of the demonstrator benchmark."""
+
+    tasks: List[str] = field(default_factory=lambda: ["can", "square", "drawer"])
+    """Tasks to sweep."""
+    seeds: int = 100
+    """Seeds per task in the success sweep (0 .. seeds-1)."""
+    backend: str = "maniskill"
+    """Simulator backend."""
+    generation: bool = True
+    """Also time the Square x 50 generation run."""
+    gen_task: str = "square"
+    """Task of the generation timing."""
+    gen_episodes: int = 50
+    """Demos in the generation timing."""
+    gen_workers: int = 2
+    """Worker processes in the generation timing."""
+    sweep: bool = True
+    """Run the success sweep."""
+    out: str = "benchmarks/results/demos.json"
+    """Results file (JSON)."""
+    fresh: bool = False
+    """Ignore earlier results in ``out`` instead of resuming."""
+
+
+def _save(path: str, data: Dict) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1)
+    os.replace(tmp, path)
+
+
+def sweep_task(task: str, seeds: int, backend: str) -> Dict:
+    """Record ``seeds`` scripted episodes of ``task``; success rate, failures, steps, timing."""
+    from tqdm import tqdm
+
+    import tasks as registry
+    from sphinx_lab.recorder import record_episode
+    from sphinx_lab.sim.base import SimConfig, make_backend
+
+    spec = registry.get(task)
+    sim = make_backend(backend, spec, SimConfig())
+    ok, steps, fails, times = 0, [], {}, []
+    bar = tqdm(range(seeds), desc=f"sweep {task}")
+    try:
+        for s in bar:
+            t = time.time()
+            _, info = record_episode(sim, spec, s)
+            times.append(time.time() - t)
+            steps.append(info["num_steps"])
+            if info["success"]:
+                ok += 1
+            else:
+                fails[str(s)] = info["error"] or "task predicate false at the end"
+                bar.write(f"{task} seed {s} failed: {fails[str(s)]}")
+            bar.set_postfix(success=f"{ok / (s + 1):.0%}")
+    finally:
+        sim.close()
+    return {
+        "task": task, "backend": backend, "seeds": seeds, "successes": ok, "success_rate": ok / seeds,
+        "failures": fails, "mean_steps": float(sum(steps) / len(steps)), "max_steps": int(max(steps)),
+        "mean_episode_s": float(sum(times) / len(times)), "load_avg_end": os.getloadavg()[0],
+    }
+
+
+def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dict:
+    from sphinx_lab.data.format import HybridDataset
+    from sphinx_lab.generate import GenerateConfig, run
+
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, f"{task}.h5")
+        load0 = os.getloadavg()[0]
+        t = time.time()
+        summary = run(GenerateConfig(task=task, backend=backend, episodes=episodes, workers=workers, out=out))
+        wall = time.time() - t
+        s = HybridDataset(out).summary()
+        return {
+            "task": task, "episodes": episodes, "workers": workers, "wall_s": round(wall, 1),
+            "size_mb": round(os.path.getsize(out) / 2**20, 1), "attempts": summary["attempts"],
+            "success_rate": summary["success_rate"], "steps": s["steps"], "waypoints_per_episode": s["waypoints_per_episode"],
+            "load_avg_start": load0, "load_avg_end": os.getloadavg()[0], "cpus": os.cpu_count(),
+            "meets_10min": wall <= 600, "meets_1GB": os.path.getsize(out) <= 2**30,
+        }
+
+
+def main(cfg: BenchConfig) -> Dict:
+    data: Dict = {}
+    if os.path.exists(cfg.out) and not cfg.fresh:
+        with open(cfg.out) as f:
+            data = json.load(f)
+    data.setdefault("sweep", {})
+    if cfg.sweep:
+        for task in cfg.tasks:
+            prev = data["sweep"].get(task)
+            if prev and prev.get("seeds") == cfg.seeds and prev.get("backend") == cfg.backend:
+                print(f"{task}: already swept ({prev['successes']}/{prev['seeds']}), skipping")
+                continue
+            data["sweep"][task] = sweep_task(task, cfg.seeds, cfg.backend)
+            data["sweep"][task]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+            _save(cfg.out, data)
+            print(json.dumps(data["sweep"][task]))
+    if cfg.generation:
+        data["generation"] = time_generation(cfg.gen_task, cfg.gen_episodes, cfg.gen_workers, cfg.backend)
+        data["generation"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        _save(cfg.out, data)
+        print(json.dumps(data["generation"]))
+    return data
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(BenchConfig))

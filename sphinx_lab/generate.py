@@ -1,0 +1,267 @@
+"""Generate a hybrid demonstration dataset with a task's scripted demonstrator.
+
+    sphinx-lab generate --task can --backend maniskill --episodes 20 --seed 0 --out data/can.h5
+
+Seeds ``seed, seed+1, ...`` are tried until ``episodes`` successful demos are stored (at most
+``ceil(episodes * max_attempts_factor)`` attempts). Only successful demos are kept unless
+``--keep-failures``. With ``--workers N`` each worker process owns its own simulator and the
+parent alone writes the file; results are committed in seed order, so the dataset does not
+depend on the number of workers.
+
+Resuming: run the same command again. Episodes already committed to ``--out`` are skipped, and
+failed attempts are remembered in a small side file ``<out>.attempts.json`` so they are not
+re-run either. An interrupted run loses at most the episodes in flight.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from typing import Any, Dict, Optional, Tuple
+
+from sphinx_lab.controller import ControllerConfig
+
+
+@dataclass
+class GenerateConfig:
+    """Options of ``sphinx-lab generate``."""
+
+    task: str = "can"
+    """Task name (see ``tasks.names()``: can, drawer, square)."""
+    backend: str = "maniskill"
+    """Simulator backend: maniskill or pybullet."""
+    episodes: int = 20
+    """Number of demonstrations to store (successful ones unless --keep-failures)."""
+    seed: int = 0
+    """First seed; seeds seed, seed+1, ... are tried in order."""
+    out: str = "data/{task}.h5"
+    """Output HDF5 file; ``{task}`` is replaced by the task name. An existing file is resumed."""
+    workers: int = 1
+    """Parallel worker processes, each with its own simulator (the parent writes the file)."""
+    keep_failures: bool = False
+    """Also store failed demonstrations (their ``success`` attribute is False)."""
+    num_points: int = 2048
+    """Points per stored cloud (FPS of the fused, cropped cloud)."""
+    max_attempts_factor: float = 3.0
+    """Give up after ``ceil(episodes * max_attempts_factor)`` attempts in total."""
+    camera_size: Optional[int] = None
+    """Override the external cameras' resolution (pixels per side); default: the task's."""
+    wrist_size: int = 96
+    """Wrist camera image side (pixels)."""
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    """The linear waypoint controller that executes the demonstrator's waypoints."""
+    progress: bool = True
+    """Show a progress bar with the running success rate."""
+
+    def out_path(self) -> str:
+        return self.out.replace("{task}", self.task)
+
+
+# ----------------------------------------------------------------------------------------------
+# Workers
+# ----------------------------------------------------------------------------------------------
+
+_WORKER: Dict[str, Any] = {}  # per-process simulator of a worker (set by _worker_init only)
+
+
+def _make_sim(task: str, backend: str, sim_cfg: Dict[str, Any]):
+    import tasks
+    from sphinx_lab.sim.base import SimConfig, make_backend
+
+    spec = tasks.get(task)
+    return spec, make_backend(backend, spec, SimConfig(**sim_cfg))
+
+
+def _worker_init(task: str, backend: str, sim_cfg: Dict[str, Any]) -> None:
+    _WORKER["spec"], _WORKER["sim"] = _make_sim(task, backend, sim_cfg)
+
+
+def _record(spec, sim, seed: int, ctl: Dict[str, Any], keep_failures: bool):
+    from sphinx_lab.recorder import record_episode
+
+    ep, info = record_episode(sim, spec, seed, ControllerConfig(**ctl))
+    return seed, (ep if (info["success"] or keep_failures) else None), info
+
+
+def _worker_run(seed: int, ctl: Dict[str, Any], keep_failures: bool):
+    return _record(_WORKER["spec"], _WORKER["sim"], seed, ctl, keep_failures)
+
+
+# ----------------------------------------------------------------------------------------------
+# Resume bookkeeping
+# ----------------------------------------------------------------------------------------------
+
+
+def _attempts_path(out: str) -> str:
+    return out + ".attempts.json"
+
+
+def _load_attempts(out: str, spec_hash: str) -> Dict[int, Dict[str, Any]]:
+    p = _attempts_path(out)
+    if not os.path.exists(p) or not os.path.exists(out):
+        return {}
+    with open(p) as f:
+        d = json.load(f)
+    if d.get("task_spec_hash") != spec_hash:
+        return {}
+    return {int(k): v for k, v in d.get("attempts", {}).items()}
+
+
+def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]]) -> None:
+    p = _attempts_path(out)
+    tmp = f"{p}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump({"task": task, "task_spec_hash": spec_hash, "attempts": {str(k): v for k, v in sorted(attempts.items())}}, f)
+    os.replace(tmp, p)
+
+
+# ----------------------------------------------------------------------------------------------
+# Main entry
+# ----------------------------------------------------------------------------------------------
+
+
+def run(cfg: GenerateConfig) -> Dict[str, Any]:
+    """Generate (or resume) the dataset described by ``cfg``; returns a summary dict."""
+    import tasks
+    from tqdm import tqdm
+
+    from sphinx_lab.data.format import DatasetWriter, HybridDataset
+    from sphinx_lab.sim.base import backend_names
+
+    if cfg.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+    if cfg.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
+    if cfg.backend not in backend_names():
+        raise ValueError(f"unknown backend '{cfg.backend}'; known backends: {', '.join(backend_names())}")
+    spec = tasks.get(cfg.task)  # unknown task -> error listing the known ones
+    out = cfg.out_path()
+    spec_hash = spec.spec_hash()
+    attempts = _load_attempts(out, spec_hash)  # {} unless resuming an existing file
+    writer = DatasetWriter(out, task=spec.name, task_spec_hash=spec_hash, backend=cfg.backend)
+    ds = HybridDataset(out)
+    committed = {int(m["seed"]): bool(m["success"]) for m in ds.meta}
+    # a seed marked committed in the side file but missing from the dataset is tried again
+    attempts = {s: v for s, v in attempts.items() if not v.get("committed") or s in committed}
+    for s, ok in committed.items():
+        attempts[s] = {"success": ok, "committed": True, "error": attempts.get(s, {}).get("error")}
+    n_success = sum(committed.values())
+    n_stored = len(committed)
+    resumed = n_stored
+    budget = int(math.ceil(cfg.episodes * cfg.max_attempts_factor))
+    target = cfg.episodes
+
+    def done() -> bool:
+        return (n_stored if cfg.keep_failures else n_success) >= target
+
+    # the seeds still to try, in order (skipping everything attempted before)
+    def seed_iter():
+        s = cfg.seed
+        while True:
+            if s not in attempts:
+                yield s
+            s += 1
+
+    seeds = seed_iter()
+    n_attempts = sum(1 for s in attempts if s >= cfg.seed)
+    sim_cfg = dict(num_points=cfg.num_points, wrist_size=cfg.wrist_size, camera_size=cfg.camera_size)
+    ctl = asdict(cfg.controller)
+    t0 = time.time()
+    bar = tqdm(total=target, initial=min(target, n_stored if cfg.keep_failures else n_success), desc=f"generate {spec.name}",
+               disable=not cfg.progress, unit="demo")
+
+    def postfix():
+        tried = [v for s, v in attempts.items() if s >= cfg.seed]
+        rate = sum(v["success"] for v in tried) / len(tried) if tried else float("nan")
+        bar.set_postfix(success=f"{rate:.0%}", tried=len(tried))
+
+    def handle(seed: int, ep, info) -> None:
+        nonlocal n_success, n_stored
+        stored = False
+        if ep is not None and not done():
+            writer.append(ep)
+            n_stored += 1
+            stored = True
+            if info["success"] or cfg.keep_failures:
+                bar.update(1)
+            n_success += int(info["success"])
+        attempts[seed] = {"success": bool(info["success"]), "committed": stored, "error": info.get("error")}
+        _save_attempts(out, spec.name, spec_hash, attempts)
+        postfix()
+
+    postfix()
+    try:
+        if cfg.workers == 1:
+            spec_w, sim = _make_sim(cfg.task, cfg.backend, sim_cfg)
+            try:
+                while not done() and n_attempts < budget:
+                    seed = next(seeds)
+                    n_attempts += 1
+                    handle(*_record(spec_w, sim, seed, ctl, cfg.keep_failures))
+            finally:
+                sim.close()
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited simulator state
+            with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init,
+                                     initargs=(cfg.task, cfg.backend, sim_cfg)) as pool:
+                inflight: Dict[Any, int] = {}
+                ready: Dict[int, Tuple] = {}
+                order = []  # seeds submitted, in order; results are committed in this order
+                while True:
+                    while not done() and n_attempts < budget and len(inflight) < cfg.workers:
+                        s = next(seeds)
+                        n_attempts += 1
+                        order.append(s)
+                        inflight[pool.submit(_worker_run, s, ctl, cfg.keep_failures)] = s
+                    if not inflight:
+                        break
+                    finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        inflight.pop(fut)
+                        r = fut.result()
+                        ready[r[0]] = r
+                    while order and order[0] in ready:
+                        handle(*ready.pop(order.pop(0)))
+                    if done():  # drop what is still running; it is not needed
+                        for fut in inflight:
+                            fut.cancel()
+                        break
+    finally:
+        bar.close()
+    elapsed = time.time() - t0
+    tried = {s: v for s, v in attempts.items() if s >= cfg.seed}
+    summary = {
+        "out": out,
+        "task": spec.name,
+        "backend": cfg.backend,
+        "stored": n_stored,
+        "successes_stored": n_success,
+        "requested": target,
+        "complete": done(),
+        "attempts": len(tried),
+        "success_rate": (sum(v["success"] for v in tried.values()) / len(tried)) if tried else float("nan"),
+        "failures": {int(s): v.get("error") for s, v in tried.items() if not v["success"]},
+        "resumed_from": resumed,
+        "elapsed_s": round(elapsed, 2),
+        "size_mb": round(os.path.getsize(out) / 2**20, 2),
+    }
+    if not summary["complete"]:
+        print(f"warning: only {n_success} of {target} demos succeeded within {budget} attempts "
+              f"(raise --max-attempts-factor or check the task's demonstrator)")
+    return summary
+
+
+def main(argv=None) -> None:
+    import tyro
+
+    cfg = tyro.cli(GenerateConfig, args=argv)
+    print(json.dumps(run(cfg), indent=1))
+
+
+if __name__ == "__main__":
+    main()
