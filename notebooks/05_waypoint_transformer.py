@@ -168,7 +168,7 @@ topk_readout = load("topk_readout", USE_SOLUTIONS) if passed_topk else reference
 from sphinx_lab.train import TrainConfig, policy_from_checkpoint, load_checkpoint
 from sphinx_lab.train import run as train_run
 
-STEPS = 30 if BUDGET == "smoke" else 250
+STEPS = 30 if BUDGET == "smoke" else 200
 tcfg = TrainConfig(data=str(DATA), out=str(OUT / "runs" / f"nb05_{BUDGET}"), method="sphinx", alpha=0.2,
                    preset="smoke" if BUDGET == "smoke" else "teach", steps=STEPS, batch_size=32, seed=0,
                    log_every=5, ckpt_every=100, progress=False)

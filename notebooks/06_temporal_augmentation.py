@@ -158,7 +158,7 @@ from sphinx_lab.policies.waypoint import topk_readout
 from sphinx_lab.train import TrainConfig, load_checkpoint, policy_from_checkpoint
 from sphinx_lab.train import run as train_run
 
-STEPS = 20 if BUDGET == "smoke" else 120
+STEPS = 20 if BUDGET == "smoke" else 80
 RUN_ALPHAS = [0.0, 0.2] if BUDGET == "smoke" else [0.0, 0.2, 1.0]
 NUM_POINTS = 64 if BUDGET == "smoke" else 256
 sim = make_backend("pybullet", spec, SimConfig(num_points=STORED_POINTS))
