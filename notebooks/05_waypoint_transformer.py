@@ -232,9 +232,10 @@ plt.show()
 print("waypoint position error per waypoint (cm):", np.round(np.array(errors) * 100, 1).tolist())
 
 # %% [markdown]
-# With a few hundred CPU steps the salient distribution usually already concentrates on the
-# right object; the offsets need longer training. Compare with a longer run
-# (`sphinx-lab train waypoint --preset teach`) and with the Vanilla variant
+# Look at the bottom row: does the predicted salient mass sit on the right object (the can for
+# the first three waypoints, the bin for the last two), and how far is the read-out from the
+# demonstrator's waypoint? This run is short; compare it with a full teach run
+# (`sphinx-lab train waypoint --preset teach`, 1000 steps) and with the Vanilla variant
 # (`method="vanilla"`), whose position comes from the translation token instead of the points.
 #
 # **Questions.**
