@@ -75,6 +75,8 @@ class EvalConfig:
     """Show a tqdm progress bar."""
     device: str = "cpu"
     """Torch device of the policy."""
+    threads: Optional[int] = None
+    """torch intra-op threads for the policy (None: torch's default; 1 is fastest on a busy CPU)."""
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> Tuple[float, float]:
@@ -216,6 +218,8 @@ def _save_gif(frames: List[np.ndarray], path: str, fps: int = 20) -> None:
 
 def run(cfg: EvalConfig) -> dict:
     """Evaluate ``cfg.episodes`` episodes (resuming finished ones); returns the summary dict."""
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
     ckpt = load_checkpoint(cfg.ckpt)
     run_dir = cfg.ckpt if os.path.isdir(cfg.ckpt) else os.path.dirname(os.path.abspath(cfg.ckpt))
     out = cfg.out or os.path.join(run_dir, f"eval_{cfg.backend}")

@@ -36,12 +36,13 @@ from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, c
 
 PRESETS: Dict[str, Dict[str, object]] = {
     # paper appendix B: 6 layers, 512 wide, 8 heads, 1024 points, 2000 epochs (a GPU preset)
-    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, epochs=2000, steps=None),
+    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, lr=1e-4, epochs=2000, steps=None),
     # a few minutes on 2 CPU cores (NOTES section 5: ~0.3 s per batch-64 step at this size)
-    # (attention-probability dropout off: on a CPU it makes attention ~4x slower)
-    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, epochs=None, steps=1000),
+    # (attention-probability dropout off: on a CPU it makes attention ~4x slower; a 10x higher
+    # learning rate because the model is small and the schedule ~15x shorter than the paper's)
+    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, epochs=None, steps=1000),
     # seconds, for tests
-    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, epochs=None, steps=20),
+    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, lr=1e-3, epochs=None, steps=20),
 }
 """Model size and training length of each preset (see docs/presets.md)."""
 
@@ -66,8 +67,9 @@ class TrainConfig:
     """Override the preset's length in epochs (passes over the samples)."""
     steps: Optional[int] = None
     """Override the preset's length in optimizer steps (wins over epochs)."""
-    lr: float = 1e-4
-    """Adam base learning rate (paper: 1e-4), cosine-decayed to 0."""
+    lr: Optional[float] = None
+    """Override the preset's Adam base learning rate (paper preset: 1e-4 as in the paper;
+    teach/smoke: 1e-3), cosine-decayed to 0."""
     batch_size: int = 64
     """Samples per optimizer step (paper: 64)."""
     grad_clip: float = 1.0
@@ -123,6 +125,9 @@ class TrainConfig:
         return WaypointPolicyConfig(method=self.method, n_layer=pick("n_layer"), n_embd=pick("n_embd"), n_head=pick("n_head"),
                                     dropout=self.dropout, attn_dropout=pick("attn_dropout"), num_points=pick("num_points"), radius=self.radius,
                                     offset_weighting=self.offset_weighting, selection=self.selection)
+
+    def base_lr(self) -> float:
+        return float(self.lr if self.lr is not None else preset(self.preset)["lr"])
 
     def dataset_config(self) -> WaypointDatasetConfig:
         return WaypointDatasetConfig(alpha=self.alpha, num_points=self.policy_config().num_points, radius=self.radius,
@@ -253,7 +258,7 @@ def run(cfg: TrainConfig) -> dict:
     ema = copy.deepcopy(model).eval()
     for q in ema.parameters():
         q.requires_grad_(False)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.base_lr())
     step = 0
     cfg_dict = asdict(cfg)
     if os.path.exists(ckpt_path):
@@ -310,7 +315,7 @@ def run(cfg: TrainConfig) -> dict:
         with open(log_path, "a") as log:
             while step < end:
                 batch = _to(next(it), dev)
-                lr = cosine_lr(step, total, cfg.lr)
+                lr = cosine_lr(step, total, cfg.base_lr())
                 for g in opt.param_groups:
                     g["lr"] = lr
                 with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
