@@ -3,8 +3,10 @@
     .venv/bin/python benchmarks/bench_demos.py                      # everything (~30 min on 2 cores)
     .venv/bin/python benchmarks/bench_demos.py --tasks square --seeds 20 --no-generation
 
-1. *Sweep*: for every task, record ``--seeds`` scripted episodes (seeds 0..N-1) on the chosen
-   backend, with the real observation pipeline, and count successes (acceptance: >= 95 % each).
+1. *Sweep*: for every task, run ``--seeds`` scripted episodes (seeds 0..N-1) on the chosen
+   backend through the recorder and count successes (acceptance: >= 95 % each). Rendering is
+   skipped unless ``--observe`` (it does not change the physics); the tests check the rendered
+   observations.
 2. *Generation*: time ``sphinx-lab generate --task square --episodes 50 --workers 2`` into a
    temporary file and report wall time and file size (acceptance: <= 10 min, <= 1 GB).
 
@@ -42,10 +44,25 @@ class BenchConfig:
     """Worker processes in the generation timing."""
     sweep: bool = True
     """Run the success sweep."""
+    observe: bool = False
+    """Render observations during the sweep too (slower; the success rate is the same)."""
     out: str = "benchmarks/results/demos.json"
     """Results file (JSON)."""
     fresh: bool = False
     """Ignore earlier results in ``out`` instead of resuming."""
+
+
+def task_fingerprint(task: str) -> str:
+    """Hash of the task's source files and spec, so a changed demonstrator is swept again."""
+    import hashlib
+    import importlib
+    import inspect
+
+    import tasks as registry
+
+    mod = importlib.import_module(f"tasks.{task}")
+    src = inspect.getsource(mod) + inspect.getsource(importlib.import_module("tasks._common"))
+    return hashlib.sha256((src + registry.get(task).spec_hash()).encode()).hexdigest()[:16]
 
 
 def _save(path: str, data: Dict) -> None:
@@ -56,8 +73,10 @@ def _save(path: str, data: Dict) -> None:
     os.replace(tmp, path)
 
 
-def sweep_task(task: str, seeds: int, backend: str) -> Dict:
-    """Record ``seeds`` scripted episodes of ``task``; success rate, failures, steps, timing."""
+def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Dict:
+    """Run ``seeds`` scripted episodes of ``task``; success rate, failures, steps, timing.
+
+    ``observe=False`` skips rendering (the physics, and so the success, is the same)."""
     from tqdm import tqdm
 
     import tasks as registry
@@ -71,7 +90,7 @@ def sweep_task(task: str, seeds: int, backend: str) -> Dict:
     try:
         for s in bar:
             t = time.time()
-            _, info = record_episode(sim, spec, s)
+            _, info = record_episode(sim, spec, s, observe=observe)
             times.append(time.time() - t)
             steps.append(info["num_steps"])
             if info["success"]:
@@ -85,7 +104,7 @@ def sweep_task(task: str, seeds: int, backend: str) -> Dict:
     return {
         "task": task, "backend": backend, "seeds": seeds, "successes": ok, "success_rate": ok / seeds,
         "failures": fails, "mean_steps": float(sum(steps) / len(steps)), "max_steps": int(max(steps)),
-        "mean_episode_s": float(sum(times) / len(times)), "load_avg_end": os.getloadavg()[0],
+        "mean_episode_s": float(sum(times) / len(times)), "load_avg_end": os.getloadavg()[0], "observed": observe,
     }
 
 
@@ -118,11 +137,13 @@ def main(cfg: BenchConfig) -> Dict:
     if cfg.sweep:
         for task in cfg.tasks:
             prev = data["sweep"].get(task)
-            if prev and prev.get("seeds") == cfg.seeds and prev.get("backend") == cfg.backend:
+            fp = task_fingerprint(task)
+            if prev and prev.get("seeds") == cfg.seeds and prev.get("backend") == cfg.backend and prev.get("fingerprint") == fp:
                 print(f"{task}: already swept ({prev['successes']}/{prev['seeds']}), skipping")
                 continue
-            data["sweep"][task] = sweep_task(task, cfg.seeds, cfg.backend)
+            data["sweep"][task] = sweep_task(task, cfg.seeds, cfg.backend, cfg.observe)
             data["sweep"][task]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+            data["sweep"][task]["fingerprint"] = fp
             _save(cfg.out, data)
             print(json.dumps(data["sweep"][task]))
     if cfg.generation:

@@ -39,7 +39,8 @@ def _wp_vector(pose: Pose, gripper: float) -> np.ndarray:
 class _Buffer:
     """Per-step arrays of one episode, appended step by step."""
 
-    def __init__(self):
+    def __init__(self, observe: bool = True):
+        self.observe = observe
         self.rows: Dict[str, List[Any]] = {k: [] for k in (
             "points_xyz", "points_rgb", "points_count", "wrist_rgb", "ee_pos", "ee_quat", "gripper", "action", "mode",
             "waypoint", "segment_id", "segment_start", "segment_len", "salient")}
@@ -47,13 +48,14 @@ class _Buffer:
     def add(self, obs, cmd: Pose, grip_cmd: float, mode: int, waypoint: np.ndarray, seg_id: int, seg_start: int,
             salient) -> None:
         r = self.rows
-        r["points_xyz"].append(obs.points_xyz)
-        r["points_rgb"].append(obs.points_rgb)
-        r["points_count"].append(obs.points_count)
-        r["wrist_rgb"].append(obs.wrist_rgb)
-        r["ee_pos"].append(obs.ee_pos)
-        r["ee_quat"].append(obs.ee_quat)
-        r["gripper"].append(obs.gripper)
+        if self.observe:
+            r["points_xyz"].append(obs.points_xyz)
+            r["points_rgb"].append(obs.points_rgb)
+            r["points_count"].append(obs.points_count)
+            r["wrist_rgb"].append(obs.wrist_rgb)
+            r["ee_pos"].append(obs.ee_pos)
+            r["ee_quat"].append(obs.ee_quat)
+            r["gripper"].append(obs.gripper)
         r["action"].append(np.concatenate([cmd.pa, cmd.qa, [grip_cmd]]))
         r["mode"].append(mode)
         r["waypoint"].append(waypoint)
@@ -90,10 +92,13 @@ class _Buffer:
 
 
 def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional[ControllerConfig] = None,
-                   max_steps: Optional[int] = None) -> Tuple[Episode, Dict[str, Any]]:
+                   max_steps: Optional[int] = None, observe: bool = True) -> Tuple[Optional[Episode], Dict[str, Any]]:
     """Run the scripted demonstrator of ``spec`` for ``seed`` in ``sim`` and record every step.
 
     ``max_steps`` caps the recorded steps (default: ``4 * spec.max_steps``, far above any demo).
+    ``observe=False`` runs the very same physics without rendering any observation and returns
+    ``(None, info)``: a cheap way to measure the demonstrator's success rate (rendering does not
+    influence the simulation).
     Returns ``(episode, info)``; ``info`` holds ``success``, ``task_success``, ``num_steps``,
     ``segments`` (name, kind, k, reached per segment), ``ik_failures`` (step, segment, error),
     ``unreached`` (segment names) and ``error`` (why the episode was cut short, or None).
@@ -105,7 +110,7 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
     check_segments(segments)
     if not segments:
         raise ValueError(f"task '{spec.name}': solve() returned no segments for seed {seed}")
-    buf = _Buffer()
+    buf = _Buffer(observe)
     ctl = WaypointController(ctl_cfg)
     info: Dict[str, Any] = {"seed": int(seed), "segments": [], "ik_failures": [], "unreached": [], "error": None}
     last_cmd: Pose = state.ee_pose
@@ -140,7 +145,7 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
                     info["error"] = f"step cap {max_steps} reached in segment '{name}'"
                     ok = False
                     break
-                buf.add(sim.capture(), cmd, g, MODE_WAYPOINT, wp, sid, t0, seg.salient)
+                buf.add(sim.capture() if observe else None, cmd, g, MODE_WAYPOINT, wp, sid, t0, seg.salient)
                 if not step_once(cmd, g, name):
                     ok = False
                     break
@@ -164,7 +169,7 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
                     info["error"] = f"step cap {max_steps} reached in segment '{name}'"
                     ok = False
                     break
-                buf.add(sim.capture(), cmd, g, MODE_DENSE, _wp_vector(cmd, g), sid, t0, np.full(3, np.nan))
+                buf.add(sim.capture() if observe else None, cmd, g, MODE_DENSE, _wp_vector(cmd, g), sid, t0, np.full(3, np.nan))
                 n += 1
                 if not step_once(cmd, g, name):
                     ok = False
@@ -176,13 +181,15 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
             break
     # terminate: one step holding the last command
     t0 = len(buf)
-    buf.add(sim.capture(), last_cmd, grip_cmd, MODE_TERMINATE, last_wp, len(segments), t0, last_salient)
+    buf.add(sim.capture() if observe else None, last_cmd, grip_cmd, MODE_TERMINATE, last_wp, len(segments), t0, last_salient)
     buf.set_segment_len(t0, 1)
     if ok:
         ok = step_once(last_cmd, grip_cmd, "terminate")
     task_success = bool(spec.success(sim.get_state()))
     success = bool(ok and task_success)
     info.update(task_success=task_success, success=success, num_steps=len(buf))
+    if not observe:
+        return None, info
     ep = Episode(
         steps=buf.arrays(), seed=int(seed), success=success, task=spec.name, backend=sim.name,
         demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.solve", demonstrator_version=str(spec.demonstrator_version),

@@ -109,8 +109,8 @@ class Task(TaskSpec):
         click_can = can + np.array([CAN_RADIUS * np.cos(a), CAN_RADIUS * np.sin(a), rng.uniform(-0.035, 0.02)])
         yaw = rng.uniform(-0.6, 0.6)  # any yaw grips a cylinder; people vary it
         grip_depth = rng.uniform(0.02, 0.032)  # TCP below the can's top (the hand touches it at ~0.045)
-        g_xy = can[:2] + rng.normal(0, 0.003, 2)  # grasp-pose jitter
-        approach_z = top + rng.uniform(0.05, 0.12)
+        g_xy = can[:2] + rng.uniform(-0.004, 0.004, 2)  # grasp-pose jitter (7 mm finger clearance a side)
+        approach_z = top + rng.uniform(0.04, 0.09)
         grasp_z = top - grip_depth
         lift_z = BIN_HEIGHT + 2 * CAN_HALF_HEIGHT - grip_depth + rng.uniform(0.04, 0.08)
         bin_xy = b.pa[:2]

@@ -25,7 +25,7 @@ HANDLE_HALF = (0.008, 0.008, 0.045)
 HANDLE_STANDOFF = 0.04
 """Gap between the drawer's front panel and the handle bar's centre line."""
 
-CAB_X = (0.17, 0.31)
+CAB_X = (0.19, 0.33)
 """Range of the cabinet centre's x position (its front face is 12 cm nearer the robot)."""
 CAB_Y = (-0.12, 0.12)
 """Range of the cabinet centre's y position."""
@@ -100,7 +100,7 @@ class Task(TaskSpec):
     approach and pull the drawer out of its cabinet (a fixed base with one prismatic joint).
 
     **Randomizations:**
-    - the cabinet's centre is uniform in x [0.17, 0.31] x y [-0.12, 0.12] (14 x 24 cm) and its yaw in
+    - the cabinet's centre is uniform in x [0.19, 0.33] x y [-0.12, 0.12] (14 x 24 cm) and its yaw in
       [-0.3, 0.3] rad (it always faces the robot roughly);
     - the cabinet stands on a pedestal whose height puts its bottom 6 to 14 cm above the table;
     - the drawer starts closed.
@@ -155,10 +155,10 @@ class Task(TaskSpec):
             return tuple(cab.transform_point(local) + shift * out)
 
         g_yaw = yaw + rng.normal(0, 0.04)
-        q = bar_grasp_quat(g_yaw, rng.uniform(np.deg2rad(45), np.deg2rad(60)))
+        q = bar_grasp_quat(g_yaw, rng.uniform(np.deg2rad(50), np.deg2rad(62)))
         grasp = h + out * rng.uniform(0.0, 0.006) + np.array([0, 0, rng.uniform(-0.015, 0.015)])
         pre = grasp + out * rng.uniform(0.08, 0.12)
-        pull_d = rng.uniform(0.16, 0.185)
+        pull_d = rng.uniform(0.145, 0.165)
         pulled = grasp + out * pull_d
         back = pulled + out * rng.uniform(0.03, 0.05) + np.array([0, 0, rng.uniform(0.01, 0.04)])
         P = lambda x: Pose.from_arrays(x, q)

@@ -16,6 +16,8 @@ PEG_HEIGHT = 0.10
 """Peg height above its base plate."""
 BASE_HEIGHT = 0.01
 """Height of the peg's base plate (a truncated pyramid, a trimesh convex mesh)."""
+CHAMFER = 0.004
+"""The peg's top edges are chamfered by this much (a small frustum, a trimesh convex mesh)."""
 CLEARANCE = 0.008
 """Hole side minus peg side (<= 1 cm): 4 mm on each side."""
 HOLE_HALF = PEG_HALF + CLEARANCE / 2
@@ -61,15 +63,21 @@ def _nut_shapes():
     )
 
 
+def _frustum(lo_half: float, hi_half: float, z0: float, z1: float):
+    """A square truncated pyramid from half-side ``lo_half`` at z0 to ``hi_half`` at z1 (trimesh)."""
+    verts = np.array([[sx * lo_half, sy * lo_half, z0] for sx in (-1, 1) for sy in (-1, 1)]
+                     + [[sx * hi_half, sy * hi_half, z1] for sx in (-1, 1) for sy in (-1, 1)])
+    return trimesh.Trimesh(vertices=verts).convex_hull
+
+
 def _peg_shapes():
-    # base plate: a truncated square pyramid made with trimesh, 12 cm -> 9 cm across, 1 cm tall
-    lo, hi = 0.06, 0.045
-    verts = np.array([[sx * lo, sy * lo, 0.0] for sx in (-1, 1) for sy in (-1, 1)]
-                     + [[sx * hi, sy * hi, BASE_HEIGHT] for sx in (-1, 1) for sy in (-1, 1)])
-    plate = trimesh.Trimesh(vertices=verts).convex_hull
+    top = BASE_HEIGHT + PEG_HEIGHT
+    body_h = PEG_HEIGHT - CHAMFER
+    grey = (0.55, 0.55, 0.6, 1.0)
     return (
-        ConvexMesh.from_trimesh(plate, Pose(), color=(0.35, 0.35, 0.38, 1.0)),
-        Box((PEG_HALF, PEG_HALF, PEG_HEIGHT / 2), Pose((0, 0, BASE_HEIGHT + PEG_HEIGHT / 2)), (0.55, 0.55, 0.6, 1.0)),
+        ConvexMesh.from_trimesh(_frustum(0.06, 0.045, 0.0, BASE_HEIGHT), Pose(), color=(0.35, 0.35, 0.38, 1.0)),  # base plate
+        Box((PEG_HALF, PEG_HALF, body_h / 2), Pose((0, 0, BASE_HEIGHT + body_h / 2)), grey),
+        ConvexMesh.from_trimesh(_frustum(PEG_HALF, PEG_HALF - CHAMFER, top - CHAMFER, top), Pose(), color=grey),  # tip
     )
 
 
@@ -77,7 +85,8 @@ class Task(TaskSpec):
     """**Task Description:**
     Pick up a square nut (a 6.2 cm ring with a 3.8 cm square hole and a 7 cm handle) by its
     handle and place it over a 3 cm square peg. The clearance between hole and peg is 8 mm in
-    total (4 mm a side), so the placement has to be precise in position and in yaw.
+    total (4 mm a side; the peg's top edges have a 4 mm chamfer), so the placement has to be precise
+    in position and in yaw.
 
     **Randomizations:**
     - the nut's ring centre is uniform in x [-0.10, 0.12] x y [-0.24, -0.02] (22 x 22 cm) and its
@@ -145,7 +154,7 @@ class Task(TaskSpec):
         # once held the handle axis runs under the TCP along the tool x axis
         off = C.rot2d(t_yaw) @ np.array([gx, 0.0])  # ring centre -> TCP, in the world (2,)
         above_xy = peg.pa[:2] + off
-        above_z = peg_top + NUT_HALF_THICK + rng.uniform(0.012, 0.025)
+        above_z = peg_top + NUT_HALF_THICK + rng.uniform(0.025, 0.04)
         low_z = peg_top - rng.uniform(0.02, 0.035)
         retreat_z = low_z + rng.uniform(0.05, 0.09)
         click_peg = np.array([*(peg.pa[:2] + C.rot2d(pyaw) @ rng.uniform(-0.7, 0.7, 2) * PEG_HALF), peg_top])
