@@ -61,6 +61,7 @@ def main(cfg: BenchConfig) -> dict:
     cmd = [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "teach", "--tasks", "can,square",
            "--workers", str(cfg.workers), "--backend", cfg.backend, "--out", str(out), "--datasets", str(data),
            "--no-progress"]
+    load_before = os.getloadavg()
     t0 = time.time()
     with open(work / "run.log", "a") as log:
         rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
@@ -96,6 +97,9 @@ def main(cfg: BenchConfig) -> dict:
         "checks": ab.check_results(abl, results),
         "cells": cells,
         "machine": ab.machine_info(),
+        "load_average_1_5_15_before": load_before,
+        "load_average_1_5_15_after": os.getloadavg(),
+        "note": "the 2 cores are shared with other sessions' jobs; a load average above 2 means contention",
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     dest = ROOT / cfg.result

@@ -192,7 +192,8 @@ def test_parallel_executor(tmp_path):
     assert sorted((tmp_path / "datasets" / "calls.txt").read_text().split()) == sorted(Path(p).name for p in plan.datasets)
     assert set(_runs(plan.out).values()) == {1} and len(_runs(plan.out)) == 12
     e = ab.read_json(plan.out / "cells" / "square-sphinx-ta" / "seed0" / "eval.json")
-    assert e["num_episodes"] == 25 and e["successes"] == round(0.9 * 25)
+    n = plan.budget.eval_episodes
+    assert e["num_episodes"] == n and e["successes"] == round(0.9 * n)
 
 
 def test_failed_cell_is_reported_and_retried(tmp_path):
