@@ -176,19 +176,22 @@ def sweep(task: str, seeds: int, partial: Dict[str, Dict], save) -> Dict[str, ob
 
     spec = tasks.get(task)
     done = partial.setdefault(task, {})
-    # the demo's success does not depend on the image size: small renders keep the sweep short
-    sim = make_backend("pybullet", spec, SimConfig(num_points=256, camera_size=64, wrist_size=32))
+    if done and done.get("_spec_hash") != spec.spec_hash():
+        done.clear()  # the task changed since the partial results were saved: start over
+    done["_spec_hash"] = spec.spec_hash()
+    sim = make_backend("pybullet", spec, SimConfig())
     try:
         todo = [s for s in range(seeds) if str(s) not in done]
         for seed in tqdm(todo, desc=f"sweep {task}", initial=seeds - len(todo), total=seeds):
-            _, info = record_episode(sim, spec, seed)
+            # observe=False: the same physics without rendering (rendering never changes it)
+            _, info = record_episode(sim, spec, seed, observe=False)
             done[str(seed)] = {"success": bool(info["success"]), "error": info["error"], "steps": int(info["num_steps"])}
             save()
     finally:
         sim.close()
     res = [done[str(s)] for s in range(seeds)]
     fails = {str(s): r["error"] or "task not solved" for s, r in zip(range(seeds), res) if not r["success"]}
-    return {"seeds": seeds, "successes": int(sum(r["success"] for r in res)),
+    return {"seeds": seeds, "spec_hash": spec.spec_hash(), "successes": int(sum(r["success"] for r in res)),
             "success_rate": float(np.mean([r["success"] for r in res])),
             "mean_steps": float(np.mean([r["steps"] for r in res])), "failures": fails}
 

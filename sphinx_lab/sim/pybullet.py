@@ -24,7 +24,12 @@ Pitfalls measured on this machine (NOTES section 2) and how they are handled her
   the simulated scene. A solution missing the target by more than ``SimConfig.ik_tol`` is an IK
   failure: the arm holds its previous joint targets (as ManiSkill's ``pd_ee_pose`` does), the
   failure is reported in :class:`StepInfo` and raised as :class:`IKError` if asked.
-* The finger mimic joint is not enforced by PyBullet: a gear constraint (ratio -1) couples them.
+* The finger mimic joint is not enforced by PyBullet: a gear constraint (ratio -1, 500 N) couples
+  them. The URDF's soft finger contact is removed, and ManiSkill's finger pad boxes and link
+  inertias are grafted in when ManiSkill is installed (see :meth:`PyBulletBackend._write_lowpoly_urdf`).
+* Arm tracking: position motors with ``positionGain`` 0.05 lag a 1 cm/step line by ~16 mm at 20 Hz,
+  as ManiSkill's ``pd_ee_pose`` does, so a waypoint takes about as many steps on both backends.
+* IK getting stuck (a wrist joint at its limit) is retried once from the home posture.
 * TinyRenderer samples pixel *corners*, so depth is back-projected on the corner grid
   (:data:`TINY_RENDERER_PIXEL_OFFSET`), not the pixel centres.
 * Dynamic bodies collide as the convex hull of each shape, so tasks build concave objects from
@@ -34,8 +39,10 @@ Pitfalls measured on this machine (NOTES section 2) and how they are handled her
 * Grip force is 50 N per finger (pulling a drawer needs >= 40 N).
 * ``saveState``/``restoreState`` is not exact with contacts, so every ``reset`` rebuilds the scene;
   a rebuilt scene with the same seed is bit-identical.
-* The Panda's visual meshes (~100k triangles) are swapped for its collision meshes (~3k), because
-  TinyRenderer's cost is set by the triangle count.
+* The Panda's visual meshes (~100k triangles) are swapped for its collision meshes (~3.5k), because
+  TinyRenderer's cost is set by the triangle count. External cameras also skip every link that can
+  neither add a point to the cropped cloud nor hide one (the table, the robot base): the cloud is
+  unchanged and each view costs ~40 % less.
 """
 from __future__ import annotations
 
@@ -517,8 +524,9 @@ class PyBulletBackend(SimBackend):
             lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
             restPoses=list(self._home), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
         sol = np.clip(np.asarray(sol[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
-        # 2) the rest-pose pull leaves a 1-5 mm bias; a few plain IK solves seeded from the
-        #    solution remove it (to ~0.01 mm) without leaving that configuration
+        # 2) the rest-pose pull leaves a 1-5 mm bias, and PyBullet's default joint damping (0.1)
+        #    stalls near a folded elbow; plain solves with light damping (1e-3), seeded from the
+        #    solution, converge to ~0.01 mm without leaving that arm configuration
         err = ang = np.inf
         for it in range(4):
             reached = self._fk(sol)
@@ -526,11 +534,12 @@ class PyBulletBackend(SimBackend):
             ang = float(G.quat_angle(reached.qa, target.qa))
             if (err < 1e-4 and ang < 1e-3) or it == 3:
                 break
-            ref = p.calculateInverseKinematics(
-                r, TCP_LINK, list(link.p), _xyzw(link.q),
-                lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
-                restPoses=list(sol) + list(q[7:]), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
-            sol = np.clip(np.asarray(ref[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
+            ref = p.calculateInverseKinematics(r, TCP_LINK, list(link.p), _xyzw(link.q), jointDamping=[1e-3] * 9,
+                                               maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
+            ref = np.clip(np.asarray(ref[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
+            if np.max(np.abs(ref - sol)) > 1.0:  # a jump to another configuration: keep the first one
+                break
+            sol = ref
         # an orientation miss counts too: 0.1 rad at a 10 cm lever arm ~ 1 cm
         return sol, max(err, 0.1 * ang)
 
