@@ -194,7 +194,9 @@ def run(cfg: GenerateConfig) -> Dict[str, Any]:
 
     postfix()
     try:
-        if cfg.workers == 1:
+        if done() or n_attempts >= budget:
+            pass  # nothing left to do (a finished run resumed)
+        elif cfg.workers == 1:
             spec_w, sim = _make_sim(cfg.task, cfg.backend, sim_cfg)
             try:
                 while not done() and n_attempts < budget:

@@ -109,8 +109,10 @@ class Task(TaskSpec):
     - the drawer joint is open by more than 12 cm (of 20 cm travel).
 
     **Salient Points:**
-    - every waypoint's salient point is a click on the handle bar's robot-facing surface, jittered along
-      the bar.
+    - approach / grasp / pull: a click on the handle bar's robot-facing surface, on its lower part
+      (2.6-4 cm below its centre, jittered), which stays in view while the fingers hold the upper part;
+    - release / back off: a click on the top of the drawer's front panel, 6-12 cm beside the handle (the
+      hand hides the handle once the drawer is out), where the drawer now is.
     """
 
     name = "drawer"
@@ -150,13 +152,22 @@ class Task(TaskSpec):
         out = R @ np.array([-1.0, 0.0, 0.0])  # pull direction (away from the cabinet) (3,)
         h = self.handle_world(state)
 
-        def click(shift: float) -> tuple:  # a point on the bar's robot-facing side, ``shift`` along the pull
-            local = handle_local() + np.array([-HANDLE_HALF[0], 0.0, rng.uniform(-0.8, 0.8) * HANDLE_HALF[2]])
+        def click(shift: float) -> tuple:
+            """A point on the bar's robot-facing side, on its lower part (the fingers take the upper
+            part, so it stays in view while held), moved ``shift`` along the pull."""
+            local = handle_local() + np.array([-HANDLE_HALF[0], rng.uniform(-0.006, 0.006), rng.uniform(-0.04, -0.026)])
             return tuple(cab.transform_point(local) + shift * out)
+
+        def click_panel(opening: float) -> tuple:
+            """A point on the top face of the drawer's front panel, 6-12 cm to one side of the
+            handle (the hand hides the handle itself once it has pulled), drawer open by ``opening``."""
+            side = rng.choice([-1.0, 1.0]) * rng.uniform(0.06, 0.12)
+            local = np.array([-CAB_HALF[0] - WALL / 2 - opening, side, CAB_HALF[2] - 0.002])
+            return tuple(cab.transform_point(local))
 
         g_yaw = yaw + rng.normal(0, 0.04)
         q = bar_grasp_quat(g_yaw, rng.uniform(np.deg2rad(50), np.deg2rad(62)))
-        grasp = h + out * rng.uniform(0.0, 0.006) + np.array([0, 0, rng.uniform(-0.015, 0.015)])
+        grasp = h + out * rng.uniform(0.0, 0.006) + np.array([0, 0, rng.uniform(0.0, 0.015)])  # upper half of the bar
         pre = grasp + out * rng.uniform(0.08, 0.12)
         pull_d = rng.uniform(0.145, 0.165)
         pulled = grasp + out * pull_d
@@ -166,6 +177,6 @@ class Task(TaskSpec):
             WaypointSegment(P(pre), 1.0, click(0.0), "approach"),
             WaypointSegment(P(grasp), 0.0, click(0.0), "grasp"),
             WaypointSegment(P(pulled), 0.0, click(0.0), "pull"),
-            WaypointSegment(P(pulled), 1.0, click(pull_d), "release"),
-            WaypointSegment(P(back), 1.0, click(pull_d), "back_off"),
+            WaypointSegment(P(pulled), 1.0, click_panel(pull_d), "release"),
+            WaypointSegment(P(back), 1.0, click_panel(pull_d), "back_off"),
         ]

@@ -23,11 +23,21 @@ NAMES = ["can", "square", "drawer"]
 SEEDS = {"can": [0, 1], "square": [0, 1], "drawer": [0, 1]}
 
 
+class _Lazy(dict):
+    """A dict that builds missing entries on first use (so ``-k drawer`` builds only the drawer)."""
+
+    def __init__(self, make):
+        super().__init__()
+        self.make = make
+
+    def __missing__(self, key):
+        self[key] = v = self.make(key)
+        return v
+
+
 @pytest.fixture(scope="module")
 def sims():
-    out = {}
-    for n in NAMES:
-        out[n] = make_backend("maniskill", tasks.get(n), SimConfig())
+    out = _Lazy(lambda n: make_backend("maniskill", tasks.get(n), SimConfig()))
     yield out
     for s in out.values():
         s.close()
@@ -35,12 +45,8 @@ def sims():
 
 @pytest.fixture(scope="module")
 def episodes(sims):
-    """Recorded scripted demos, (task, seed) -> (episode, info)."""
-    out = {}
-    for n in NAMES:
-        for s in SEEDS[n]:
-            out[(n, s)] = record_episode(sims[n], sims[n].spec, s, ControllerConfig())
-    return out
+    """Recorded scripted demos, (task, seed) -> (episode, info), recorded on first use."""
+    return _Lazy(lambda key: record_episode(sims[key[0]], sims[key[0]].spec, key[1], ControllerConfig()))
 
 
 def _same_state(a, b, atol=1e-6):
@@ -232,3 +238,27 @@ def test_registered_env_works_with_gym_make():
         assert not bool(info["success"])
     finally:
         env.close()
+
+
+def test_generate_keeps_successes_and_resumes_without_redoing(tmp_path):
+    import json
+
+    from sphinx_lab.generate import GenerateConfig, run
+
+    out = str(tmp_path / "can.h5")
+    s1 = run(GenerateConfig(task="can", episodes=2, seed=10, out=out, progress=False))
+    assert s1["complete"] and s1["stored"] == 2 and s1["attempts"] == 2
+    ds = HybridDataset(out)
+    assert sorted(m["seed"] for m in ds.meta) == [10, 11] and all(m["success"] for m in ds.meta)
+    # resume with a larger target: only the missing seed is run
+    s2 = run(GenerateConfig(task="can", episodes=3, seed=10, out=out, progress=False))
+    assert s2["resumed_from"] == 2 and s2["stored"] == 3 and s2["attempts"] == 3
+    assert sorted(m["seed"] for m in HybridDataset(out).meta) == [10, 11, 12]
+    with open(out + ".attempts.json") as f:
+        att = json.load(f)["attempts"]
+    assert set(att) == {"10", "11", "12"} and all(v["committed"] for v in att.values())
+    # asking for what is already there runs nothing
+    s3 = run(GenerateConfig(task="can", episodes=3, seed=10, out=out, progress=False))
+    assert s3["stored"] == 3 and s3["attempts"] == 3
+    with pytest.raises(KeyError, match="known tasks"):
+        run(GenerateConfig(task="nope", out=str(tmp_path / "x.h5"), progress=False))

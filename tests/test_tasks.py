@@ -259,7 +259,12 @@ def test_salient_points_lie_on_the_meaningful_part(seed):
     for s in segs[:3]:  # on the bar's robot-facing face, drawer closed
         loc = _local(cab, s.salient)
         assert np.isclose(loc[0], h[0] - drawer_mod.HANDLE_HALF[0])
-        assert abs(loc[2]) <= drawer_mod.HANDLE_HALF[2]
+        assert abs(loc[1]) <= drawer_mod.HANDLE_HALF[1] and abs(loc[2]) <= drawer_mod.HANDLE_HALF[2]
+    for s in segs[3:]:  # on the front panel's top face, beside the handle, drawer pulled out
+        loc = _local(cab, s.salient)
+        pulled = -(drawer_mod.CAB_HALF[0] + drawer_mod.WALL / 2) - loc[0]
+        assert 0.1 < pulled < drawer_mod.DRAWER_LIMIT
+        assert 0.06 <= abs(loc[1]) <= 0.12 and np.isclose(loc[2], drawer_mod.CAB_HALF[2] - 0.002)
 
 
 def test_demonstrator_varies_like_a_person():
