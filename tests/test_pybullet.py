@@ -372,3 +372,22 @@ def test_fast_cloud_path_matches_reference(sim):
     # the table lies under the crop box and is skipped by the external cameras
     table = sim.bodies["table"][0]
     assert any(b == table for b, _, _ in sim._out_of_view(sim._cameras[0]))
+
+
+def test_compound_mass_properties():
+    """Mass, centre of mass and inertia of a compound body against a hand computation."""
+    from sphinx_lab.sim.pybullet import compound_mass_props
+
+    a = Box((0.1, 0.05, 0.02), Pose((0.1, 0.0, 0.0)))  # volume 8 * 1e-4 = 8e-4
+    b = Box((0.05, 0.05, 0.02), Pose((-0.05, 0.0, 0.0)))  # volume 4e-4
+    m, com, I, q = compound_mass_props((a, b), None, 1000.0)
+    assert m == pytest.approx(1.2)
+    assert np.allclose(com, [(8e-4 * 0.1 + 4e-4 * -0.05) / 12e-4, 0, 0])
+    # inertia about z through the COM: each box's own term + parallel axis
+    Iz = sum(v * 1000 * ((2 * hx) ** 2 + (2 * hy) ** 2) / 12 + v * 1000 * (cx - com[0]) ** 2
+             for v, hx, hy, cx in ((8e-4, 0.1, 0.05, 0.1), (4e-4, 0.05, 0.05, -0.05)))
+    R = G.quat_to_matrix(q)
+    I_body = R @ np.diag(I) @ R.T
+    assert I_body[2, 2] == pytest.approx(Iz, rel=1e-6)
+    with pytest.raises(TypeError, match="Box, Cylinder or ConvexMesh"):
+        compound_mass_props(("sphere",), None, 1000.0)

@@ -26,7 +26,7 @@ Pitfalls measured on this machine (NOTES section 2) and how they are handled her
   failure is reported in :class:`StepInfo` and raised as :class:`IKError` if asked.
 * The finger mimic joint is not enforced by PyBullet: a gear constraint (ratio -1, 500 N) couples
   them. The URDF's soft finger contact is removed, and ManiSkill's finger pad boxes and link
-  inertias are grafted in when ManiSkill is installed (see :meth:`PyBulletBackend._write_lowpoly_urdf`).
+  masses are grafted in when ManiSkill is installed (see :meth:`PyBulletBackend._write_lowpoly_urdf`).
 * Arm tracking: position motors with ``positionGain`` 0.05 lag a 1 cm/step line by ~16 mm at 20 Hz,
   as ManiSkill's ``pd_ee_pose`` does, so a waypoint takes about as many steps on both backends.
 * IK getting stuck (a wrist joint at its limit) is retried once from the home posture.
@@ -270,7 +270,7 @@ class PyBulletBackend(SimBackend):
                              f"got {len(self._home)}")
         self._tmp = tempfile.mkdtemp(prefix="sphinx_pybullet_")
         self._urdf = self._write_lowpoly_urdf(os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf"))
-        self._mesh_files: Dict[int, str] = {}
+        self._mesh_files: Dict[tuple, str] = {}
         self._cid = pybullet.connect(pybullet.DIRECT)
         self._ik_cid = pybullet.connect(pybullet.DIRECT)  # robot-only client for IK + FK checks
         self._ik_robot = pybullet.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True, physicsClientId=self._ik_cid)
@@ -286,9 +286,11 @@ class PyBulletBackend(SimBackend):
         * every visual mesh replaced by its collision mesh (low poly, for TinyRenderer speed);
         * the fingers' soft contact (``<contact>`` stiffness 3e4) removed, which let a 50 N grip
           sink 1.7 mm into objects and let held objects turn in the fingers;
-        * if ManiSkill is installed, its ``panda_v2.urdf`` link inertias (``pybullet_data``'s are
-          0.1 kg m^2 placeholders) and finger collision boxes (flat rubber pads), so both
-          backends simulate the same robot.
+        * if ManiSkill is installed, its ``panda_v2.urdf`` ``<inertial>`` blocks of the arm links and
+          the hand (masses and centres of mass; PyBullet recomputes the inertia tensors from the
+          collision shapes) and its finger collision boxes (flat rubber pads), so both backends
+          simulate nearly the same robot. The fingers keep PyBullet's 0.1 kg: at ManiSkill's
+          0.015 kg the gear-coupled fingers go unstable.
         """
         mesh_dir = os.path.join(os.path.dirname(src), "meshes")
         with open(src) as f:
@@ -313,7 +315,7 @@ class PyBulletBackend(SimBackend):
 
     def _mesh_file(self, shape: ConvexMesh) -> str:
         """An OBJ file for a convex mesh shape (written once per backend, atomically)."""
-        key = hash((shape.vertices, shape.faces))
+        key = (shape.vertices, shape.faces)
         if key not in self._mesh_files:
             path = os.path.join(self._tmp, f"mesh_{len(self._mesh_files)}.obj")
             lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in shape.vertices]
