@@ -10,6 +10,8 @@ Measures and writes to ``benchmarks/results/backends.json``:
 * ``parity``: the largest initial object / articulation / TCP pose difference between the backends
   over ``parity_seeds`` seeds, and the Chamfer distance between the two backends' clouds captured
   from the same initial state (full cropped clouds, no FPS; goal <= 1 cm), per task.
+* ``demo_parity``: the scripted demonstrator on both backends for ``demo_parity_seeds`` seeds:
+  success on each, and the difference in control steps per waypoint (the controller's k).
 * ``sweep``: the scripted demonstrator's success rate over ``seeds`` seeds per task on PyBullet,
   recorded with the real recorder (``sphinx_lab.recorder.record_episode``; an IK failure or an
   unreached waypoint counts as a failure). Goal >= 95 %.
@@ -46,6 +48,8 @@ class BenchConfig:
     """Seeds per task for the initial-pose parity check."""
     chamfer_seeds: int = 3
     """Seeds per task for the cloud Chamfer check (each builds both scenes and renders)."""
+    demo_parity_seeds: int = 20
+    """Seeds per task for running the scripted demonstrator on both backends (no rendering)."""
     timing_steps: int = 30
     """Timed control steps per backend and task (after a warm-up)."""
     num_points: int = 2048
@@ -166,6 +170,31 @@ def parity(task: str, seeds: int, chamfer_seeds: int) -> Dict[str, float]:
     return out
 
 
+def demo_parity(task: str, seeds: int) -> Dict[str, object]:
+    """The scripted demonstrator on both backends, without rendering: success on each, and how
+    alike the runs are (control steps per waypoint, the controller's k)."""
+    import tasks
+    from sphinx_lab.recorder import record_episode
+    from sphinx_lab.sim.base import SimConfig, make_backend
+
+    spec = tasks.get(task)
+    runs: Dict[str, List[dict]] = {}
+    for b in ("maniskill", "pybullet"):
+        sim = make_backend(b, spec, SimConfig())
+        try:
+            runs[b] = [record_episode(sim, spec, seed, observe=False)[1] for seed in range(seeds)]
+        finally:
+            sim.close()
+    ms, pb = runs["maniskill"], runs["pybullet"]
+    dk = [abs(a["k"] - b["k"]) for x, y in zip(ms, pb) for a, b in zip(x["segments"], y["segments"])]
+    return {"seeds": seeds, "maniskill_success": float(np.mean([r["success"] for r in ms])),
+            "pybullet_success": float(np.mean([r["success"] for r in pb])),
+            "both_agree": float(np.mean([a["success"] == b["success"] for a, b in zip(ms, pb)])),
+            "mean_abs_k_diff": float(np.mean(dk)) if dk else None, "max_abs_k_diff": int(max(dk)) if dk else None,
+            "mean_steps": {"maniskill": float(np.mean([r["num_steps"] for r in ms])),
+                           "pybullet": float(np.mean([r["num_steps"] for r in pb]))}}
+
+
 def sweep(task: str, seeds: int, partial: Dict[str, Dict], save) -> Dict[str, object]:
     """Scripted-demo success over ``seeds`` seeds on PyBullet (resumable through ``partial``)."""
     from tqdm import tqdm
@@ -232,6 +261,9 @@ def main(cfg: BenchConfig) -> dict:
         result["parity"] = {t: parity(t, cfg.parity_seeds, cfg.chamfer_seeds) for t in cfg.tasks}
         for t, r in result["parity"].items():
             print(t, "parity", json.dumps({k: v for k, v in r.items() if k != "points"}))
+        result["demo_parity"] = {t: demo_parity(t, cfg.demo_parity_seeds) for t in cfg.tasks}
+        for t, r in result["demo_parity"].items():
+            print(t, "demo parity", json.dumps(r))
     _atomic_json(out_path, result)
 
     if not cfg.skip_sweep:
