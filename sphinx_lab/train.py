@@ -36,13 +36,16 @@ from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, c
 
 PRESETS: Dict[str, Dict[str, object]] = {
     # paper appendix B: 6 layers, 512 wide, 8 heads, 1024 points, 2000 epochs (a GPU preset)
-    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, lr=1e-4, epochs=2000, steps=None),
+    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, lr=1e-4, position_loss_weight=1.0, epochs=2000,
+                  steps=None),
     # a few minutes on 2 CPU cores (NOTES section 5: ~0.3 s per batch-64 step at this size)
     # (attention-probability dropout off: on a CPU it makes attention ~4x slower; a 10x higher
     # learning rate because the model is small and the schedule ~15x shorter than the paper's)
-    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, epochs=None, steps=1000),
+    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, position_loss_weight=100.0,
+                  epochs=None, steps=1000),
     # seconds, for tests
-    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, lr=1e-3, epochs=None, steps=20),
+    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, lr=1e-3, position_loss_weight=100.0,
+                  epochs=None, steps=20),
 }
 """Model size and training length of each preset (see docs/presets.md)."""
 
@@ -90,6 +93,8 @@ class TrainConfig:
     """Dropout of the embeddings and residual branches (paper: 0.1)."""
     attn_dropout: Optional[float] = None
     """Override the preset's attention-probability dropout (paper preset: 0.1, CPU presets: 0)."""
+    position_loss_weight: Optional[float] = None
+    """Override the preset's weight of the offset / translation loss (paper preset: 1, CPU presets: 100)."""
     radius: float = 0.05
     """Saliency radius r (metres, paper: 5 cm)."""
     offset_weighting: str = "soft"
@@ -123,7 +128,8 @@ class TrainConfig:
         p = preset(self.preset)
         pick = lambda name: getattr(self, name) if getattr(self, name) is not None else p[name]
         return WaypointPolicyConfig(method=self.method, n_layer=pick("n_layer"), n_embd=pick("n_embd"), n_head=pick("n_head"),
-                                    dropout=self.dropout, attn_dropout=pick("attn_dropout"), num_points=pick("num_points"), radius=self.radius,
+                                    dropout=self.dropout, attn_dropout=pick("attn_dropout"), num_points=pick("num_points"),
+                                    position_loss_weight=pick("position_loss_weight"), radius=self.radius,
                                     offset_weighting=self.offset_weighting, selection=self.selection)
 
     def base_lr(self) -> float:

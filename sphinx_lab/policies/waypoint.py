@@ -74,6 +74,11 @@ class WaypointPolicyConfig:
     offset_weighting: str = "soft"
     """Offset-loss weighting: 'soft' (authors' code: weighted by the soft labels) or 'mask'
     (paper eq. 3: plain mean over points with p > 0)."""
+    position_loss_weight: float = 1.0
+    """Weight of the position terms (offset for SPHINX, translation MSE for Vanilla) in the total
+    loss. 1.0 is the paper's unweighted sum. Metres make these terms ~100x smaller than the
+    salient cross-entropy, so a small model on a short schedule learns them slowly (see
+    docs/presets.md); the CPU presets use 100."""
     selection: str = "topk"
     """Position read-out at inference: 'topk' (mean over the top-k logits), 'argmax' (the single
     best point) or 'prob' (softmax-weighted mean over all points)."""
@@ -345,7 +350,8 @@ class WaypointPolicy(nn.Module):
         return out
 
     def loss(self, batch: Dict[str, torch.Tensor]):
-        """Total loss (unweighted sum) and the per-term losses for a training batch.
+        """Total loss (the sum of the terms; position terms times ``position_loss_weight``) and the
+        per-term (unweighted) losses for a training batch.
 
         ``batch`` keys: xyz (B,N,3), rgb (B,N,3), proprio (B,7), salient_target (B,N),
         target_pos (B,3), target_euler (B,3), target_gripper (B,), mode (B,), valid (B,).
@@ -354,7 +360,8 @@ class WaypointPolicy(nn.Module):
         terms: Dict[str, torch.Tensor] = {}
         for h in self.heads:
             terms.update(h.loss(pred, batch, self.cfg))
-        total = sum(terms.values())
+        w = {"offset": self.cfg.position_loss_weight, "position": self.cfg.position_loss_weight}
+        total = sum(w.get(k, 1.0) * v for k, v in terms.items())  # the paper: all weights 1
         return total, terms
 
     # -- inference -----------------------------------------------------------------------------
