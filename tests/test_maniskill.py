@@ -226,7 +226,7 @@ def test_registered_env_works_with_gym_make():
     try:
         obs, info = env.reset(seed=3)
         base = env.unwrapped
-        assert base.spec.name == "drawer"
+        assert base.task_spec.name == "drawer"
         st = base.sim_state()
         assert np.allclose(st.articulation_poses["cabinet"].pa, tasks.get("drawer").initial_state(3).articulation_poses["cabinet"].pa, atol=1e-5)
         a = env.action_space.sample() * 0

@@ -214,7 +214,7 @@ class SphinxLabEnv(BaseEnv):
             if not self.task_name:
                 raise ValueError("SphinxLabEnv needs spec=<TaskSpec>, or use a registered env such as SphinxLab-Can-v1")
             spec = tasks.get(self.task_name)
-        self.spec = spec
+        self.task_spec = spec
         self.scene_spec = spec.scene()
         self._camera_size = camera_size
         self._wrist_size = wrist_size
@@ -291,11 +291,11 @@ class SphinxLabEnv(BaseEnv):
     # -- episodes ---------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         seed = int(self._episode_seed[0]) if self._episode_seed is not None else 0
-        init = self.spec.initial_state(seed)
+        init = self.task_spec.initial_state(seed)
         self._episode_init = init
         for name, pose in init.object_poses.items():
             if name not in self.bodies:
-                raise KeyError(f"initial state names body '{name}', which the scene of task '{self.spec.name}' lacks")
+                raise KeyError(f"initial state names body '{name}', which the scene of task '{self.task_spec.name}' lacks")
             self.bodies[name].set_pose(MSPose.create_from_pq(p=[list(pose.p)], q=[list(pose.q)]))
             if self.bodies[name].px_body_type == "dynamic":
                 self.bodies[name].set_linear_velocity(torch.zeros(1, 3))
@@ -307,7 +307,7 @@ class SphinxLabEnv(BaseEnv):
             q = float(init.joint_positions.get(a.joint_name, 0.0))
             art.set_qpos(torch.tensor([[q]], dtype=torch.float32))
             art.set_qvel(torch.zeros(1, 1))
-        home = getattr(self.spec, "home_qpos", None)
+        home = getattr(self.task_spec, "home_qpos", None)
         if home is None:
             home = self.agent.keyframes["rest"].qpos
         self.agent.robot.set_qpos(torch.tensor([list(home)], dtype=torch.float32))
@@ -329,7 +329,7 @@ class SphinxLabEnv(BaseEnv):
                         ee_pose=_from_ms(self.agent.tcp.pose), gripper=grip, step=int(self.elapsed_steps.reshape(-1)[0]))
 
     def evaluate(self):
-        return {"success": torch.tensor([bool(self.spec.success(self.sim_state()))])}
+        return {"success": torch.tensor([bool(self.task_spec.success(self.sim_state()))])}
 
     def _get_obs_extra(self, info: dict):
         return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
