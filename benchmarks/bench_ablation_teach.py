@@ -42,6 +42,8 @@ class BenchConfig:
     """Continue an interrupted run instead of starting from an empty folder."""
     target_s: float = 1800.0
     """The issue's target wall time (seconds)."""
+    collect_only: bool = False
+    """Run nothing: record what the (possibly still running or interrupted) benchmark has so far."""
 
 
 def _ts(s: str) -> float:
@@ -55,7 +57,7 @@ def main(cfg: BenchConfig) -> dict:
 
     work = ROOT / cfg.work
     out, data = work / "out", work / "datasets"
-    if work.exists() and not cfg.resume:
+    if work.exists() and not cfg.resume and not cfg.collect_only:
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "teach", "--tasks", "can,square",
@@ -63,11 +65,18 @@ def main(cfg: BenchConfig) -> dict:
            "--no-progress"]
     load_before = os.getloadavg()
     t0 = time.time()
-    with open(work / "run.log", "a") as log:
-        rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    rc = None
+    if not cfg.collect_only:
+        with open(work / "run.log", "a") as log:
+            rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     wall_this = time.time() - t0
     abl = ablations.get("temporal_aug")
-    sweep = ab.read_json(out / "sweep.json")
+    sweep = ab.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+    if cfg.collect_only:  # a run in progress has not written its session yet: time it from the log
+        marks = [ab.read_json(p) for p in data.glob("*.done.json")]
+        started = min((_ts(m["finished"]) - m["gen_s"] for m in marks), default=time.time())
+        sweep["sessions"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+                                  "wall_s": time.time() - started, "in_progress_or_killed": True})
     results = ab.collect(abl, out)
     gens = [ab.read_json(p) for p in data.glob("*.done.json")]
     cells = []
@@ -82,10 +91,13 @@ def main(cfg: BenchConfig) -> dict:
     res = {
         "command": " ".join(cmd[1:]),
         "rc": rc,
+        "complete": all(r.status == "done" for r in results.values()),
+        "cells_done": sum(r.status == "done" for r in results.values()),
         "wall_s": sum(s["wall_s"] for s in sessions),
         "wall_s_this_invocation": wall_this,
         "target_s": cfg.target_s,
-        "meets_target": sum(s["wall_s"] for s in sessions) <= cfg.target_s,
+        "meets_target": (all(r.status == "done" for r in results.values())
+                         and sum(s["wall_s"] for s in sessions) <= cfg.target_s),
         "work_s": {"generation": sum(g["gen_s"] for g in gens), "training": sum(c["train_s"] for c in cells),
                    "evaluation": sum(c["eval_s"] for c in cells)},
         "generation_wall_span_s": gen_end - start,
