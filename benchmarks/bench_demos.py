@@ -112,18 +112,26 @@ def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dic
     from sphinx_lab.data.format import HybridDataset
     from sphinx_lab.generate import GenerateConfig, run
 
+    import resource
+
     with tempfile.TemporaryDirectory() as d:
         out = os.path.join(d, f"{task}.h5")
         load0 = os.getloadavg()[0]
+        cpu0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.time()
         summary = run(GenerateConfig(task=task, backend=backend, episodes=episodes, workers=workers, out=out))
         wall = time.time() - t
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        # CPU seconds used by this process and its (joined) worker processes: independent of how
+        # busy the machine was; divided by the usable cores it estimates the wall time on an idle machine
+        cpu = sum((b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime) for a, b in zip(cpu0, cpu1))
         s = HybridDataset(out).summary()
         return {
             "task": task, "episodes": episodes, "workers": workers, "wall_s": round(wall, 1),
             "size_mb": round(os.path.getsize(out) / 2**20, 1), "attempts": summary["attempts"],
             "success_rate": summary["success_rate"], "steps": s["steps"], "waypoints_per_episode": s["waypoints_per_episode"],
             "load_avg_start": load0, "load_avg_end": os.getloadavg()[0], "cpus": os.cpu_count(),
+            "cpu_s": round(cpu, 1), "idle_machine_estimate_s": round(cpu / min(workers, os.cpu_count() or 1), 1),
             "meets_10min": wall <= 600, "meets_1GB": os.path.getsize(out) <= 2**30,
         }
 

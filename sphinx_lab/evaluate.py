@@ -138,7 +138,7 @@ def rollout(sim, policy: WaypointPolicy, ctl_cfg: ControllerConfig, seed: int, m
         t_render += tp - tr
         t_policy += time.time() - tp
         if keep_obs and first is None:
-            first = {"obs": obs, "pred": pred}
+            first = {"obs": obs, "pred": pred, "state": state}
         decisions.append({"step": steps, "mode": MODE_NAMES[pred["mode"]], "pos": pred["pos"], "euler": pred["euler"],
                           "gripper": pred["gripper"], "mode_probs": pred["mode_probs"]})
         if pred["mode"] == MODE_TERMINATE:
@@ -266,8 +266,12 @@ def run(cfg: EvalConfig) -> dict:
             first = rec.pop("_first", None)
             if frames:
                 _save_gif(frames, os.path.join(out, f"rollout_{seed:07d}.gif"))
-            if first is not None:
-                plot_prediction(first["obs"], first["pred"], os.path.join(out, f"prediction_{seed:07d}.png"))
+            if first is not None:  # beside the scripted demonstrator's waypoints for the same initial state
+                from sphinx_lab.spec import WaypointSegment
+
+                segs = spec.solve(first["state"], spec.demo_rng(seed))
+                demo = np.array([sg.pose.pa for sg in segs if isinstance(sg, WaypointSegment)]) if segs else None
+                plot_prediction(first["obs"], first["pred"], os.path.join(out, f"prediction_{seed:07d}.png"), demo)
             rec["episode"] = i
             atomic_write_text(path, json.dumps(_jsonable(rec), indent=1))
             results.append(rec)

@@ -20,7 +20,7 @@ from sphinx_lab.spec import Body, Box, CameraSpec, Pose, ROBOT_BASE_POS
 HOME_QPOS: Tuple[float, ...] = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
 """Panda home joint positions (7 arm joints + 2 finger joints, metres for the fingers).
 
-This is ManiSkill's ``rest`` keyframe; its TCP sits at about (0.0, 0.0, 0.18) in the world with
+This is ManiSkill's ``rest`` keyframe; its TCP sits at about (0.0, 0.0, 0.17) in the world with
 the tool pointing straight down (``geometry.TOOL_DOWN``) and the gripper open."""
 
 GRIPPER_OPEN_WIDTH = 0.08
