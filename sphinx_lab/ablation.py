@@ -332,14 +332,12 @@ class Ablation:
 DEFAULT_BUDGETS: Dict[str, Budget] = {
     "smoke": Budget("smoke", preset="smoke", seeds=1, eval_episodes=2, max_demos=3, max_tasks=1,
                     est_gen_s_per_demo=8.0, est_train_s=15.0, est_eval_s_per_episode=5.0),
-    # teach: the paper's demo counts, one seed x 50 episodes, and a training run that fits ~30 min
-    # for temporal_aug's 12 cells on 2 CPU cores (measured: benchmarks/results/ablation_teach.json):
-    # the teach model at 128 points and 2 layers, 500 steps at lr 1e-3 (1e-4 learns nothing in
-    # 500 steps), and at most 15 waypoint decisions per episode (the demos need 6-7).
+    # teach: the paper's demo counts, one seed x 50 episodes, and the `teach` training preset as it
+    # is (1000 steps; the one that reaches 90 % on Can with SPHINX), at most 15 waypoint decisions per
+    # episode (the demos need 5-7). Measured: benchmarks/results/ablation_teach.json.
     "teach": Budget("teach", preset="teach", seeds=1, eval_episodes=50,
-                    train={"num_points": 128, "n_layer": 2, "steps": 500, "lr": 1e-3},
                     eval={"max_decisions": 15},
-                    est_gen_s_per_demo=5.0, est_train_s=200.0, est_eval_s_per_episode=1.5),
+                    est_gen_s_per_demo=2.5, est_train_s=550.0, est_eval_s_per_episode=1.0),
     "paper": Budget("paper", preset="paper", seeds=3, eval_episodes=100,
                     est_gen_s_per_demo=8.0, est_train_s=4 * 3600.0, est_eval_s_per_episode=3.0),
 }

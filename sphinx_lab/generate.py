@@ -175,8 +175,8 @@ def run(cfg: GenerateConfig) -> Dict[str, Any]:
 
     def postfix():
         tried = [v for s, v in attempts.items() if s >= cfg.seed]
-        rate = sum(v["success"] for v in tried) / len(tried) if tried else float("nan")
-        bar.set_postfix(success=f"{rate:.0%}", tried=len(tried))
+        rate = f"{sum(v['success'] for v in tried) / len(tried):.0%}" if tried else "-"
+        bar.set_postfix(success=rate, tried=len(tried))
 
     def handle(seed: int, ep, info) -> None:
         nonlocal n_success, n_stored

@@ -41,7 +41,9 @@ PRESETS: Dict[str, Dict[str, object]] = {
     # a few minutes on 2 CPU cores (NOTES section 5: ~0.3 s per batch-64 step at this size)
     # (attention-probability dropout off: on a CPU it makes attention ~4x slower; a 10x higher
     # learning rate because the model is small and the schedule ~15x shorter than the paper's)
-    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, position_loss_weight=100.0,
+    # (position terms x1000: metres^2 are ~1000x smaller than the salient cross-entropy's excess; at
+    # x100 the teach model on Can reached 40 % after 1000 steps, at x1000 90 %; docs/presets.md)
+    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, position_loss_weight=1000.0,
                   epochs=None, steps=1000),
     # seconds, for tests
     "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, lr=1e-3, position_loss_weight=100.0,
@@ -94,7 +96,7 @@ class TrainConfig:
     attn_dropout: Optional[float] = None
     """Override the preset's attention-probability dropout (paper preset: 0.1, CPU presets: 0)."""
     position_loss_weight: Optional[float] = None
-    """Override the preset's weight of the offset / translation loss (paper preset: 1, CPU presets: 100)."""
+    """Override the preset's weight of the offset / translation loss (paper preset: 1, teach: 1000, smoke: 100)."""
     radius: float = 0.05
     """Saliency radius r (metres, paper: 5 cm)."""
     offset_weighting: str = "soft"
