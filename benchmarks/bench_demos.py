@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -111,8 +112,6 @@ def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Di
 def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dict:
     from sphinx_lab.data.format import HybridDataset
     from sphinx_lab.generate import GenerateConfig, run
-
-    import resource
 
     with tempfile.TemporaryDirectory() as d:
         out = os.path.join(d, f"{task}.h5")

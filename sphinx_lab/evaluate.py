@@ -33,7 +33,7 @@ import torch
 
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.policies.waypoint import MODE_DENSE, MODE_TERMINATE, WaypointPolicy
-from sphinx_lab.spec import MODE_NAMES, Pose
+from sphinx_lab.spec import MODE_NAMES, Pose, WaypointSegment
 from sphinx_lab.train import atomic_write_text, load_checkpoint, policy_from_checkpoint
 
 
@@ -267,8 +267,6 @@ def run(cfg: EvalConfig) -> dict:
             if frames:
                 _save_gif(frames, os.path.join(out, f"rollout_{seed:07d}.gif"))
             if first is not None:  # beside the scripted demonstrator's waypoints for the same initial state
-                from sphinx_lab.spec import WaypointSegment
-
                 segs = spec.solve(first["state"], spec.demo_rng(seed))
                 demo = np.array([sg.pose.pa for sg in segs if isinstance(sg, WaypointSegment)]) if segs else None
                 plot_prediction(first["obs"], first["pred"], os.path.join(out, f"prediction_{seed:07d}.png"), demo)
