@@ -81,7 +81,7 @@ def time_backends(backends: List[str], task: str, steps: int, num_points: int) -
     lavapipe's render threads included) is the cost that other processes on the machine do not
     inflate; wall time is what a user waits.
     """
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.sim.base import SimConfig, make_backend
     from sphinx_lab.spec import Pose
 
@@ -131,7 +131,7 @@ def time_backends(backends: List[str], task: str, steps: int, num_points: int) -
 
 def parity(task: str, seeds: int, chamfer_seeds: int) -> Dict[str, float]:
     """Largest initial-state differences between ManiSkill and PyBullet, and cloud Chamfer distances."""
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab import geometry as G
     from sphinx_lab.sim.base import SimConfig, make_backend
 
@@ -173,7 +173,7 @@ def parity(task: str, seeds: int, chamfer_seeds: int) -> Dict[str, float]:
 def demo_parity(task: str, seeds: int) -> Dict[str, object]:
     """The scripted demonstrator on both backends, without rendering: success on each, and how
     alike the runs are (control steps per waypoint, the controller's k)."""
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.recorder import record_episode
     from sphinx_lab.sim.base import SimConfig, make_backend
 
@@ -199,7 +199,7 @@ def sweep(task: str, seeds: int, partial: Dict[str, Dict], save) -> Dict[str, ob
     """Scripted-demo success over ``seeds`` seeds on PyBullet (resumable through ``partial``)."""
     from tqdm import tqdm
 
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.recorder import record_episode
     from sphinx_lab.sim.base import SimConfig, make_backend
 

@@ -59,7 +59,7 @@ def task_fingerprint(task: str) -> str:
     import importlib
     import inspect
 
-    import tasks as registry
+    from sphinx_lab import tasks as registry
 
     mod = importlib.import_module(f"tasks.{task}")
     src = inspect.getsource(mod) + inspect.getsource(importlib.import_module("tasks._common"))
@@ -80,7 +80,7 @@ def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Di
     ``observe=False`` skips rendering (the physics, and so the success, is the same)."""
     from tqdm import tqdm
 
-    import tasks as registry
+    from sphinx_lab import tasks as registry
     from sphinx_lab.recorder import record_episode
     from sphinx_lab.sim.base import SimConfig, make_backend
 

@@ -104,7 +104,7 @@ plt.show()
 # and here also the salient points the demonstrator clicks).
 
 # %%
-import tasks
+from sphinx_lab import tasks
 
 for name in tasks.names():
     spec = tasks.get(name)

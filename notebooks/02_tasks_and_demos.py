@@ -43,7 +43,7 @@ render_device.configure()  # before anything imports sapien (ManiSkill's rendere
 import matplotlib.pyplot as plt
 import numpy as np
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.sim.base import SimConfig, make_backend

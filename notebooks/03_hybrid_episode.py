@@ -35,12 +35,12 @@ print("budget:", BUDGET)
 import matplotlib.pyplot as plt
 import numpy as np
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.controller import ControllerConfig, steps_for
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend
-from sphinx_lab.spec import MODE_NAMES
+from sphinx_lab.data.format import MODE_NAMES
 
 TASK, SEED = "can", 0
 spec = tasks.get(TASK)

@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend

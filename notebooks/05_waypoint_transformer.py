@@ -48,7 +48,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.data.format import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate

@@ -43,7 +43,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.data.format import HybridDataset
 from sphinx_lab.data.waypoint_dataset import temporal_aug_indices as reference_temporal_aug_indices

@@ -47,7 +47,7 @@ def render_task(name: str, seed: int, backend: str, img_dir: str) -> dict:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.geometry import quat_to_matrix
     from sphinx_lab.sim.base import SimConfig, make_backend
 

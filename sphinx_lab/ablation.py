@@ -490,7 +490,7 @@ def task_fingerprint(task: str) -> str:
     import importlib
     import inspect
 
-    import tasks as task_registry
+    from sphinx_lab import tasks as task_registry
 
     spec = task_registry.get(task)
     src = inspect.getsource(importlib.import_module(type(spec).__module__))

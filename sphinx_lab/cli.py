@@ -164,7 +164,7 @@ def user_errors() -> tuple:
 
     errs = [DatasetError, IKError, FileNotFoundError]
     try:
-        from tasks import UnknownTaskError
+        from sphinx_lab.tasks import UnknownTaskError
 
         errs.append(UnknownTaskError)
     except ImportError:

@@ -32,8 +32,9 @@ import numpy as np
 import torch
 
 from sphinx_lab.controller import ControllerConfig, WaypointController
-from sphinx_lab.policies.waypoint import MODE_DENSE, MODE_TERMINATE, WaypointPolicy
-from sphinx_lab.spec import MODE_NAMES, Pose, WaypointSegment
+from sphinx_lab.data.format import MODE_DENSE, MODE_NAMES, MODE_TERMINATE
+from sphinx_lab.policies.waypoint import WaypointPolicy
+from sphinx_lab.spec import Pose, WaypointSegment
 from sphinx_lab.train import atomic_write_text, load_checkpoint, policy_from_checkpoint
 
 
@@ -229,7 +230,7 @@ def run(cfg: EvalConfig) -> dict:
     if not task_name:
         raise ValueError("the checkpoint does not record its task; pass --task")
 
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.sim.base import SimConfig, make_backend
 
     spec = tasks.get(task_name)

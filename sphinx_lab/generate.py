@@ -68,7 +68,7 @@ _WORKER: Dict[str, Any] = {}  # per-process simulator of a worker (set by _worke
 
 
 def _make_sim(task: str, backend: str, sim_cfg: Dict[str, Any]):
-    import tasks
+    from sphinx_lab import tasks
     from sphinx_lab.sim.base import SimConfig, make_backend
 
     spec = tasks.get(task)
@@ -125,7 +125,7 @@ def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict
 
 def run(cfg: GenerateConfig) -> Dict[str, Any]:
     """Generate (or resume) the dataset described by ``cfg``; returns a summary dict."""
-    import tasks
+    from sphinx_lab import tasks
     from tqdm import tqdm
 
     from sphinx_lab.data.format import DatasetWriter, HybridDataset

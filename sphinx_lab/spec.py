@@ -326,10 +326,6 @@ def yaw_quat(yaw: float) -> Tuple[float, float, float, float]:
     return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
 
 
-MODE_WAYPOINT, MODE_DENSE, MODE_TERMINATE = 0, 1, 2
-MODE_NAMES = ("waypoint", "dense", "terminate")
-
-
 def check_segments(segments: Sequence[Segment]) -> None:
     for s in segments:
         if not isinstance(s, (WaypointSegment, DenseSegment)):

@@ -14,9 +14,9 @@ from sphinx_lab.spec import TaskSpec
 
 # name -> module in this package defining a TaskSpec subclass called ``Task``
 _MODULES: Dict[str, str] = {
-    "can": "tasks.can",
-    "square": "tasks.square",
-    "drawer": "tasks.drawer",
+    "can": "sphinx_lab.tasks.can",
+    "square": "sphinx_lab.tasks.square",
+    "drawer": "sphinx_lab.tasks.drawer",
 }
 
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from sphinx_lab.spec import (Body, Box, Cylinder, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
                              WaypointSegment, yaw_quat)
-from tasks import _common as C
+from sphinx_lab.tasks import _common as C
 
 CAN_RADIUS = 0.033
 """Can radius (6.6 cm across, as a soda can)."""

@@ -8,7 +8,7 @@ import numpy as np
 from sphinx_lab.geometry import matrix_to_quat
 from sphinx_lab.spec import (Box, InitialState, Pose, PrismaticArticulation, Scene, Segment, SimState, TaskSpec,
                              WaypointSegment, yaw_quat)
-from tasks import _common as C
+from sphinx_lab.tasks import _common as C
 
 CAB_HALF = (0.12, 0.15, 0.08)
 """Half extents of the cabinet's outer box (24 cm deep along x, 30 cm wide, 16 cm tall)."""

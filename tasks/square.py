@@ -8,7 +8,7 @@ import trimesh
 
 from sphinx_lab.spec import (Body, Box, ConvexMesh, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
                              WaypointSegment, yaw_quat)
-from tasks import _common as C
+from sphinx_lab.tasks import _common as C
 
 PEG_HALF = 0.015
 """Half the peg's side: a 3 cm square peg."""

@@ -31,7 +31,7 @@ def _backend_ok(name):
         if dev is not None and hasattr(dev, "usable") and not dev.usable:
             pytest.skip("no Vulkan device for SAPIEN (see `sphinx-lab doctor`)")
     try:
-        import tasks
+        from sphinx_lab import tasks
         from sphinx_lab.sim.base import make_backend
 
         return tasks, make_backend

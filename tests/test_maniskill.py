@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab.controller import ControllerConfig
 from sphinx_lab.data.format import STEP_FIELDS, DatasetWriter, HybridDataset
 from sphinx_lab.geometry import tool_euler
@@ -112,7 +112,7 @@ def test_cloud_lies_on_the_can_surface(sims):
     st = sim.reset(3)
     o = sim.capture()
     c = st.object_poses["can"].pa
-    from tasks.can import CAN_HALF_HEIGHT, CAN_RADIUS
+    from sphinx_lab.tasks.can import CAN_HALF_HEIGHT, CAN_RADIUS
 
     rel = o.points_xyz.astype(np.float64) - c
     r = np.linalg.norm(rel[:, :2], axis=1)

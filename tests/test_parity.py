@@ -16,7 +16,7 @@ import pytest
 pytestmark = pytest.mark.sim
 
 try:
-    import tasks
+    from sphinx_lab import tasks
 
     TASKS = tasks.names()
     for _t in TASKS:

@@ -4,14 +4,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tasks
+from sphinx_lab import tasks
 from sphinx_lab.geometry import quat_to_matrix
 from sphinx_lab.spec import (Body, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation, SimState, TaskSpec,
                              WaypointSegment, yaw_quat)
-from tasks import _common as C
-from tasks import can as can_mod
-from tasks import drawer as drawer_mod
-from tasks import square as square_mod
+from sphinx_lab.tasks import _common as C
+from sphinx_lab.tasks import can as can_mod
+from sphinx_lab.tasks import drawer as drawer_mod
+from sphinx_lab.tasks import square as square_mod
 
 NAMES = ["can", "drawer", "square"]
 

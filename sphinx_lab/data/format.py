@@ -41,6 +41,8 @@ import numpy as np
 FORMAT_NAME = "sphinx-lab-hybrid"
 SCHEMA_VERSION = 1
 MODE_WAYPOINT, MODE_DENSE, MODE_TERMINATE = 0, 1, 2
+MODE_NAMES = ("waypoint", "dense", "terminate")
+"""Mode labels m_t of a hybrid step (the only definition in the package)."""
 
 # field -> (dtype, per-step trailing shape; None = from data)
 STEP_FIELDS: Dict[str, tuple] = {

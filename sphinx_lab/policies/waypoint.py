@@ -41,7 +41,7 @@ import torch.nn.functional as F
 from sphinx_lab import geometry
 from sphinx_lab.policies import losses
 
-MODE_WAYPOINT, MODE_DENSE, MODE_TERMINATE = 0, 1, 2
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT  # noqa: F401 (re-exported)
 
 # ----------------------------------------------------------------------------------------------
 # 1. Configuration

@@ -209,7 +209,7 @@ class SphinxLabEnv(BaseEnv):
     def __init__(self, *args, spec: Optional[TaskSpec] = None, camera_size: Optional[int] = None,
                  wrist_size: Optional[int] = None, robot_uids="panda_sphinx_light", **kwargs):
         if spec is None:
-            import tasks
+            from sphinx_lab import tasks
 
             if not self.task_name:
                 raise ValueError("SphinxLabEnv needs spec=<TaskSpec>, or use a registered env such as SphinxLab-Can-v1")
@@ -344,7 +344,7 @@ class SphinxLabEnv(BaseEnv):
 def _make_registered(task: str, env_id: str):
     cls = type(f"SphinxLab{task.capitalize()}Env", (SphinxLabEnv,), {"task_name": task,
                                                                     "__doc__": f"The sphinx-lab '{task}' task (see tasks/{task}.py)."})
-    import tasks
+    from sphinx_lab import tasks
 
     max_steps = tasks.get(task).max_steps
     return register_env(env_id, max_episode_steps=max_steps)(cls)

@@ -1,0 +1,41 @@
+"""The project's errors. Every error a user can cause derives from :class:`SphinxLabError`.
+
+The command line (``sphinx-lab ...``) and ``python -m ablations.run`` catch the base class, print
+its message on one line (no traceback) and exit with status 2. So a message must say what went
+wrong *and* what to do about it.
+
+::
+
+    SphinxLabError
+    ├── ConfigError        a bad option value, an unknown name (task, preset, ablation, budget)
+    │   └── ConfigKeyError a config field that does not exist (a typo in a modifier or override)
+    ├── DatasetError       a dataset file is missing, truncated, of the wrong schema or invalid
+    ├── CheckpointError    a checkpoint is missing or was trained with another config
+    ├── BackendError       a simulator backend cannot run (no render device, IK failure, ...)
+    └── LockError          a file or folder is in use by another process
+"""
+from __future__ import annotations
+
+
+class SphinxLabError(Exception):
+    """Base class of every user-facing sphinx-lab error (its message says what to do)."""
+
+
+class ConfigError(SphinxLabError, ValueError):
+    """A bad option value or an unknown name (task, preset, ablation, budget, backend)."""
+
+
+class ConfigKeyError(ConfigError, AttributeError):
+    """A config field that does not exist (a typo in a modifier, a budget or an override)."""
+
+
+class CheckpointError(SphinxLabError):
+    """A checkpoint is missing, unreadable, or was trained with a different config."""
+
+
+class BackendError(SphinxLabError, RuntimeError):
+    """A simulator backend cannot do what was asked (no render device, unreachable target, ...)."""
+
+
+class LockError(SphinxLabError):
+    """A file or folder is locked by another process (a second writer, a running sweep)."""
