@@ -23,9 +23,8 @@ _MODULES: Dict[str, str] = {
 }
 
 
-class UnknownAblationError(AblationError, KeyError):
-    def __str__(self):
-        return self.args[0]
+class UnknownAblationError(AblationError):
+    """No ablation has that name."""
 
 
 def names() -> List[str]:
@@ -49,22 +48,22 @@ def listing() -> str:
 # ------------------------------------------------------------------------------------------------
 from sphinx_lab.ablation import setter  # noqa: E402
 
-CAN = setter("can", label="Can (20 demos)", task="can", demos=20)
+CAN = setter("can", {"task": "can", "demos": 20}, label="Can (20 demos)")
 """Can with the paper's 20 demos."""
-SQUARE = setter("square", label="Square (50 demos)", task="square", demos=50)
+SQUARE = setter("square", {"task": "square", "demos": 50}, label="Square (50 demos)")
 """Square with the paper's 50 demos."""
-DRAWER = setter("drawer", label="Drawer (20 demos)", task="drawer", demos=20)
+DRAWER = setter("drawer", {"task": "drawer", "demos": 20}, label="Drawer (20 demos)")
 """Drawer with the paper's 20 demos (a real-robot task in the paper; a simulated analogue here)."""
 
-VANILLA = setter("vanilla", label="Vanilla", method="vanilla")
+VANILLA = setter("vanilla", {"train.policy.method": "vanilla"}, label="Vanilla")
 """Vanilla waypoint: position from a translation token, MSE; no salient points."""
-VANILLA_AUXSP = setter("vanilla_auxsp", label="Vanilla (+ Aux SP)", method="vanilla_auxsp")
+VANILLA_AUXSP = setter("vanilla_auxsp", {"train.policy.method": "vanilla_auxsp"}, label="Vanilla (+ Aux SP)")
 """Vanilla waypoint plus the salient-point classification as an auxiliary loss."""
-SPHINX = setter("sphinx", label="SPHINX", method="sphinx")
+SPHINX = setter("sphinx", {"train.policy.method": "sphinx"}, label="SPHINX")
 """SPHINX: salient point + offset."""
 WAYPOINT_METHODS = [VANILLA, VANILLA_AUXSP, SPHINX]
 
-NO_TA = setter("no_ta", label="w/o Temp. Aug.", alpha=0.0)
+NO_TA = setter("no_ta", {"train.data.alpha": 0.0}, label="w/o Temp. Aug.")
 """No temporal augmentation (alpha = 0): waypoint steps only."""
-TA = setter("ta", label="w/ Temp. Aug.", alpha=0.2)
+TA = setter("ta", {"train.data.alpha": 0.2}, label="w/ Temp. Aug.")
 """Temporal augmentation with the paper's alpha = 0.2."""

@@ -22,6 +22,7 @@ import tyro
 
 import ablations
 from sphinx_lab import ablation as ab
+from sphinx_lab.errors import SphinxLabError
 
 
 @dataclass
@@ -62,15 +63,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = tyro.cli(RunArgs, args=argv, description=__doc__)
     try:
         return _main(args)
-    except ab.AblationError as e:
+    except SphinxLabError as e:  # every user error of the kit: one line, exit 2
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except Exception as e:  # the real pieces' own user errors (bad dataset, unknown task) stay one line
-        name = type(e).__name__
-        if name in ("DatasetError", "UnknownTaskError", "IKError"):
-            print(f"error: {name}: {e}", file=sys.stderr)
-            return 2
-        raise
 
 
 def _main(args: RunArgs) -> int:

@@ -4,7 +4,7 @@
 {Can (20 demos), Square (50 demos)}. Temporal augmentation trains on the observations of the
 first ``alpha * k`` interpolation steps of each waypoint segment with that segment's target.
 """
-from sphinx_lab.ablation import Ablation, Axis, Check, Table
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table
 
 from ablations import CAN, NO_TA, SQUARE, TA, WAYPOINT_METHODS
 
@@ -21,7 +21,7 @@ ABLATION = Ablation(
     },
     paper_source="the paper's appendix table 'Waypoint Policy Ablations' (Robomimic Can / Square, human "
                  "waypoint-mode demos, 100 evaluation episodes).",
-    bars=("task", "method", "ta"),
+    bars=Bars(panel="task", x="method", hue="ta"),
     checks=[
         Check("SPHINX with temporal augmentation ≥ SPHINX without",
               [("can-sphinx-ta", "can-sphinx-no_ta"), ("square-sphinx-ta", "square-sphinx-no_ta")]),

@@ -5,17 +5,20 @@ Sub-commands::
     sphinx-lab doctor                      versions + which render device works (exit 1 + fix if none)
     sphinx-lab inspect PATH                summary of a hybrid dataset file
     sphinx-lab generate --task can ...     scripted demos -> dataset   (GenerateConfig)
-    sphinx-lab train waypoint --data ...   train a waypoint policy     (TrainConfig)
+    sphinx-lab train waypoint [PRESET] ... train a waypoint policy  (TrainConfig, presets smoke/teach/paper)
     sphinx-lab eval --ckpt ...             closed-loop evaluation      (EvalConfig)
 
 Each sub-command's flags come from a ``@dataclass`` config parsed by ``tyro``; ``--help`` lists them
 with their docstrings. Known user errors (a bad dataset, an unknown task, a missing render device)
-print one clear message, no traceback, and exit with status 2.
+(any :class:`sphinx_lab.errors.SphinxLabError`) print one clear message, no traceback, and exit with
+status 2.
 """
 from __future__ import annotations
 
 import sys
 from typing import Callable, Dict, List, Optional, Tuple
+
+from sphinx_lab.errors import SphinxLabError
 
 USAGE = """usage: sphinx-lab <command> [options]
 
@@ -23,7 +26,7 @@ commands:
   doctor            print versions and the usable render device; exit 1 with the fix if none
   inspect PATH      summarise a hybrid dataset (.h5)
   generate          record scripted hybrid demonstrations into a dataset
-  train waypoint    train a SPHINX / Vanilla / Vanilla+AuxSP waypoint policy
+  train POLICY      train a registered policy (waypoint: SPHINX / Vanilla / Vanilla+AuxSP)
   eval              evaluate a trained policy in closed loop in simulation
 
 run `sphinx-lab <command> --help` for the options of a command.
@@ -139,13 +142,19 @@ def _tyro_command(module: str, cls: str, func: str, prog: str) -> Callable[[List
 
 
 def cmd_train(argv: List[str]) -> int:
+    """``sphinx-lab train <policy> [PRESET] [--field value ...]``, through the policy registry."""
+    from sphinx_lab import io, registry
+
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: sphinx-lab train waypoint [options]   (see `sphinx-lab train waypoint --help`)")
+        lines = [f"  {n:10s} {registry.get_policy(n).description}; presets: {', '.join(registry.get_policy(n).presets)}"
+                 for n in registry.names()]
+        print("usage: sphinx-lab train <policy> [PRESET] [options]   (see `sphinx-lab train <policy> --help`)\n\n"
+              "policies:\n" + "\n".join(lines))
         return 0 if argv else 2
-    if argv[0] != "waypoint":
-        print(f"error: unknown policy '{argv[0]}' for train; known: waypoint", file=sys.stderr)
-        return 2
-    return _tyro_command("sphinx_lab.train", "TrainConfig", "run", "sphinx-lab train waypoint")(argv[1:])
+    entry = registry.get_policy(argv[0])
+    cfg = entry.cli(argv[1:])
+    print(io.dumps(entry.train(cfg)))
+    return 0
 
 
 COMMANDS: Dict[str, Callable[[List[str]], int]] = {
@@ -155,25 +164,6 @@ COMMANDS: Dict[str, Callable[[List[str]], int]] = {
     "train": cmd_train,
     "eval": _tyro_command("sphinx_lab.evaluate", "EvalConfig", "run", "sphinx-lab eval"),
 }
-
-
-def user_errors() -> tuple:
-    """Exception types that mean bad input, printed without a traceback."""
-    from sphinx_lab.data.format import DatasetError
-    from sphinx_lab.sim.base import IKError
-
-    errs = [DatasetError, IKError, FileNotFoundError]
-    try:
-        from sphinx_lab.tasks import UnknownTaskError
-
-        errs.append(UnknownTaskError)
-    except ImportError:
-        pass
-    return tuple(errs)
-
-
-class UserError(Exception):
-    """Raised by library code for bad input whose message already says what to do."""
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -190,14 +180,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; completed work is saved and a re-run resumes it", file=sys.stderr)
         return 130
-    except user_errors() + (UserError,) as e:
+    except SphinxLabError as e:  # every user error of the kit: its message says what to do
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except RuntimeError as e:
-        if "rendering is unavailable" in str(e):
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        raise
 
 
 if __name__ == "__main__":

@@ -1,7 +1,11 @@
 """Train a waypoint policy (SPHINX / Vanilla / Vanilla+AuxSP) on a hybrid dataset.
 
-    sphinx-lab train waypoint --data data/can.h5 --method sphinx --alpha 0.2 --preset teach \\
+    sphinx-lab train waypoint teach --dataset data/can.h5 --policy.method sphinx --data.alpha 0.2 \\
         --seed 0 --out runs/can_sphinx
+
+The first argument picks a preset of :data:`PRESETS` (``smoke``, ``teach`` — the default —, or
+``paper``); every field of :class:`TrainConfig` and its nested parts (``data``, ``policy``,
+``optim``) can then be overridden, e.g. ``--policy.n-layer 4 --optim.steps 2000``.
 
 Recipe (paper appendix B and the authors' code): Adam, lr 1e-4, cosine decay to 0 over the whole
 run, gradient clipping at norm 1, batch 64, an EMA of the weights whose decay anneals as
@@ -25,56 +29,24 @@ import math
 import os
 import subprocess
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, replace
 from typing import Dict, Iterator, List, Optional
 
 import numpy as np
 import torch
 
+from sphinx_lab import io
+from sphinx_lab.config import flatten, from_dict, override, to_dict
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
+from sphinx_lab.errors import CheckpointError, ConfigError
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
 
-PRESETS: Dict[str, Dict[str, object]] = {
-    # paper appendix B: 6 layers, 512 wide, 8 heads, 1024 points, 2000 epochs (a GPU preset)
-    "paper": dict(n_layer=6, n_embd=512, n_head=8, num_points=1024, attn_dropout=0.1, lr=1e-4, position_loss_weight=1.0, epochs=2000,
-                  steps=None),
-    # a few minutes on 2 CPU cores (NOTES section 5: ~0.3 s per batch-64 step at this size)
-    # (attention-probability dropout off: on a CPU it makes attention ~4x slower; a 10x higher
-    # learning rate because the model is small and the schedule ~15x shorter than the paper's)
-    # (position terms x1000: metres^2 are ~1000x smaller than the salient cross-entropy's excess; at
-    # x100 the teach model on Can reached 40 % after 1000 steps, at x1000 90 %; docs/presets.md)
-    "teach": dict(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, lr=1e-3, position_loss_weight=1000.0,
-                  epochs=None, steps=1000),
-    # seconds, for tests
-    "smoke": dict(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, lr=1e-3, position_loss_weight=100.0,
-                  epochs=None, steps=20),
-}
-"""Model size and training length of each preset (see docs/presets.md)."""
-
-
 @dataclass
-class TrainConfig:
-    """Training run of a waypoint policy."""
+class OptimConfig:
+    """Optimizer, learning-rate schedule, EMA and run length (paper appendix B)."""
 
-    data: str = "data/can.h5"
-    """Hybrid HDF5 dataset (from `sphinx-lab generate`)."""
-    out: str = "runs/waypoint"
-    """Run directory: checkpoint, logs, config. An existing checkpoint here is resumed."""
-    method: str = "sphinx"
-    """Variant: sphinx, vanilla or vanilla_auxsp."""
-    alpha: float = 0.2
-    """Temporal augmentation alpha in [0, 1] (paper: 0.2)."""
-    preset: str = "teach"
-    """Model size + length: smoke (seconds), teach (minutes on a CPU), paper (the paper's, a GPU)."""
-    seed: int = 0
-    """Seed of the weights init, batch order and augmentations."""
-    epochs: Optional[int] = None
-    """Override the preset's length in epochs (passes over the samples)."""
-    steps: Optional[int] = None
-    """Override the preset's length in optimizer steps (wins over epochs)."""
-    lr: Optional[float] = None
-    """Override the preset's Adam base learning rate (paper preset: 1e-4 as in the paper;
-    teach/smoke: 1e-3), cosine-decayed to 0."""
+    lr: float = 1e-4
+    """Adam base learning rate, cosine-decayed to 0 over the run (paper: 1e-4)."""
     batch_size: int = 64
     """Samples per optimizer step (paper: 64)."""
     grad_clip: float = 1.0
@@ -83,32 +55,34 @@ class TrainConfig:
     """EMA decay anneals as 1 − (1 + step)^−ema_power."""
     ema_max: float = 0.9999
     """Cap of the EMA decay."""
-    n_layer: Optional[int] = None
-    """Override the preset's transformer depth."""
-    n_embd: Optional[int] = None
-    """Override the preset's token width."""
-    n_head: Optional[int] = None
-    """Override the preset's attention heads."""
-    num_points: Optional[int] = None
-    """Override the preset's points per cloud."""
-    dropout: float = 0.1
-    """Dropout of the embeddings and residual branches (paper: 0.1)."""
-    attn_dropout: Optional[float] = None
-    """Override the preset's attention-probability dropout (paper preset: 0.1, CPU presets: 0)."""
-    position_loss_weight: Optional[float] = None
-    """Override the preset's weight of the offset / translation loss (paper preset: 1, teach: 1000, smoke: 100)."""
-    radius: float = 0.05
-    """Saliency radius r (metres, paper: 5 cm)."""
-    offset_weighting: str = "soft"
-    """Offset loss: soft (authors' code) or mask (paper eq. 3)."""
-    selection: str = "topk"
-    """Inference read-out stored with the model: topk, argmax or prob."""
-    max_episodes: Optional[int] = None
-    """Train on the first N episodes of the dataset only (None: all)."""
-    translate: float = 0.05
-    """Random translation half-range (metres)."""
-    rgb_noise: float = 0.03
-    """RGB noise std (0..1 scale)."""
+    epochs: Optional[int] = 2000
+    """Run length in epochs (passes over the samples; paper: 2000). Ignored when ``steps`` is set."""
+    steps: Optional[int] = None
+    """Run length in optimizer steps (wins over ``epochs``)."""
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ConfigError(f"optim.batch_size must be >= 1 (got {self.batch_size})")
+        if self.steps is None and self.epochs is None:
+            raise ConfigError("set optim.steps or optim.epochs (both are None)")
+
+
+@dataclass
+class TrainConfig:
+    """Training run of a waypoint policy: the dataset, the policy, the optimizer, the run."""
+
+    dataset: str = "data/can.h5"
+    """Hybrid HDF5 dataset (from `sphinx-lab generate`)."""
+    out: str = "runs/waypoint"
+    """Run directory: checkpoint, logs, config. An existing checkpoint here is resumed."""
+    seed: int = 0
+    """Seed of the weights init, batch order and augmentations."""
+    data: WaypointDatasetConfig = field(default_factory=WaypointDatasetConfig)
+    """How the dataset becomes samples: temporal augmentation alpha, augmentations, labels."""
+    policy: WaypointPolicyConfig = field(default_factory=WaypointPolicyConfig)
+    """The model: variant (method), size, points per cloud, loss weights, inference read-out."""
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimizer, schedule, EMA and run length."""
     num_workers: int = 0
     """DataLoader worker processes (0: load in the training process)."""
     threads: Optional[int] = None
@@ -116,7 +90,7 @@ class TrainConfig:
     device: str = "auto"
     """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
     bf16: bool = False
-    """bfloat16 autocast for the forward pass (faster on CPUs with avx512_bf16)."""
+    """bfloat16 autocast for the forward pass (helps transformers on CPUs with avx512_bf16; makes conv nets slower)."""
     log_every: int = 10
     """Write a log line every N steps."""
     ckpt_every: int = 200
@@ -126,26 +100,43 @@ class TrainConfig:
     stop_after: Optional[int] = None
     """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
 
-    def policy_config(self) -> WaypointPolicyConfig:
-        p = preset(self.preset)
-        pick = lambda name: getattr(self, name) if getattr(self, name) is not None else p[name]
-        return WaypointPolicyConfig(method=self.method, n_layer=pick("n_layer"), n_embd=pick("n_embd"), n_head=pick("n_head"),
-                                    dropout=self.dropout, attn_dropout=pick("attn_dropout"), num_points=pick("num_points"),
-                                    position_loss_weight=pick("position_loss_weight"), radius=self.radius,
-                                    offset_weighting=self.offset_weighting, selection=self.selection)
-
-    def base_lr(self) -> float:
-        return float(self.lr if self.lr is not None else preset(self.preset)["lr"])
-
     def dataset_config(self) -> WaypointDatasetConfig:
-        return WaypointDatasetConfig(alpha=self.alpha, num_points=self.policy_config().num_points, radius=self.radius,
-                                     translate=self.translate, rgb_noise=self.rgb_noise, max_episodes=self.max_episodes)
+        """The dataset settings with the policy's points per cloud (the one home of ``num_points``)."""
+        return replace(self.data, num_points=self.policy.num_points)
 
 
-def preset(name: str) -> Dict[str, object]:
+PRESETS: Dict[str, TrainConfig] = {
+    # the paper's (appendix B): 6 layers, 512 wide, 8 heads, 1024 points, lr 1e-4, 2000 epochs (a GPU preset)
+    "paper": TrainConfig(),
+    # a few minutes on 2 CPU cores (docs/presets.md: ~0.3 s per batch-64 step at this size).
+    # Attention-probability dropout off (on a CPU it makes attention ~4x slower); a 10x higher
+    # learning rate because the model is small and the schedule ~15x shorter than the paper's;
+    # position terms x1000 (metres^2 are ~1000x smaller than the salient cross-entropy's excess: at
+    # x100 the teach model on Can reached 40 % after 1000 steps, at x1000 90 %; docs/presets.md).
+    "teach": TrainConfig(policy=WaypointPolicyConfig(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0,
+                                                     position_loss_weight=1000.0),
+                         optim=OptimConfig(lr=1e-3, epochs=None, steps=1000)),
+    # seconds, for tests and `make demo`
+    "smoke": TrainConfig(policy=WaypointPolicyConfig(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0,
+                                                     position_loss_weight=100.0),
+                         optim=OptimConfig(lr=1e-3, epochs=None, steps=20)),
+}
+"""The training presets, as config instances (see docs/presets.md). Pick one and override fields:
+``preset("teach", dataset="data/can.h5", **{"policy.method": "vanilla"})`` in code, or
+``sphinx-lab train waypoint teach --dataset data/can.h5 --policy.method vanilla``."""
+
+PRESET_DESCRIPTIONS: Dict[str, str] = {
+    "paper": "the paper's model and schedule (6 layers x 512, 1024 points, 2000 epochs): a GPU preset",
+    "teach": "a small model trained 1000 steps: minutes on a CPU (Can SPHINX ~90 %)",
+    "smoke": "a tiny model trained 20 steps: seconds, for tests",
+}
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """A fresh copy of preset ``name`` with dotted ``overrides`` set (``dataset=..., **{"optim.steps": 5}``)."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
-    return PRESETS[name]
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return override(PRESETS[name], overrides)
 
 
 def code_version() -> str:
@@ -169,7 +160,7 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device='cuda' but no CUDA GPU is visible; use --device cpu")
+        raise ConfigError("device='cuda' but no CUDA GPU is visible; use --device cpu")
     return torch.device(name)
 
 
@@ -194,16 +185,12 @@ def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> No
 
 
 def atomic_torch_save(obj, path: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` through a temp file (a killed or failed save leaves no partial checkpoint)."""
+    with io.atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
-def atomic_write_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+atomic_write_text = io.write_text  # TEMP: evaluate.py still imports it (removed when it uses sphinx_lab.io)
 
 
 def batch_order(n: int, batch_size: int, seed: int, epoch: int) -> List[np.ndarray]:
@@ -224,22 +211,32 @@ def load_checkpoint(path: str, map_location="cpu") -> dict:
     if os.path.isdir(path):
         path = os.path.join(path, "ckpt.pt")
     if not os.path.exists(path):
-        raise FileNotFoundError(f"no checkpoint at {path}; train one with `sphinx-lab train waypoint --out <dir>`")
-    return torch.load(path, map_location=map_location, weights_only=False)
+        raise CheckpointError(f"no checkpoint at {path}; train one with `sphinx-lab train waypoint --out <dir>`")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except (RuntimeError, EOFError, OSError) as e:
+        raise CheckpointError(f"cannot read the checkpoint {path} ({e}); delete it and train again") from None
 
 
 def policy_from_checkpoint(ckpt: dict, ema: bool = True, device="cpu") -> WaypointPolicy:
     """Rebuild the (EMA) policy stored in a checkpoint dict, in eval mode."""
-    model = WaypointPolicy(WaypointPolicyConfig(**ckpt["policy_config"]))
+    model = WaypointPolicy(from_dict(WaypointPolicyConfig, ckpt["policy_config"], strict=False))
     model.load_state_dict(ckpt["ema" if ema else "model"])
     return model.to(device).eval()
 
 
+def total_steps(optim: OptimConfig, steps_per_epoch: int) -> int:
+    """The run's length in optimizer steps: ``optim.steps``, else ``optim.epochs`` epochs."""
+    total = int(optim.steps) if optim.steps is not None else int(optim.epochs) * steps_per_epoch
+    if total < 1:
+        raise ConfigError("the run has 0 steps; set --optim.steps or --optim.epochs >= 1")
+    return total
+
+
 def run(cfg: TrainConfig) -> dict:
     """Train (or resume) one run; returns a summary dict (steps, final losses, wall time, paths)."""
-    if cfg.batch_size < 1:
-        raise ValueError("batch_size must be >= 1")
-    pcfg = cfg.policy_config()
+    pcfg = cfg.policy
+    ocfg = cfg.optim
     dev = resolve_device(cfg.device)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
@@ -247,36 +244,26 @@ def run(cfg: TrainConfig) -> dict:
     ckpt_path = os.path.join(cfg.out, "ckpt.pt")
     log_path = os.path.join(cfg.out, "log.jsonl")
 
-    ds = WaypointDataset(cfg.data, cfg.dataset_config(), seed=cfg.seed)
-    spe = len(batch_order(len(ds), cfg.batch_size, cfg.seed, 0))  # steps per epoch
-    p = preset(cfg.preset)
-    if cfg.steps is not None:
-        total = int(cfg.steps)
-    elif cfg.epochs is not None:
-        total = int(cfg.epochs) * spe
-    elif p["steps"] is not None:
-        total = int(p["steps"])
-    else:
-        total = int(p["epochs"]) * spe
-    if total < 1:
-        raise ValueError("the run has 0 steps; set --steps or --epochs >= 1")
+    ds = WaypointDataset(cfg.dataset, cfg.dataset_config(), seed=cfg.seed)
+    spe = len(batch_order(len(ds), ocfg.batch_size, cfg.seed, 0))  # steps per epoch
+    total = total_steps(ocfg, spe)
 
     torch.manual_seed(cfg.seed)
     model = WaypointPolicy(pcfg).to(dev)
     ema = copy.deepcopy(model).eval()
     for q in ema.parameters():
         q.requires_grad_(False)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.base_lr())
+    opt = torch.optim.Adam(model.parameters(), lr=ocfg.lr)
     step = 0
-    cfg_dict = asdict(cfg)
+    cfg_dict = to_dict(cfg)
     if os.path.exists(ckpt_path):
         ck = load_checkpoint(ckpt_path, map_location=dev)
-        old = {k: v for k, v in ck["train_config"].items() if k not in _RESUME_FREE}
-        new = {k: v for k, v in cfg_dict.items() if k not in _RESUME_FREE}
+        old = {k: v for k, v in flatten(ck["train_config"]).items() if k not in _RESUME_FREE}
+        new = {k: v for k, v in flatten(cfg_dict).items() if k not in _RESUME_FREE}
         if old != new:
-            diff = sorted(k for k in new if old.get(k) != new[k])
-            raise ValueError(f"{ckpt_path} was trained with a different config (differs in {diff}); "
-                             "use another --out or delete the run directory")
+            diff = sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
+            raise CheckpointError(f"{ckpt_path} was trained with a different config (differs in {diff}); "
+                                  "use another --out or delete the run directory")
         model.load_state_dict(ck["model"])
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["optimizer"])
@@ -284,13 +271,13 @@ def run(cfg: TrainConfig) -> dict:
         if "torch_rng" in ck:  # the dropout masks continue as in an uninterrupted run
             torch.set_rng_state(ck["torch_rng"].cpu())
         _truncate_log(log_path, step)
-    atomic_write_text(os.path.join(cfg.out, "config.json"), json.dumps({"train": cfg_dict, "policy": pcfg.to_dict()}, indent=2))
-    atomic_write_text(os.path.join(cfg.out, "dataset.json"), json.dumps(ds.describe(), indent=2))
+    io.write_json(os.path.join(cfg.out, "config.json"), {"train": cfg_dict})
+    io.write_json(os.path.join(cfg.out, "dataset.json"), ds.describe())
 
     def save():
         atomic_torch_save({
             "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(), "step": step,
-            "total_steps": total, "train_config": cfg_dict, "policy_config": pcfg.to_dict(), "code_version": code_version(),
+            "total_steps": total, "train_config": cfg_dict, "policy_config": to_dict(pcfg), "code_version": code_version(),
             "task": ds.task, "controller": ds.controller, "dataset": ds.describe(), "torch": torch.__version__,
             "torch_rng": torch.get_rng_state(),
         }, ckpt_path)
@@ -300,7 +287,7 @@ def run(cfg: TrainConfig) -> dict:
         loader_kw = dict(collate_fn=collate, num_workers=cfg.num_workers)
         while True:
             ds.set_epoch(epoch)
-            order = batch_order(len(ds), cfg.batch_size, cfg.seed, epoch)[b:]
+            order = batch_order(len(ds), ocfg.batch_size, cfg.seed, epoch)[b:]
             if cfg.num_workers > 0:
                 yield from torch.utils.data.DataLoader(ds, batch_sampler=[o.tolist() for o in order], **loader_kw)
             else:
@@ -314,7 +301,7 @@ def run(cfg: TrainConfig) -> dict:
     if step < total:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=total, initial=step, desc=f"train {cfg.method}", disable=not cfg.progress, dynamic_ncols=True)
+        bar = tqdm(total=total, initial=step, desc=f"train {pcfg.method}", disable=not cfg.progress, dynamic_ncols=True)
         model.train()
         it = batches_from(step)
         acc: Dict[str, float] = {}
@@ -323,16 +310,16 @@ def run(cfg: TrainConfig) -> dict:
         with open(log_path, "a") as log:
             while step < end:
                 batch = _to(next(it), dev)
-                lr = cosine_lr(step, total, cfg.base_lr())
+                lr = cosine_lr(step, total, ocfg.lr)
                 for g in opt.param_groups:
                     g["lr"] = lr
                 with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
                     loss, terms = model.loss(batch)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
-                gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), ocfg.grad_clip)
                 opt.step()
-                ema_update(ema, model, ema_decay(step, cfg.ema_power, cfg.ema_max))
+                ema_update(ema, model, ema_decay(step, ocfg.ema_power, ocfg.ema_max))
                 step += 1
                 for k, v in terms.items():
                     acc[k] = acc.get(k, 0.0) + float(v.detach())
@@ -344,7 +331,7 @@ def run(cfg: TrainConfig) -> dict:
                     last = {k: v / n_acc for k, v in acc.items()}
                     el = time.time() - t0
                     rec = {"step": step, "epoch": step / spe, "lr": lr, **last, "elapsed_s": el,
-                           "samples_per_s": (step - start_step) * cfg.batch_size / max(el, 1e-9)}
+                           "samples_per_s": (step - start_step) * ocfg.batch_size / max(el, 1e-9)}
                     log.write(json.dumps(rec) + "\n")
                     log.flush()
                     bar.set_postfix(loss=f"{last['loss']:.3f}")
@@ -357,7 +344,7 @@ def run(cfg: TrainConfig) -> dict:
     wall = time.time() - t0
     return {"out": cfg.out, "ckpt": ckpt_path, "steps": step, "total_steps": total, "steps_per_epoch": spe,
             "epochs": step / spe, "resumed_from": start_step, "wall_s": wall,
-            "samples_per_s": (step - start_step) * cfg.batch_size / wall if step > start_step else None,
+            "samples_per_s": (step - start_step) * ocfg.batch_size / wall if step > start_step else None,
             "final": last, "dataset": ds.describe(), "parameters": count_parameters(model), "device": str(dev)}
 
 
@@ -372,7 +359,7 @@ def _truncate_log(path: str, step: int) -> None:
     with open(path) as f:
         lines = [ln for ln in f if ln.strip()]
     keep = [ln for ln in lines if json.loads(ln).get("step", 0) <= step]
-    atomic_write_text(path, "".join(keep))
+    io.write_text(path, "".join(keep))
 
 
 def _last_log(path: str) -> Dict[str, float]:
@@ -383,11 +370,23 @@ def _last_log(path: str) -> Dict[str, float]:
     return json.loads(lines[-1]) if lines else {}
 
 
-def main(argv=None) -> None:
+def cli_config(argv: Optional[List[str]] = None, prog: str = "sphinx-lab train waypoint") -> TrainConfig:
+    """Parse ``[PRESET] [--field value ...]`` into a :class:`TrainConfig`: the preset (default
+    ``teach``) is a tyro subcommand whose fields are the defaults, so every field, nested ones
+    included (``--policy.n-layer 4``), can be overridden and ``--help`` shows each docstring."""
+    import sys
+
     import tyro
 
-    cfg = tyro.cli(TrainConfig, args=argv)
-    print(json.dumps(run(cfg), indent=2, default=str))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0] not in PRESETS and argv[0] not in ("-h", "--help")):
+        argv = ["teach"] + argv  # the preset is optional: teach
+    presets = tyro.extras.subcommand_type_from_defaults(PRESETS, PRESET_DESCRIPTIONS, prefix_names=False)
+    return tyro.cli(presets, args=argv, prog=prog, description=__doc__.split("\n\n")[0])
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    print(io.dumps(run(cli_config(argv))))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,9 @@ import pytest
 import ablations
 from ablations import run as run_cli
 from sphinx_lab import ablation as ab
+from sphinx_lab import io
+from sphinx_lab.ablation.sweep import cell_job
+from sphinx_lab.errors import LockError
 
 FP = lambda task: "fixed-fingerprint"  # noqa: E731 - task fingerprint without importing the tasks
 
@@ -36,7 +39,7 @@ def fake_cell(cfg, cell_dir, dataset):
     assert Path(dataset).exists(), "the cell ran before its dataset existed"
     with open(Path(cell_dir) / "runs.txt", "a") as f:
         f.write("run\n")
-    n = cfg.eval_episodes
+    n = cfg.eval.episodes
     base = {"vanilla": 0.2, "vanilla_auxsp": 0.5, "sphinx": 0.7}[cfg.method] + cfg.alpha + 0.05 * cfg.seed
     k = min(n, int(round(base * n)))
     return ab.normalise_eval({"episodes": [{"success": i < k} for i in range(n)]}, train_s=1.0, eval_s=0.5 * n)
@@ -85,32 +88,46 @@ def test_alpha_and_waypoint_grids():
     assert all(c.cfg.alpha == 0.2 for c in cells)
 
 
-def test_key_lock_catches_typos():
-    cfg = ab.CellConfig()
+def test_typos_in_modifiers_fail_at_definition():
     with pytest.raises(ab.ConfigKeyError, match="did you mean 'alpha'"):
-        cfg.alpah = 0.2
+        ab.setter("x", {"train.data.alpah": 0.2})
     with pytest.raises(ab.ConfigKeyError, match="no field 'mehtod'"):
-        ab.setter("x", mehtod="sphinx")
+        ab.setter("x", {"train.policy.mehtod": "sphinx"})
+    with pytest.raises(ab.ConfigKeyError, match="'task' of CellConfig is not a nested config"):
+        ab.setter("x", {"task.name": "can"})
+    with pytest.raises(ab.ConfigKeyError, match="budget 'b'.*did you mean 'max_decisions'"):
+        ab.Budget("b", preset="smoke", seeds=1, eval_episodes=1, overrides={"eval.max_decision": 3})
 
     @ab.modifier
     def typo(c):
-        c.eval_episode = 5
+        c.eval.episode = 5  # a plain attribute assignment: caught when the ablation probes its modifiers
 
-    abl = ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bad", [typo])],
-                      table=ab.Table(rows=["bad"], cols=["task"]))
-    with pytest.raises(ab.ConfigKeyError, match="eval_episodes"):
-        ab.expand(abl, ab.DEFAULT_BUDGETS["smoke"])
+    with pytest.raises(ab.ConfigKeyError, match="modifier 'typo'.*'eval.episode'.*did you mean 'episodes'"):
+        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bad", [typo])],
+                    table=ab.Table(rows=["bad"], cols=["task"]))
 
 
 def test_modifier_function_name_becomes_cell_name():
     @ab.modifier(label="Big batch")
     def big_batch(c):
-        c.train = {**c.train, "batch_size": 128}
+        c.train.optim.batch_size = 128
 
     abl = ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bs", [big_batch])],
                       table=ab.Table(rows=["bs"], cols=["task"]))
     (cell,) = ab.expand(abl, ab.DEFAULT_BUDGETS["smoke"])
-    assert cell.name == "can-big_batch" and cell.cfg.train["batch_size"] == 128
+    assert cell.name == "can-big_batch" and cell.cfg.train.optim.batch_size == 128
+    # the budget's preset is the start, the modifier wins, and the grid knobs reach the real configs
+    assert cell.cfg.train.policy.n_layer == 1 and cell.cfg.preset == "smoke"
+    assert (cell.cfg.gen.task, cell.cfg.gen.episodes, cell.cfg.eval.task, cell.cfg.eval.episodes) == ("can", 3, "can", 2)
+    assert cell.cfg.eval.seed_offset == cell.cfg.eval_seed and cell.cfg.train.seed == 0
+
+
+def test_cell_config_round_trips_through_json():
+    abl = ablations.get("temporal_aug")
+    for c in ab.expand(abl, abl.budget("teach"), tasks=["square"], seeds=2):
+        back = ab.CellConfig.from_dict(json.loads(io.dumps(c.cfg.to_dict())))
+        assert back == c.cfg and type(back.train.optim).__name__ == "OptimConfig"
+    assert c.cfg.eval.max_decisions == 15 and c.cfg.eval.seed_offset == 100_000 + 1000 * c.seed
 
 
 def test_ablation_definition_errors():
@@ -173,7 +190,7 @@ def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
     for c in plan.cells:
         d = c.dir(plan.out)
         assert (d / "done").exists() and (d / "config.json").exists() and (d / "eval.json").exists()
-        assert ab.read_json(d / "config.json")["cell"]["method"] == c.cfg.method
+        assert io.read_json(d / "config.json")["cell"]["train"]["policy"]["method"] == c.cfg.method
     mt = {c.key: (c.dir(plan.out) / "done").stat().st_mtime_ns for c in plan.cells}
     plan = _plan(tmp_path)  # a new invocation
     assert "6 done, 0 to run" in ab.describe_plan(plan, 1)
@@ -182,7 +199,7 @@ def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
     assert set(_runs(plan.out).values()) == {1}
     assert mt == {c.key: (c.dir(plan.out) / "done").stat().st_mtime_ns for c in plan.cells}
     assert len((tmp_path / "datasets" / "calls.txt").read_text().split()) == 1
-    assert len(ab.read_json(plan.out / "sweep.json")["sessions"]) == 2
+    assert len(io.read_json(plan.out / "sweep.json")["sessions"]) == 2
 
 
 def test_parallel_executor(tmp_path):
@@ -191,7 +208,7 @@ def test_parallel_executor(tmp_path):
     assert len(res["ran"]) == 12 and not res["failed"]
     assert sorted((tmp_path / "datasets" / "calls.txt").read_text().split()) == sorted(Path(p).name for p in plan.datasets)
     assert set(_runs(plan.out).values()) == {1} and len(_runs(plan.out)) == 12
-    e = ab.read_json(plan.out / "cells" / "square-sphinx-ta" / "seed0" / "eval.json")
+    e = io.read_json(plan.out / "cells" / "square-sphinx-ta" / "seed0" / "eval.json")
     n = plan.budget.eval_episodes
     assert e["num_episodes"] == n and e["successes"] == round(0.9 * n)
 
@@ -206,13 +223,13 @@ def test_failed_cell_is_reported_and_retried(tmp_path):
     assert rep["results"]["can-vanilla-no_ta"].status == "failed"
     res = ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == ["can-vanilla-no_ta/seed0"]
-    assert ab.read_json(d / "eval.json")["timing"]["attempts"] == 2
+    assert io.read_json(d / "eval.json")["timing"]["attempts"] == 2
 
 
 def test_second_sweep_on_same_folder_is_refused(tmp_path):
     plan = _plan(tmp_path)
-    with ab.file_lock(plan.out / ".sweep.lock", "x"):
-        with pytest.raises(ab.AblationError, match="in use by another process"):
+    with io.file_lock(plan.out / ".sweep.lock", "x"):
+        with pytest.raises(LockError, match=f"in use by pid {os.getpid()}"):
             ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
 
 
@@ -228,7 +245,7 @@ def test_cost_estimate_model_then_measured(tmp_path):
     assert "estimated cost" in text and "can-sphinx-ta" in text and "to make" in text
     # after one finished cell (train 1 s, eval 0.5 s/episode) the estimate uses the measurements
     (c0,) = [c for c in plan.cells if c.name == "can-sphinx-ta"]
-    ab._cell_job(c0.cfg.to_dict(), str(c0.dir(plan.out)), str(tmp_path / "x.h5"), _cell_touching_dataset)
+    cell_job(c0.cfg.to_dict(), str(c0.dir(plan.out)), str(tmp_path / "x.h5"), _cell_touching_dataset)
     e = ab.estimate(plan, workers=1)
     assert e["measured"] and e["train_s"] == pytest.approx(5 * 1.0) and e["eval_s"] == pytest.approx(5 * 2 * 0.5)
 
@@ -243,10 +260,10 @@ def _cell_touching_dataset(cfg, cell_dir, dataset):
 
 def _save_cell(out, name, seed, cfg, successes, n):
     d = out / "cells" / name / f"seed{seed}"
-    ab.write_json_atomic(d / "config.json", {"cell": cfg.to_dict(), "dataset": "x.h5"})
-    ab.write_json_atomic(d / "eval.json", ab.normalise_eval({"episodes": [{"success": i < successes} for i in range(n)]},
-                                                            train_s=10.0, eval_s=20.0))
-    ab.write_json_atomic(d / "done", {})
+    io.write_json(d / "config.json", {"cell": cfg.to_dict(), "dataset": "x.h5"})
+    io.write_json(d / "eval.json", ab.normalise_eval({"episodes": [{"success": i < successes} for i in range(n)]},
+                                                     train_s=10.0, eval_s=20.0))
+    io.write_json(d / "done", {})
 
 
 def _table_rows(md):
@@ -331,15 +348,3 @@ def test_alpha_curve_plot(tmp_path):
     assert Path(out / "alpha_curve.png").read_bytes()[:4] == b"\x89PNG"
     md = (out / "report.md").read_text()
     assert "(paper n/a)" in md and "(paper 77.5)" in md
-
-
-def test_atomic_json_leaves_no_temp_files(tmp_path):
-    ab.write_json_atomic(tmp_path / "a" / "x.json", {"v": 1})
-    ab.write_json_atomic(tmp_path / "a" / "x.json", {"v": 2})
-    assert ab.read_json(tmp_path / "a" / "x.json") == {"v": 2}
-    assert os.listdir(tmp_path / "a") == ["x.json"]
-
-
-def test_wilson_interval_matches_closed_form():
-    lo, hi = ab.wilson(5, 10)
-    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)

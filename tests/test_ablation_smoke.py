@@ -18,11 +18,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CELLS = [f"can-{m}-{t}" for m in ("vanilla", "vanilla_auxsp", "sphinx") for t in ("no_ta", "ta")]
 
 
-def _need_pieces():
-    for mod in ("sphinx_lab.generate", "sphinx_lab.train", "sphinx_lab.evaluate"):
-        pytest.importorskip(mod, reason=f"{mod} is not in this checkout yet")
-
-
 def _cmd(out, datasets, workers=1):
     return [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "smoke", "--out", str(out),
             "--datasets", str(datasets), "--workers", str(workers), "--no-progress"]
@@ -35,7 +30,6 @@ def datasets(tmp_path_factory):
 
 def test_smoke_sweep_end_to_end(tmp_path, datasets):
     """`make demo`'s command: every cell finishes and the report is written (real simulator)."""
-    _need_pieces()
     out = tmp_path / "out"
     r = subprocess.run(_cmd(out, datasets), cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -66,7 +60,6 @@ def _wait(pred, timeout, proc):
 def test_sigkill_mid_cell_then_resume(tmp_path, datasets):
     """Kill the runner (SIGKILL, no clean-up) while a cell runs; the re-run finishes the sweep,
     redoes no finished cell and loses none."""
-    _need_pieces()
     out = tmp_path / "out"
     proc = subprocess.Popen(_cmd(out, datasets, workers=2), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)

@@ -73,3 +73,43 @@ def test_inspect_bad_file_is_a_clear_error_without_traceback(tmp_path):
     assert "error:" in r.stderr and str(p) in r.stderr and "Traceback" not in r.stderr
     r = cli("inspect", str(tmp_path / "none.h5"))
     assert r.returncode == 2 and "file not found" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cli") / "syn.h5"
+    w = DatasetWriter(str(p), task="synthetic", task_spec_hash="h", backend="synthetic")
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+    return str(p)
+
+
+def test_train_preset_with_nested_overrides(tiny_dataset, tmp_path, capsys):
+    """`sphinx-lab train waypoint smoke --policy.n-layer 2 --optim.steps 3` trains that config."""
+    from sphinx_lab.train import PRESETS, load_checkpoint
+
+    out = tmp_path / "run"
+    assert main(["train", "waypoint", "smoke", "--dataset", tiny_dataset, "--out", str(out), "--policy.n-layer", "2",
+                 "--optim.steps", "3", "--data.alpha", "0.5", "--no-progress", "--threads", "1"]) == 0
+    ck = load_checkpoint(str(out))
+    assert ck["step"] == 3 and ck["policy_config"]["n_layer"] == 2
+    assert ck["train_config"]["data"]["alpha"] == 0.5
+    assert ck["policy_config"]["n_embd"] == PRESETS["smoke"].policy.n_embd  # the rest is the preset's
+    assert '"steps": 3' in capsys.readouterr().out
+
+
+def test_train_usage_errors_exit_2(tiny_dataset, tmp_path, capsys):
+    assert main(["train", "diffusion"]) == 2
+    assert "unknown policy 'diffusion'; known policies: waypoint" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # a typo in a flag: tyro's message, exit 2
+        main(["train", "waypoint", "smoke", "--policy.n-layr", "2"])
+    assert e.value.code == 2
+    # a checkpoint trained with another config: one line, no traceback
+    out = str(tmp_path / "r")
+    base = ["train", "waypoint", "smoke", "--dataset", tiny_dataset, "--out", out, "--optim.steps", "1", "--no-progress"]
+    assert main(base) == 0
+    capsys.readouterr()
+    assert main(base + ["--policy.method", "vanilla"]) == 2
+    err = capsys.readouterr().err
+    assert "different config" in err and "policy.method" in err and "Traceback" not in err

@@ -1,0 +1,471 @@
+"""The grid of an ablation: cell configs, named modifiers, axes, budgets, tables and expansion.
+
+An ablation is a list of axes; each axis is a list of *named modifiers*, small functions that
+edit a cell's config. One modifier is picked per axis; the picked modifiers' names, joined by
+``-``, name the cell (robomimic's paper-config generator works the same way)::
+
+    TASKS = Axis("task", [setter("can", {"task": "can", "demos": 20}, label="Can (20 demos)"), ...])
+    METHODS = Axis("method", [setter("vanilla", {"train.policy.method": "vanilla"}), ...])
+    TA = Axis("ta", [setter("no_ta", {"train.data.alpha": 0.0}), setter("ta", {"train.data.alpha": 0.2})])
+    Ablation("temporal_aug", "...", axes=[TASKS, METHODS, TA], table=Table(rows=["ta"], cols=["task", "method"]))
+    # -> cells can-vanilla-no_ta, can-vanilla-ta, ... each run for every seed
+
+A cell's config (:class:`CellConfig`) holds the real ``GenerateConfig``, ``TrainConfig`` and
+``EvalConfig`` it runs with. Modifiers address their fields by dotted path
+(``train.policy.method``); :func:`setter` checks each path when the modifier is *defined*, and an
+:class:`Ablation` probes every modifier when it is defined, so a typo fails at import time.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+from sphinx_lab.config import check_path, from_dict, revalidate, set_field, suggest, to_dict
+from sphinx_lab.errors import ConfigError, ConfigKeyError
+from sphinx_lab.evaluate import EvalConfig
+from sphinx_lab.generate import GenerateConfig
+from sphinx_lab.train import TrainConfig
+from sphinx_lab.train import preset as train_preset
+
+
+class AblationError(ConfigError):
+    """A problem with an ablation definition, its options or an output folder."""
+
+
+# ------------------------------------------------------------------------------------------------
+# The config of one cell
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class CellConfig:
+    """Everything that defines one cell of an ablation (one grid point and one training seed).
+
+    The top-level fields are the knobs the grid turns; :meth:`finalize` copies them into the real
+    ``gen`` / ``train`` / ``eval`` configs, which are what runs and what ``config.json`` records."""
+
+    task: str = ""
+    """Task name (see ``sphinx_lab.tasks.names()``)."""
+    demos: int = 0
+    """Demonstrations actually generated and trained on (after the budget's cap)."""
+    paper_demos: int = 0
+    """Demonstrations the paper used for this task (what the table header shows)."""
+    backend: str = "pybullet"
+    """Simulator backend used for generation and evaluation (``pybullet`` or ``maniskill``)."""
+    policy: str = "waypoint"
+    """Which registered policy trains and evaluates the cell (``sphinx_lab.registry``)."""
+    preset: str = "smoke"
+    """Name of the training preset ``train`` started from (set by the budget)."""
+    seed: int = 0
+    """Training seed; also selects this seed's block of evaluation initial states."""
+    eval_seed: int = 100_000
+    """First evaluation initial-state seed (far from the demo seeds, so evaluation never replays
+    a training scene). Seed ``k`` evaluates seeds ``eval_seed + 1000 k ...``; every cell with the
+    same training seed sees the same initial states (a paired comparison)."""
+    data_seed: int = 0
+    """First demo seed of the generated dataset."""
+    runnable: bool = True
+    """False for a column that cannot run yet (e.g. a baseline not implemented): shown as 'not run'."""
+    not_run_reason: str = ""
+    """Why the cell is not runnable (shown in the report)."""
+    gen: GenerateConfig = field(default_factory=lambda: GenerateConfig(progress=False))
+    """The dataset generation config (task, episodes, seed and backend come from the fields above)."""
+    train: TrainConfig = field(default_factory=lambda: train_preset("smoke"))
+    """The training config (dataset, out and seed are set per cell)."""
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(episodes=2, progress=False))
+    """The evaluation config (ckpt, out, task, backend and seed_offset are set per cell)."""
+
+    @property
+    def method(self) -> str:
+        """The method, for tables and plans: the waypoint variant (``train.policy.method``) or,
+        for another policy, its registry name."""
+        return self.train.policy.method if self.policy == "waypoint" else self.policy
+
+    @property
+    def alpha(self) -> float:
+        """The temporal-augmentation alpha (``train.data.alpha``), for tables and plans."""
+        return float(self.train.data.alpha)
+
+    def eval_seed_start(self) -> int:
+        """First evaluation initial-state seed of this cell (see ``eval_seed``)."""
+        return int(self.eval_seed + 1000 * self.seed)
+
+    def finalize(self) -> "CellConfig":
+        """Copy the grid knobs into the real configs (in place) and re-check them."""
+        self.gen.task, self.gen.backend = self.task, self.backend
+        self.gen.episodes, self.gen.seed = int(self.demos), int(self.data_seed)
+        self.train.seed = int(self.seed)
+        self.eval.task, self.eval.backend = self.task, self.backend
+        self.eval.seed_offset = self.eval_seed_start()
+        revalidate(self)
+        return self
+
+    def dataset_request(self) -> Dict[str, Any]:
+        """The part of the config that decides the dataset content (the cache key's input)."""
+        run_only = {"task", "backend", "episodes", "seed", "out", "workers", "progress"}
+        gen = {k: v for k, v in sorted(to_dict(self.gen).items()) if k not in run_only}
+        return {"task": self.task, "demos": int(self.demos), "backend": self.backend,
+                "data_seed": int(self.data_seed), "gen": gen}
+
+    def to_dict(self) -> Dict[str, Any]:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "CellConfig":
+        return from_dict(cls, d)
+
+    def copy(self) -> "CellConfig":
+        return copy.deepcopy(self)
+
+
+def check_fields(cfg: Any, prefix: str = "") -> None:
+    """Fail if a modifier created an attribute that is not a field (``c.eval.episode = 5``)."""
+    known = {f.name for f in dataclasses.fields(cfg)}
+    for name, v in vars(cfg).items():
+        if name not in known:
+            raise ConfigKeyError(f"{type(cfg).__name__} has no field '{prefix}{name}'{suggest(name, known)}")
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            check_fields(v, f"{prefix}{name}.")
+
+
+# ------------------------------------------------------------------------------------------------
+# Named modifiers, axes, budgets, tables, ablations
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Modifier:
+    """A named config edit. ``name`` becomes part of the cell name, ``label`` is the table text."""
+
+    fn: Callable[[CellConfig], None]
+    name: str
+    label: str
+
+    def __call__(self, cfg: CellConfig) -> None:
+        self.fn(cfg)
+
+
+def modifier(fn: Optional[Callable] = None, *, label: Optional[str] = None):
+    """Decorator: turn ``def big_batch(cfg): cfg.train.optim.batch_size = 128`` into a
+    :class:`Modifier` named after the function (``big_batch``)."""
+
+    def wrap(f):
+        return Modifier(f, f.__name__, label or f.__name__)
+
+    return wrap(fn) if fn is not None else wrap
+
+
+def setter(name: str, values: Optional[Mapping[str, Any]] = None, label: Optional[str] = None, **fields_: Any) -> Modifier:
+    """A modifier called ``name`` that sets dotted fields of :class:`CellConfig`, e.g.
+    ``setter("ta", {"train.data.alpha": 0.2})`` or ``setter("can", task="can", demos=20)``.
+
+    Every path is checked right away, so a typo fails where the modifier is defined."""
+    values = {**(values or {}), **fields_}
+    for k in values:
+        try:
+            check_path(CellConfig, k)
+        except ConfigKeyError as e:
+            raise ConfigKeyError(f"modifier '{name}': {e}") from None
+
+    def fn(cfg: CellConfig) -> None:
+        for k, v in values.items():
+            set_field(cfg, k, v)
+
+    fn.__name__ = name
+    return Modifier(fn, name, label or name)
+
+
+@dataclass
+class Axis:
+    """One dimension of the grid: a name (used by tables/plots) and its modifiers."""
+
+    name: str
+    modifiers: List[Modifier]
+
+    def __post_init__(self):
+        names = [m.name for m in self.modifiers]
+        if len(set(names)) != len(names):
+            raise AblationError(f"axis '{self.name}' has duplicate modifier names {names}")
+        for n in names:
+            if not n or "-" in n or "/" in n or n.startswith("."):
+                raise AblationError(f"modifier name {n!r} on axis '{self.name}': use letters, digits, '_' or '.'")
+
+    def get(self, name: str) -> Modifier:
+        for m in self.modifiers:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+
+@dataclass
+class Budget:
+    """How much compute one run of an ablation spends. The grid stays the same; the budget picks
+    the training preset, caps demos and sets seeds and evaluation episodes."""
+
+    name: str
+    """Budget name (``smoke``, ``teach``, ``paper``)."""
+    preset: str
+    """Training preset (a key of ``sphinx_lab.train.PRESETS``) every cell's ``train`` starts from."""
+    seeds: int
+    """Training seeds per grid point."""
+    eval_episodes: int
+    """Evaluation episodes per seed."""
+    max_demos: Optional[int] = None
+    """Cap on each task's demos (None = the paper's count)."""
+    demos: Dict[str, int] = field(default_factory=dict)
+    """Per-task demo counts that replace the paper's (applied before ``max_demos``)."""
+    max_tasks: Optional[int] = None
+    """Run only the first N tasks of the task axis (unless ``--tasks`` names them)."""
+    overrides: Dict[str, Any] = field(default_factory=dict)
+    """Dotted :class:`CellConfig` fields set for every cell before the modifiers (which win),
+    e.g. ``{"eval.max_decisions": 15}``."""
+    est_gen_s_per_demo: float = 10.0
+    """Cost model: seconds to generate one demo (used until this output folder has measurements)."""
+    est_train_s: float = 60.0
+    """Cost model: seconds to train one cell."""
+    est_eval_s_per_episode: float = 5.0
+    """Cost model: seconds per evaluation episode."""
+
+    def __post_init__(self):
+        for k in self.overrides:
+            try:
+                check_path(CellConfig, k)
+            except ConfigKeyError as e:
+                raise ConfigKeyError(f"budget '{self.name}': {e}") from None
+
+    def start(self) -> CellConfig:
+        """A fresh cell config with this budget's preset, episodes and overrides."""
+        cfg = CellConfig(preset=self.preset, train=train_preset(self.preset))
+        cfg.eval.episodes = int(self.eval_episodes)
+        for k, v in self.overrides.items():
+            set_field(cfg, k, v)
+        return cfg
+
+    def cap(self, cfg: CellConfig) -> None:
+        """Apply the demo counts and caps (after the modifiers set the task)."""
+        if cfg.task in self.demos:
+            cfg.demos = int(self.demos[cfg.task])
+        if self.max_demos is not None:
+            cfg.demos = min(int(cfg.demos), int(self.max_demos))
+
+
+@dataclass
+class Table:
+    """The report table: rows and columns are products of axis values (by axis name)."""
+
+    rows: List[str]
+    cols: List[str]
+    title: str = ""
+
+
+@dataclass
+class Bars:
+    """A grouped bar plot: one panel per value of ``panel`` (None: one panel), groups along ``x``,
+    one bar per value of ``hue``."""
+
+    panel: Optional[str]
+    x: str
+    hue: str
+
+
+@dataclass
+class Curve:
+    """A curve plot of success against the numeric config field ``field`` (dotted path), which the
+    modifiers of axis ``x`` set; one line per value of axis ``lines``."""
+
+    x: str
+    field: str
+    lines: str
+    label: str = ""
+    """The x-axis label (default: ``field``)."""
+    mark: Optional[float] = None
+    """An x value to mark with a dotted line (e.g. the paper's choice), or None."""
+
+
+@dataclass
+class Check:
+    """A statement about the results the paper makes, checked in the report.
+
+    ``larger`` >= ``smaller`` for each pair of cell names (mean success over seeds)."""
+
+    text: str
+    pairs: List[Tuple[str, str]]
+
+
+@dataclass
+class Ablation:
+    """An ablation: grid axes, the base config, the table layout and the paper's numbers."""
+
+    name: str
+    description: str
+    axes: List[Axis]
+    table: Table
+    base: Dict[str, Any] = field(default_factory=dict)
+    """Dotted :class:`CellConfig` fields set before the modifiers."""
+    task_axis: str = "task"
+    """Name of the axis whose modifiers pick the task (``--tasks`` filters it)."""
+    paper: Dict[Tuple[str, ...], float] = field(default_factory=dict)
+    """Paper's success % by modifier names (one per axis, in axis order)."""
+    paper_source: str = ""
+    """Where the paper numbers come from."""
+    budgets: Dict[str, Budget] = field(default_factory=dict)
+    """Budgets of this ablation (default: :data:`DEFAULT_BUDGETS`)."""
+    bars: Optional[Bars] = None
+    """The bar plot, or None."""
+    curve: Optional[Curve] = None
+    """The curve plot, or None."""
+    checks: List[Check] = field(default_factory=list)
+    """The paper's orderings to check in the report."""
+    notes: str = ""
+    """Extra text for the report (what the table means, what the paper says)."""
+
+    def __post_init__(self):
+        names = [a.name for a in self.axes]
+        if len(set(names)) != len(names):
+            raise AblationError(f"ablation '{self.name}': duplicate axis names {names}")
+        for ax in self.table.rows + self.table.cols:
+            if ax not in names:
+                raise AblationError(f"ablation '{self.name}': table axis '{ax}' is not one of {names}")
+        if sorted(self.table.rows + self.table.cols) != sorted(names):
+            raise AblationError(f"ablation '{self.name}': the table must use every axis once ({names})")
+        for key in self.paper:
+            self._check_key(key, "paper number")
+        for c in self.checks:
+            for pair in c.pairs:
+                for cell in pair:
+                    self._check_key(tuple(cell.split(CELL_JOIN)), f"check '{c.text}'")
+        for plot_axes in ([self.bars.panel, self.bars.x, self.bars.hue] if self.bars else []) + (
+                [self.curve.x, self.curve.lines] if self.curve else []):
+            if plot_axes is not None and plot_axes not in names:
+                raise AblationError(f"ablation '{self.name}': plot axis '{plot_axes}' is not one of {names}")
+        if self.curve is not None:
+            check_path(CellConfig, self.curve.field)
+        for k in self.base:
+            check_path(CellConfig, k)
+        for ax in self.axes:  # every modifier on a fresh config: typos fail at definition time
+            for m in ax.modifiers:
+                probe = CellConfig()
+                m(probe)
+                try:
+                    check_fields(probe)
+                except ConfigKeyError as e:
+                    raise ConfigKeyError(f"ablation '{self.name}', modifier '{m.name}': {e}") from None
+
+    def _check_key(self, key: Tuple[str, ...], what: str) -> None:
+        if len(key) != len(self.axes):
+            raise AblationError(f"ablation '{self.name}': {what} key {key} needs one modifier per axis")
+        for ax, n in zip(self.axes, key):
+            try:
+                ax.get(n)
+            except KeyError:
+                raise AblationError(f"ablation '{self.name}': {what} key {key}: axis '{ax.name}' has no "
+                                    f"modifier '{n}' ({[m.name for m in ax.modifiers]})") from None
+
+    def axis(self, name: str) -> Axis:
+        for a in self.axes:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+    def budget(self, name: str) -> Budget:
+        b = self.budgets or DEFAULT_BUDGETS
+        if name not in b:
+            raise AblationError(f"unknown budget '{name}'; known budgets: {', '.join(b)}")
+        return b[name]
+
+    def probe(self, combo: Sequence[Modifier]) -> CellConfig:
+        """The cell config of one grid point with no budget applied (for labels, plots, not-run cells)."""
+        cfg = CellConfig()
+        for k, v in self.base.items():
+            set_field(cfg, k, v)
+        for m in combo:
+            m(cfg)
+        return cfg
+
+
+DEFAULT_BUDGETS: Dict[str, Budget] = {
+    "smoke": Budget("smoke", preset="smoke", seeds=1, eval_episodes=2, max_demos=3, max_tasks=1,
+                    est_gen_s_per_demo=8.0, est_train_s=15.0, est_eval_s_per_episode=5.0),
+    # teach: the paper's demo counts, one seed x 50 episodes, and the `teach` training preset as it
+    # is (1000 steps; the one that reaches 90 % on Can with SPHINX), at most 15 waypoint decisions per
+    # episode (the demos need 5-7). Measured: benchmarks/results/ablation_teach.json.
+    "teach": Budget("teach", preset="teach", seeds=1, eval_episodes=50, overrides={"eval.max_decisions": 15},
+                    est_gen_s_per_demo=2.5, est_train_s=550.0, est_eval_s_per_episode=1.0),
+    "paper": Budget("paper", preset="paper", seeds=3, eval_episodes=100,
+                    est_gen_s_per_demo=8.0, est_train_s=4 * 3600.0, est_eval_s_per_episode=3.0),
+}
+"""Budgets shared by the ablations (an ablation can define its own in ``Ablation.budgets``)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Grid expansion
+# ------------------------------------------------------------------------------------------------
+
+CELL_JOIN = "-"
+
+
+@dataclass
+class Cell:
+    """One grid point and one seed, ready to run."""
+
+    name: str  # "can-sphinx-ta"
+    mods: Tuple[str, ...]  # modifier names, one per axis
+    seed: int
+    cfg: CellConfig
+
+    @property
+    def key(self) -> str:
+        return f"{self.name}/seed{self.seed}"
+
+    def dir(self, out) -> Path:
+        return Path(out) / "cells" / self.name / f"seed{self.seed}"
+
+
+def expand(ablation: Ablation, budget: Budget, seeds: Optional[int] = None, tasks: Optional[Sequence[str]] = None,
+           base: Optional[Dict[str, Any]] = None) -> List[Cell]:
+    """All cells of ``ablation`` under ``budget``: axes product x seeds, in a stable order.
+
+    Each cell config is built as: the budget's preset and overrides, the ablation's ``base``, the
+    caller's ``base`` (e.g. the backend), the modifiers, the budget's demo caps, then
+    :meth:`CellConfig.finalize`. ``tasks`` filters the task axis by task name
+    (``--tasks can,square``); without it the budget's ``max_tasks`` keeps the first N."""
+    n_seeds = budget.seeds if seeds is None else int(seeds)
+    if n_seeds < 1:
+        raise AblationError(f"--seeds must be >= 1 (got {n_seeds})")
+    task_names_seen: List[str] = []
+    cells: List[Cell] = []
+    for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
+        name = CELL_JOIN.join(m.name for m in combo)
+        cfg = budget.start()
+        for k, v in {**ablation.base, **(base or {})}.items():
+            set_field(cfg, k, v)
+        for m in combo:
+            m(cfg)
+        check_fields(cfg)
+        if not cfg.task:
+            raise AblationError(f"ablation '{ablation.name}': no modifier set the task of cell {name}")
+        if cfg.paper_demos == 0:
+            cfg.paper_demos = cfg.demos
+        budget.cap(cfg)
+        if cfg.demos < 1:
+            raise AblationError(f"cell {name}: demos must be >= 1 (got {cfg.demos})")
+        if cfg.task not in task_names_seen:
+            task_names_seen.append(cfg.task)
+        for s in range(n_seeds):
+            c = cfg.copy()
+            c.seed = s
+            cells.append(Cell(name, tuple(m.name for m in combo), s, c.finalize()))
+    if tasks:
+        unknown = [t for t in tasks if t not in task_names_seen]
+        if unknown:
+            raise AblationError(f"ablation '{ablation.name}' has no task(s) {unknown}; its tasks: {', '.join(task_names_seen)}")
+        keep = set(tasks)
+    elif budget.max_tasks is not None:
+        keep = set(task_names_seen[: budget.max_tasks])
+    else:
+        keep = set(task_names_seen)
+    return [c for c in cells if c.cfg.task in keep]

@@ -1,0 +1,172 @@
+"""The ablation report: the table in the paper's layout, the paper's orderings, the CSVs, the protocol.
+
+Everything is rebuilt offline from the saved cell folders by :func:`write_report`
+(``python -m ablations.run <name> --report-only``).
+"""
+from __future__ import annotations
+
+import csv
+import io as _io
+import itertools
+from pathlib import Path
+from typing import Any, Dict, List, Tuple
+
+from sphinx_lab import io
+from sphinx_lab.ablation.datasets import dataset_done_path
+from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
+from sphinx_lab.ablation.plots import plot_bars, plot_curve
+from sphinx_lab.ablation.results import CellResult, axis_label, collect
+from sphinx_lab.ablation.sweep import fmt_s, machine_info
+from sphinx_lab.stats import wilson
+
+
+def table_markdown(ablation: Ablation, results: Dict[str, CellResult]) -> str:
+    """The results table in the paper's layout: ``ours mean ± std (paper X)`` per cell."""
+    names = [a.name for a in ablation.axes]
+    t = ablation.table
+    row_combos = list(itertools.product(*[[m.name for m in ablation.axis(a).modifiers] for a in t.rows]))
+    col_combos = list(itertools.product(*[[m.name for m in ablation.axis(a).modifiers] for a in t.cols]))
+
+    def key(rc, cc):
+        d = dict(zip(t.rows, rc))
+        d.update(zip(t.cols, cc))
+        return CELL_JOIN.join(d[n] for n in names)
+
+    head = [" / ".join(ablation.axis(a).name for a in t.rows)]
+    for cc in col_combos:
+        head.append(" · ".join(axis_label(ablation, a, m, results) for a, m in zip(t.cols, cc)))
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for rc in row_combos:
+        row = [" · ".join(axis_label(ablation, a, m, results) for a, m in zip(t.rows, rc))]
+        for cc in col_combos:
+            row.append(results[key(rc, cc)].text())
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def check_results(ablation: Ablation, results: Dict[str, CellResult]) -> List[Tuple[str, str]]:
+    """Evaluate each :class:`Check`: 'holds', 'does not hold (...)' or 'not enough data'."""
+    out = []
+    for c in ablation.checks:
+        verdicts = []
+        ok, missing = True, False
+        for big, small in c.pairs:
+            a, b = results[big], results[small]
+            if not a.rates or not b.rates:
+                missing = True
+                continue
+            verdicts.append(f"{big} {a.mean:.1f} {'≥' if a.mean >= b.mean else '<'} {small} {b.mean:.1f}")
+            ok &= a.mean >= b.mean
+        status = "not enough data" if missing and not verdicts else ("holds" if ok else "does not hold")
+        if missing and verdicts:
+            status += " (some cells missing)"
+        out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
+    return out
+
+
+def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> None:
+    """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point."""
+    axes = [a.name for a in ablation.axes]
+    buf = _io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["ablation", "cell", *axes, "task", "demos", "paper_demos", "method", "alpha", "preset", "backend",
+                "seed", "episodes", "successes", "success_rate", "train_s", "eval_s", "paper"])
+    for name, r in results.items():
+        for sd in sorted((out / "cells" / name).glob("seed*")) if (out / "cells" / name).exists() else []:
+            if not (sd / "done").exists():
+                continue
+            cfg = CellConfig.from_dict(io.read_json(sd / "config.json")["cell"])
+            e = io.read_json(sd / "eval.json")
+            w.writerow([ablation.name, name, *r.mods, cfg.task, cfg.demos, cfg.paper_demos, cfg.method, cfg.alpha,
+                        cfg.preset, cfg.backend, cfg.seed, e.get("num_episodes"), e.get("successes"),
+                        f"{float(e['success_rate']):.4f}", f"{e.get('timing', {}).get('train_s', 0):.1f}",
+                        f"{e.get('timing', {}).get('eval_s', 0):.1f}", "" if r.paper is None else r.paper])
+    io.write_text(out / "results.csv", buf.getvalue())
+    buf = _io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["ablation", "cell", *axes, "status", "seeds", "episodes", "successes", "mean_pct", "std_pct",
+                "wilson_lo_pct", "wilson_hi_pct", "paper_pct"])
+    for name, r in results.items():
+        lo, hi = wilson(r.successes, r.episodes)
+        w.writerow([ablation.name, name, *r.mods, r.status, len(r.rates), r.episodes, r.successes,
+                    "" if not r.rates else f"{r.mean:.2f}", "" if not r.rates else f"{r.std:.2f}",
+                    "" if not r.episodes else f"{100 * lo:.1f}", "" if not r.episodes else f"{100 * hi:.1f}",
+                    "" if r.paper is None else r.paper])
+    io.write_text(out / "summary.csv", buf.getvalue())
+
+
+def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> str:
+    """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine."""
+    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+    cfgs = [r.cfg for r in results.values() if r.cfg is not None and r.status != "not run"]
+    demos: Dict[str, Tuple[int, int]] = {}
+    for c in cfgs:
+        demos[c.task] = (c.demos, c.paper_demos)
+    seeds = sorted({int(p.name[4:]) for p in out.glob("cells/*/seed*") if (p / "done").exists()})
+    eps = sorted({r.episodes // max(1, len(r.rates)) for r in results.values() if r.rates})
+    tot = sorted({r.episodes for r in results.values() if r.rates})
+    budget = sweep.get("budget", {})
+    sessions = sweep.get("sessions", [])
+    wall = sum(s["wall_s"] for s in sessions)
+    gen_s = 0.0
+    for p in sweep.get("datasets", {}):
+        d = dataset_done_path(p)
+        if d.exists():
+            gen_s += float(io.read_json(d).get("gen_s", 0.0))
+    train_s = sum(r.train_s for r in results.values())
+    eval_s = sum(r.eval_s for r in results.values())
+    mach = sessions[-1]["machine"] if sessions else machine_info()
+    backends = sorted({c.backend for c in cfgs})
+    presets = sorted({c.preset for c in cfgs})
+    demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
+    return (
+        f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
+        f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. "
+        f"Seeds: {len(seeds)} ({', '.join(map(str, seeds)) or '—'}), one model trained per seed. "
+        f"Evaluation: {', '.join(map(str, eps)) or '—'} episodes per seed, {', '.join(map(str, tot)) or '—'} per cell "
+        f"in total; the evaluation initial states never overlap the demo seeds, and every cell with the same seed sees the same ones. "
+        f"Numbers are success rate %, mean ± sample std over seeds; the paper's number (its protocol: "
+        f"human waypoint-mode demos, 100 evaluation episodes per evaluation in the authors' code, the 6-layer "
+        f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
+        f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s) "
+        f"(work: generation {fmt_s(gen_s)}, training {fmt_s(train_s)}, evaluation {fmt_s(eval_s)}, summed over "
+        f"processes). Machine: {mach.get('cpu', '?')}, {mach.get('cores', '?')} cores, GPU {mach.get('gpu', '?')}, "
+        f"{mach.get('os', '?')}, Python {mach.get('python', '?')}, torch {mach.get('torch', '?')}."
+    )
+
+
+def write_report(ablation: Ablation, out) -> Dict[str, Any]:
+    """Rebuild ``report.md``, ``results.csv``, ``summary.csv`` and the plots from ``out``'s cell folders."""
+    out = Path(out)
+    if not (out / "cells").exists():
+        raise AblationError(f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first "
+                            f"(or pass the --out it used)")
+    results = collect(ablation, out)
+    write_csv(ablation, out, results)
+    bars = plot_bars(ablation, out, results)
+    curve = plot_curve(ablation, out, results)
+    md = [f"# Ablation `{ablation.name}`", "", ablation.description, ""]
+    if ablation.table.title:
+        md += [f"**{ablation.table.title}** — success rate %, ours mean ± std over seeds (paper's number).", ""]
+    md += [table_markdown(ablation, results), ""]
+    if any(len(r.rates) == 1 for r in results.values()):
+        md += ["A cell with one seed shows its success rate and, in brackets, the 95 % Wilson interval "
+               "over its evaluation episodes (there is no spread over seeds to show).", ""]
+    if ablation.paper_source:
+        md += [f"Paper numbers: {ablation.paper_source}", ""]
+    md += [protocol_text(ablation, out, results), ""]
+    checks = check_results(ablation, results)
+    if checks:
+        md += ["## The paper's orderings", ""]
+        md += [f"- {t}: **{v}**" for t, v in checks] + [""]
+    if ablation.notes:
+        md += ["## Notes", "", ablation.notes, ""]
+    plots = [p for p in (bars, curve) if p is not None]
+    if plots:
+        md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
+    md += ["Files: `results.csv` (one row per cell and seed), `summary.csv` (one row per cell), "
+           "`cells/<cell>/seed<k>/` (config.json, train/, eval.json, done). Rebuild this report with "
+           f"`python -m ablations.run {ablation.name} --report-only --out {out}`.", ""]
+    io.write_text(out / "report.md", "\n".join(md))
+    return {"report": str(out / "report.md"), "results": results, "checks": checks,
+            "plots": [str(p) for p in plots]}

@@ -1,0 +1,362 @@
+"""The sweep: cells run (train -> evaluate) in their folders, a plan with a cost estimate, executors.
+
+A cell (one grid point and one seed) runs: dataset (generated once, cached and shared, see
+:mod:`sphinx_lab.ablation.datasets`) -> train -> evaluate, through the policy's entry in
+:mod:`sphinx_lab.registry`. Its folder ``<out>/cells/<cell>/seed<k>/`` holds ``config.json``
+(written first), the training run (``train/``, with its log), ``eval.json`` and finally the
+``done`` marker, written last and atomically. A re-run skips every cell with a ``done`` marker,
+so a killed sweep resumes and loses nothing; an unfinished cell resumes from its training
+checkpoint. Cells run in parallel in a local process pool (``workers`` processes).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from sphinx_lab import io
+from sphinx_lab.ablation.datasets import dataset_done_path, dataset_job, dataset_path, generate_dataset, task_fingerprint
+from sphinx_lab.ablation.grid import Ablation, Budget, Cell, CellConfig, expand
+
+# ------------------------------------------------------------------------------------------------
+# One cell: train -> evaluate
+# ------------------------------------------------------------------------------------------------
+
+
+def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
+    """Real cell: the registered policy's train entry, then its evaluation. Returns ``eval.json``'s
+    content: at least ``success_rate``, ``episodes``, ``successes`` and ``timing``."""
+    import torch
+
+    from sphinx_lab import registry
+
+    entry = registry.get_policy(cfg.policy)
+    cell_dir = Path(cell_dir)
+    t0 = time.time()
+    # progress off (the sweep shows one bar); threads: this worker's share of the cores
+    tcfg = dataclasses.replace(cfg.train, dataset=str(dataset), out=str(cell_dir / "train"), progress=False,
+                               threads=torch.get_num_threads())
+    tres = entry.train(tcfg) or {}
+    t1 = time.time()
+    ecfg = dataclasses.replace(cfg.eval, ckpt=str(tres.get("ckpt") or cell_dir / "train"), out=str(cell_dir / "eval"),
+                               progress=False)
+    eres = entry.evaluate(ecfg) or {}
+    t2 = time.time()
+    return normalise_eval(eres, train_result=tres, train_s=t1 - t0, eval_s=t2 - t1)
+
+
+def normalise_eval(eres: Dict[str, Any], train_result: Optional[Dict[str, Any]] = None, train_s: float = 0.0,
+                   eval_s: float = 0.0) -> Dict[str, Any]:
+    """Bring an evaluation result into the ``eval.json`` shape used by the report."""
+    out = dict(eres)
+    eps = eres.get("episodes")
+    if isinstance(eps, list):  # per-episode records
+        n = len(eps)
+        k = int(sum(bool(e.get("success")) for e in eps))
+    else:
+        n = int(eps if eps is not None else eres.get("num_episodes", 0))
+        k = int(eres.get("successes", round(float(eres.get("success_rate", 0.0)) * n)))
+    out["num_episodes"] = n
+    out["successes"] = k
+    out["success_rate"] = float(eres.get("success_rate", k / n if n else float("nan")))
+    out["timing"] = {"train_s": float(train_s), "eval_s": float(eval_s)}
+    if train_result is not None:
+        out["train_result"] = {k2: v for k2, v in train_result.items() if _small(v)}
+    return out
+
+
+def _small(v) -> bool:
+    try:
+        return len(io.dumps(v, indent=0)) < 20000
+    except Exception:
+        return False
+
+
+def cell_job(cfg_dict: Dict[str, Any], cell_dir: str, dataset: str, cell_fn: Callable) -> Dict[str, Any]:
+    """Run one cell in its folder: config.json, cell_fn, eval.json, timing, then ``done`` (last).
+
+    Holds an exclusive lock on the cell folder while running."""
+    cfg = CellConfig.from_dict(cfg_dict)
+    d = Path(cell_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    with io.file_lock(d / ".lock", f"cell {d}"):
+        if (d / "done").exists():
+            return io.read_json(d / "eval.json")
+        attempts = io.read_json(d / "attempts.json")["attempts"] + 1 if (d / "attempts.json").exists() else 1
+        io.write_json(d / "attempts.json", {"attempts": attempts})
+        io.write_json(d / "config.json", {"cell": cfg.to_dict(), "dataset": dataset})
+        t0 = time.time()
+        res = cell_fn(cfg, str(d), dataset)
+        res = dict(res)
+        res.setdefault("timing", {})
+        res["timing"]["cell_s"] = time.time() - t0
+        res["timing"]["attempts"] = attempts
+        io.write_json(d / "eval.json", res)
+        io.write_json(d / "done", {"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        return res
+
+
+def worker_init(threads: int) -> None:
+    """Pool worker set-up: die with the parent (Linux), and share the cores fairly."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    _set_threads(threads)
+
+
+# ------------------------------------------------------------------------------------------------
+# Cost estimate and the grid printout
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Plan:
+    """What a run will do: every cell, its dataset, and which parts are already done."""
+
+    ablation: Ablation
+    budget: Budget
+    cells: List[Cell]
+    out: Path
+    datasets: Dict[str, Dict[str, Any]]  # dataset path -> request
+    cell_dataset: Dict[str, str]  # cell key -> dataset path
+
+    def done(self, cell: Cell) -> bool:
+        return (cell.dir(self.out) / "done").exists()
+
+    def dataset_done(self, path: str) -> bool:
+        return dataset_done_path(path).exists()
+
+
+def measured_costs(out: Path, budget: Budget) -> Dict[str, float]:
+    """Per-unit costs measured by finished cells in ``out`` (falls back to the budget's model)."""
+    train, ev = [], []
+    for p in Path(out).glob("cells/*/seed*/eval.json"):
+        try:
+            r = io.read_json(p)
+            t = r.get("timing", {})
+            train.append(float(t["train_s"]))
+            if r.get("num_episodes"):
+                ev.append(float(t["eval_s"]) / r["num_episodes"])
+        except Exception:
+            continue
+    return {"train_s": float(np.mean(train)) if train else budget.est_train_s,
+            "eval_s_per_episode": float(np.mean(ev)) if ev else budget.est_eval_s_per_episode,
+            "gen_s_per_demo": budget.est_gen_s_per_demo, "measured": bool(train)}
+
+
+def estimate(plan: Plan, workers: int) -> Dict[str, float]:
+    """Estimated seconds of the pending work: generation, training, evaluation, and wall time."""
+    c = measured_costs(plan.out, plan.budget)
+    gen = sum(r["demos"] * c["gen_s_per_demo"] for p, r in plan.datasets.items() if not plan.dataset_done(p))
+    pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
+    train = len(pending) * c["train_s"]
+    ev = sum(cl.cfg.eval.episodes for cl in pending) * c["eval_s_per_episode"]
+    ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
+    wall = gen / min(workers, ndata) + (train + ev) / max(1, min(workers, max(1, len(pending))))
+    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall,
+            "measured": c["measured"]}
+
+
+def fmt_s(s: float) -> str:
+    s = float(s)
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.1f} min"
+    return f"{s / 3600:.1f} h"
+
+
+def describe_plan(plan: Plan, workers: int) -> str:
+    """The grid as text (cells x seeds with status) and the estimated cost."""
+    ab, b = plan.ablation, plan.budget
+    lines = [f"ablation '{ab.name}' — budget '{b.name}' (preset {b.preset}, "
+             f"{len({c.seed for c in plan.cells})} seed(s), {b.eval_episodes} eval episodes per seed) -> {plan.out}"]
+    lines.append("axes: " + " x ".join(f"{a.name}{{{', '.join(m.name for m in a.modifiers)}}}" for a in ab.axes))
+    lines.append("datasets:")
+    for p, r in plan.datasets.items():
+        lines.append(f"  {'cached ' if plan.dataset_done(p) else 'to make'}  {p}  ({r['task']}, {r['demos']} demos, {r['backend']})")
+    lines.append(f"{'cell':40s} {'task':8s} {'demos':>5s} {'method':14s} {'alpha':>5s}  seeds")
+    by_name: Dict[str, List[Cell]] = {}
+    for c in plan.cells:
+        by_name.setdefault(c.name, []).append(c)
+    for name, cs in by_name.items():
+        cfg = cs[0].cfg
+        if not cfg.runnable:
+            st = f"not run ({cfg.not_run_reason or 'not runnable'})"
+        else:
+            st = " ".join(f"{c.seed}:{'done' if plan.done(c) else 'todo'}" for c in cs)
+        lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f}  {st}")
+    e = estimate(plan, workers)
+    runnable = [c for c in plan.cells if c.cfg.runnable]
+    todo = [c for c in runnable if not plan.done(c)]
+    lines.append(f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
+                 f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
+                 f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
+                 f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s)")
+    return "\n".join(lines)
+
+
+def make_plan(ablation: Ablation, budget: Budget, out, datasets_dir,
+              seeds: Optional[int] = None, tasks: Optional[Sequence[str]] = None, base: Optional[Dict[str, Any]] = None,
+              fingerprint: Callable[[str], str] = task_fingerprint) -> Plan:
+    cells = expand(ablation, budget, seeds=seeds, tasks=tasks, base=base)
+    datasets: Dict[str, Dict[str, Any]] = {}
+    cell_dataset: Dict[str, str] = {}
+    prints: Dict[str, str] = {}
+    for c in cells:
+        if not c.cfg.runnable:
+            continue
+        t = c.cfg.task
+        if t not in prints:
+            prints[t] = fingerprint(t)
+        req = c.cfg.dataset_request()
+        p = str(dataset_path(datasets_dir, req, prints[t]))
+        datasets[p] = req
+        cell_dataset[c.key] = p
+    return Plan(ablation, budget, cells, Path(out), datasets, cell_dataset)
+
+
+# ------------------------------------------------------------------------------------------------
+# The sweep
+# ------------------------------------------------------------------------------------------------
+
+
+def machine_info() -> Dict[str, Any]:
+    """The machine a sweep ran on (for the report's protocol paragraph)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    info = {"host": platform.node(), "os": platform.platform(), "python": platform.python_version(),
+            "cpu": cpu, "cores": os.cpu_count()}
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
+    except Exception:
+        info["gpu"] = "unknown"
+    return info
+
+
+def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, dataset_fn: Callable = generate_dataset,
+              progress: bool = True, log: Callable[[str], None] = print) -> Dict[str, Any]:
+    """Run every pending cell of ``plan``: first the missing datasets (each once, in this process,
+    the generator using ``workers`` processes), then the cells in a pool of ``workers`` processes
+    (1 = in this process). Finished cells are skipped.
+
+    ``cell_fn(cfg, cell_dir, dataset) -> dict`` and ``dataset_fn(request, path, workers) -> dict``
+    default to the real generate/train/evaluate pieces; tests may pass small real functions
+    (they must be importable top-level functions when ``workers > 1``).
+    Returns a summary: cells run, failed, skipped, wall time."""
+    from tqdm import tqdm
+
+    out = plan.out
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    failed: Dict[str, str] = {}
+    ran: List[str] = []
+    with io.file_lock(out / ".sweep.lock", f"output folder {out}"):
+        todo = [c for c in plan.cells if c.cfg.runnable and not plan.done(c)]
+        # 1. datasets, each once, in this process; the generator parallelises over episodes itself
+        bad_data: Dict[str, str] = {}
+        for p in sorted({plan.cell_dataset[c.key] for c in todo}):
+            if plan.dataset_done(p):
+                continue
+            log(f"[ablation] generating dataset {p} ({plan.datasets[p]['demos']} demos, {workers} worker(s))")
+            try:
+                m = dataset_job(plan.datasets[p], p, dataset_fn, workers)
+                log(f"[ablation] dataset ready in {m['gen_s']:.0f} s: {p}")
+            except Exception as e:  # noqa: BLE001 - its cells fail, the others go on
+                bad_data[p] = f"dataset {p} failed: {type(e).__name__}: {e}"
+                log(f"[ablation] {bad_data[p]}\n{traceback.format_exc()}")
+        for c in todo:
+            if plan.cell_dataset[c.key] in bad_data:
+                failed[c.key] = bad_data[plan.cell_dataset[c.key]]
+        # 2. cells, in a process pool (or here when workers == 1)
+        jobs = [c for c in todo if c.key not in failed]
+        bar = tqdm(total=len(jobs), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
+        threads = max(1, (os.cpu_count() or 1) // max(1, min(workers, max(1, len(jobs)))))
+
+        def finished(cell: Cell, result=None, error: Optional[BaseException] = None, tb: str = ""):
+            bar.update(1)
+            if error is not None:
+                failed[cell.key] = f"{type(error).__name__}: {error}"
+                io.write_text(cell.dir(out) / "error.txt", tb or str(error))
+                log(f"[ablation] cell {cell.key} FAILED: {type(error).__name__}: {error}")
+            else:
+                ran.append(cell.key)
+                bar.set_postfix_str(f"{cell.key}: {100 * float(result.get('success_rate', float('nan'))):.0f}%")
+
+        def args(c: Cell):
+            return (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn)
+
+        try:
+            if workers <= 1 or len(jobs) <= 1:
+                _set_threads(threads)
+                for c in jobs:
+                    try:
+                        finished(c, cell_job(*args(c)))
+                    except Exception as e:  # noqa: BLE001 - one bad cell must not stop the sweep
+                        finished(c, error=e, tb=traceback.format_exc())
+            elif jobs:
+                import multiprocessing as mp
+
+                with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                         initializer=worker_init, initargs=(threads,)) as pool:
+                    futures = {pool.submit(cell_job, *args(c)): c for c in jobs}
+                    pending = set(futures)
+                    while pending:
+                        done_set, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in done_set:
+                            try:
+                                finished(futures[fut], fut.result())
+                            except Exception as e:  # noqa: BLE001
+                                finished(futures[fut], error=e,
+                                         tb="".join(traceback.format_exception(type(e), e, e.__traceback__)))
+        finally:
+            bar.close()
+        wall = time.time() - t_start
+        _record_session(plan, workers, wall, ran, failed)
+    return {"ran": ran, "failed": failed, "skipped": len(plan.cells) - len(todo), "wall_s": wall}
+
+
+def _set_threads(threads: int) -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+    except Exception:
+        pass
+
+
+def _record_session(plan: Plan, workers: int, wall: float, ran: List[str], failed: Dict[str, str]) -> None:
+    """Append this invocation to ``<out>/sweep.json`` (sessions: budget, workers, wall time, machine)."""
+    p = plan.out / "sweep.json"
+    data = io.read_json(p) if p.exists() else {"ablation": plan.ablation.name, "sessions": []}
+    data["sessions"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() - wall)),
+                             "wall_s": wall, "budget": plan.budget.name, "workers": workers,
+                             "ran": ran, "failed": failed, "machine": machine_info(), "argv": sys.argv})
+    data["budget"] = dataclasses.asdict(plan.budget)
+    data["datasets"] = {p2: r for p2, r in plan.datasets.items()}
+    io.write_json(p, data)
