@@ -68,7 +68,7 @@ def camera_images(sim):
     """{camera name: rgb (H, W, 3) uint8} of the external cameras, on either backend."""
     out = {}
     for cam in sim.spec.scene().external_cameras():
-        out[cam.name] = sim.render_rgb(cam.name) if hasattr(sim, "render_rgb") else sim.render(cam)[0]
+        out[cam.name] = sim.render_rgb(cam.name)  # part of the SimBackend interface
     return out
 
 

@@ -19,13 +19,23 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field, is_dataclass
-from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
+import os
+import sys
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Type, TypeVar, Union
 
 import numpy as np
 
+from sphinx_lab.errors import ConfigError
+from sphinx_lab.io import to_jsonable
+
 ROBOT_BASE_POS = (-0.615, 0.0, 0.0)
 """Panda base position in the world frame (ManiSkill's table-scene placement)."""
+
+PANDA_REST_QPOS: Tuple[float, ...] = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
+"""Panda joint positions at ManiSkill's ``rest`` keyframe (7 arm joints in radians, 2 finger
+joints in metres): the TCP sits at about (0.0, 0.0, 0.17) in the world, the tool points straight
+down (``geometry.TOOL_DOWN``) and the gripper is open. The default :attr:`TaskSpec.home_qpos`."""
 
 # ----------------------------------------------------------------------------------------------
 # Poses
@@ -273,21 +283,46 @@ class TaskSpec:
     """Base class of every task. Subclasses set the class attributes and implement the methods.
 
     The class docstring of a task follows ManiSkill's convention: *Task Description /
-    Randomizations / Success Conditions* plus *Salient Points*.
+    Randomizations / Success Conditions* plus *Salient Points*. A task registers itself with
+    :func:`register_task`.
+
+    **The task <-> backend contract.** A simulator backend (``sphinx_lab.sim.*``) reads exactly
+    these members of a spec, and nothing else:
+
+    ============================  =================================================================
+    :attr:`name`                  error messages; the ManiSkill env id ``SphinxLab-<Name>-v1``
+    :attr:`max_steps`             the ManiSkill env's ``max_episode_steps``
+    :attr:`home_qpos`             the Panda's joint positions at every ``reset``
+    :meth:`scene`                 bodies, articulations, cameras and crop box to build
+    :meth:`initial_state`         object poses, joint positions and articulation poses per seed
+    :meth:`success`               ``SimBackend.success()`` and ManiSkill's ``evaluate()``
+    ============================  =================================================================
+
+    The recorder and evaluation also read :meth:`solve`, :meth:`demo_rng`,
+    :attr:`demonstrator_version` and :meth:`spec_hash`. The robot base sits at
+    :data:`ROBOT_BASE_POS` for every task (a convention, not a task attribute).
     """
 
     name: str = ""
+    """Registry key (lower case, e.g. ``"can"``); also names the ManiSkill env ``SphinxLab-Can-v1``."""
     max_steps: int = 300
-    """Control-step cap for one evaluation episode."""
+    """Control-step cap for one evaluation episode (and the ManiSkill env's ``max_episode_steps``)."""
     demonstrator_version: str = "1"
+    """Bump when :meth:`solve` changes, so datasets recorded with the old demonstrator are told apart."""
+    home_qpos: Tuple[float, ...] = PANDA_REST_QPOS
+    """Panda joint positions at reset: 7 arm joints (radians) + 2 finger joints (metres). Every
+    backend puts the robot here on ``reset`` and PyBullet's IK pulls its null space towards it."""
 
     def scene(self) -> Scene:
+        """The static description of the scene (bodies, articulations, cameras, crop box)."""
         raise NotImplementedError
 
     def sample_initial_state(self, rng: np.random.Generator) -> InitialState:
+        """The randomization: an initial state drawn with ``rng`` (backends call :meth:`initial_state`)."""
         raise NotImplementedError
 
     def success(self, state: SimState) -> bool:
+        """Whether ``state`` solves the task."""
         raise NotImplementedError
 
     def solve(self, state: SimState, rng: np.random.Generator) -> List[Segment]:
@@ -305,17 +340,85 @@ class TaskSpec:
 
     def spec_hash(self) -> str:
         """A short hash of the scene description, recorded in datasets for provenance."""
-        blob = json.dumps(_jsonable(self.scene()), sort_keys=True).encode()
+        blob = json.dumps(_rounded(to_jsonable(self.scene())), sort_keys=True).encode()
         return hashlib.sha256(blob + self.name.encode() + self.demonstrator_version.encode()).hexdigest()[:16]
 
 
-def _jsonable(x):
-    if is_dataclass(x):
-        return {k: _jsonable(v) for k, v in asdict(x).items()}
+# ----------------------------------------------------------------------------------------------
+# The task registry (``sphinx_lab.tasks.names()/get()`` read it)
+# ----------------------------------------------------------------------------------------------
+
+_TASKS: Dict[str, Type[TaskSpec]] = {}
+_ON_REGISTER: List[Callable[[Type[TaskSpec]], None]] = []
+
+T = TypeVar("T", bound=Type[TaskSpec])
+
+
+class DuplicateTaskError(ConfigError):
+    """Two different task classes registered the same name."""
+
+
+def register_task(cls: T) -> T:
+    """Class decorator: register a :class:`TaskSpec` subclass under its ``name``.
+
+    ``sphinx_lab.tasks`` imports every module of its package, so a task file that uses this
+    decorator is all a new task needs. Registering a second, different class under a taken name
+    raises :class:`DuplicateTaskError`; re-running the same definition (same module and
+    qualified name, e.g. a re-executed notebook cell or a reloaded module) replaces it, and the
+    same file imported under a second module name (``tasks.can`` next to ``sphinx_lab.tasks.can``
+    when the repository root is on ``sys.path``) keeps the first.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, TaskSpec)):
+        raise TypeError(f"@register_task decorates a TaskSpec subclass, not {cls!r}")
+    name = cls.name
+    if not name or not isinstance(name, str):
+        raise ConfigError(f"task class {cls.__qualname__} needs a non-empty class attribute `name`")
+    if len(cls.home_qpos) != 9:
+        raise ConfigError(f"task '{name}': home_qpos must have 9 entries (7 arm + 2 finger joints), "
+                          f"got {len(cls.home_qpos)}")
+    old = _TASKS.get(name)
+    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
+        if old.__qualname__ == cls.__qualname__ and _source_file(old) is not None \
+                and _source_file(old) == _source_file(cls):
+            return cls  # one file imported under two module names (``tasks.can`` from the repo root): keep the first
+        raise DuplicateTaskError(f"task name '{name}' is taken by {old.__module__}.{old.__qualname__}; "
+                                 f"give {cls.__module__}.{cls.__qualname__} another `name`")
+    _TASKS[name] = cls
+    for hook in list(_ON_REGISTER):
+        hook(cls)
+    return cls
+
+
+def _source_file(cls) -> Optional[str]:
+    f = getattr(sys.modules.get(cls.__module__), "__file__", None)
+    return os.path.realpath(f) if f else None
+
+
+def unregister_task(name: str) -> None:
+    """Remove task ``name`` from the registry (tests and notebooks; unknown names are ignored)."""
+    _TASKS.pop(name, None)
+
+
+def registered_tasks() -> Dict[str, Type[TaskSpec]]:
+    """A copy of the registry: task name -> task class (use ``sphinx_lab.tasks.get`` for instances)."""
+    return dict(_TASKS)
+
+
+def on_task_registered(hook: Callable[[Type[TaskSpec]], None]) -> None:
+    """Call ``hook(task_class)`` for every registered task now and for every one registered later
+    (the ManiSkill backend registers its ``SphinxLab-<Task>-v1`` envs this way)."""
+    _ON_REGISTER.append(hook)
+    for cls in list(_TASKS.values()):
+        hook(cls)
+
+
+def _rounded(x):
+    """JSON types of ``x`` (:func:`sphinx_lab.io.to_jsonable`) with floats rounded to 9 digits,
+    so a spec hash does not change with the last bits of a computed coordinate."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return {k: _rounded(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_rounded(v) for v in x]
     if isinstance(x, float):
         return round(x, 9)
     return x

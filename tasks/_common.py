@@ -2,7 +2,8 @@
 geometry helpers for the scripted demonstrators. Simulator-free (numpy + ``sphinx_lab.spec``).
 
 Everything a backend needs to rebuild a scene identically lives here or in the task files, never
-in a backend: table size, camera poses and intrinsics, crop box, home joint positions.
+in a backend: table size, camera poses and intrinsics, crop box (the home joint positions are
+``TaskSpec.home_qpos``, by default :data:`sphinx_lab.spec.PANDA_REST_QPOS`).
 """
 from __future__ import annotations
 
@@ -11,17 +12,17 @@ from typing import Sequence, Tuple
 import numpy as np
 
 from sphinx_lab.geometry import top_down_quat
-from sphinx_lab.spec import Body, Box, CameraSpec, Pose, ROBOT_BASE_POS
+from sphinx_lab.spec import PANDA_REST_QPOS, ROBOT_BASE_POS, Body, Box, CameraSpec, Pose
 
 # ----------------------------------------------------------------------------------------------
 # Robot
 # ----------------------------------------------------------------------------------------------
 
-HOME_QPOS: Tuple[float, ...] = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
-"""Panda home joint positions (7 arm joints + 2 finger joints, metres for the fingers).
-
-This is ManiSkill's ``rest`` keyframe; its TCP sits at about (0.0, 0.0, 0.17) in the world with
-the tool pointing straight down (``geometry.TOOL_DOWN``) and the gripper open."""
+HOME_QPOS: Tuple[float, ...] = PANDA_REST_QPOS
+"""Panda home joint positions (7 arm joints + 2 finger joints, metres for the fingers): ManiSkill's
+``rest`` keyframe, defined once as :data:`sphinx_lab.spec.PANDA_REST_QPOS` and the default
+``TaskSpec.home_qpos``. Its TCP sits at about (0.0, 0.0, 0.17) in the world with the tool
+pointing straight down (``geometry.TOOL_DOWN``) and the gripper open."""
 
 GRIPPER_OPEN_WIDTH = 0.08
 """Panda finger opening (metres) at gripper = 1.0."""

@@ -6,7 +6,7 @@ from typing import List
 import numpy as np
 
 from sphinx_lab.spec import (Body, Box, Cylinder, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, yaw_quat)
+                             WaypointSegment, register_task, yaw_quat)
 from sphinx_lab.tasks import _common as C
 
 CAN_RADIUS = 0.033
@@ -51,6 +51,7 @@ def _bin_shapes():
     )
 
 
+@register_task
 class Task(TaskSpec):
     """**Task Description:**
     Pick up a red soda can (a cylinder 6.6 cm across and 12 cm tall) standing on the table and
@@ -75,7 +76,6 @@ class Task(TaskSpec):
     name = "can"
     max_steps = 200
     demonstrator_version = "1"
-    home_qpos = C.HOME_QPOS
 
     def scene(self) -> Scene:
         can = Body(

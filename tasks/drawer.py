@@ -7,7 +7,7 @@ import numpy as np
 
 from sphinx_lab.geometry import matrix_to_quat
 from sphinx_lab.spec import (Box, InitialState, Pose, PrismaticArticulation, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, yaw_quat)
+                             WaypointSegment, register_task, yaw_quat)
 from sphinx_lab.tasks import _common as C
 
 CAB_HALF = (0.12, 0.15, 0.08)
@@ -94,6 +94,7 @@ def bar_grasp_quat(yaw: float, pitch: float) -> np.ndarray:
     return matrix_to_quat(np.stack([x, y, z], axis=1))
 
 
+@register_task
 class Task(TaskSpec):
     """**Task Description:**
     Open a drawer: grasp the vertical handle bar on the drawer's front panel with a horizontal
@@ -118,7 +119,6 @@ class Task(TaskSpec):
     name = "drawer"
     max_steps = 200
     demonstrator_version = "1"
-    home_qpos = C.HOME_QPOS
 
     def scene(self) -> Scene:
         cab = PrismaticArticulation(

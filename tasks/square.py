@@ -4,10 +4,9 @@ from __future__ import annotations
 from typing import List
 
 import numpy as np
-import trimesh
 
 from sphinx_lab.spec import (Body, Box, ConvexMesh, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, yaw_quat)
+                             WaypointSegment, register_task, yaw_quat)
 from sphinx_lab.tasks import _common as C
 
 PEG_HALF = 0.015
@@ -65,6 +64,8 @@ def _nut_shapes():
 
 def _frustum(lo_half: float, hi_half: float, z0: float, z1: float):
     """A square truncated pyramid from half-side ``lo_half`` at z0 to ``hi_half`` at z1 (trimesh)."""
+    import trimesh  # here, not at module level: importing the task registry stays light
+
     verts = np.array([[sx * lo_half, sy * lo_half, z0] for sx in (-1, 1) for sy in (-1, 1)]
                      + [[sx * hi_half, sy * hi_half, z1] for sx in (-1, 1) for sy in (-1, 1)])
     return trimesh.Trimesh(vertices=verts).convex_hull
@@ -81,6 +82,7 @@ def _peg_shapes():
     )
 
 
+@register_task
 class Task(TaskSpec):
     """**Task Description:**
     Pick up a square nut (a 6.2 cm ring with a 3.8 cm square hole and a 7 cm handle) by its
@@ -107,7 +109,6 @@ class Task(TaskSpec):
     name = "square"
     max_steps = 300
     demonstrator_version = "1"
-    home_qpos = C.HOME_QPOS
 
     def scene(self) -> Scene:
         nut = Body("nut", _nut_shapes(), kind="dynamic", mass=NUT_MASS, friction=NUT_FRICTION,

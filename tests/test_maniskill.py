@@ -13,14 +13,32 @@ from sphinx_lab.data.format import STEP_FIELDS, DatasetWriter, HybridDataset
 from sphinx_lab.geometry import tool_euler
 from sphinx_lab.spec import Pose, WaypointSegment
 
+from sphinx_lab.recorder import record_episode
+from sphinx_lab.sim import render_device
+from sphinx_lab.sim.base import IKError, SimConfig, make_backend
+
 pytestmark = pytest.mark.sim
 
-ms = pytest.importorskip("sphinx_lab.sim.maniskill", reason="ManiSkill/SAPIEN with a Vulkan device is needed")
-from sphinx_lab.recorder import record_episode  # noqa: E402
-from sphinx_lab.sim.base import IKError, SimConfig, make_backend  # noqa: E402
+# skip only when the machine has no Vulkan device (a real probe); an import error of our own
+# backend module must fail the run, not skip it
+_DEV = render_device.detect()
+if not _DEV.usable:
+    pytest.skip(f"ManiSkill rendering is unavailable: {_DEV.detail}", allow_module_level=True)
+from sphinx_lab.sim import maniskill as ms  # noqa: E402
 
 NAMES = ["can", "square", "drawer"]
 SEEDS = {"can": [0, 1], "square": [0, 1], "drawer": [0, 1]}
+
+
+def test_one_env_per_registered_task():
+    import gymnasium as gym
+
+    assert set(tasks.names()) <= set(ms.ENV_IDS)  # a test may have added (and removed) a toy task
+    for name in NAMES:
+        assert ms.ENV_IDS[name] == f"SphinxLab-{name.capitalize()}-v1" == ms.env_id(name)
+        assert ms.ENV_CLASSES[name].task_name == name
+        assert gym.spec(ms.ENV_IDS[name]).max_episode_steps == tasks.get(name).max_steps
+    assert ms.env_id("peg_insert") == "SphinxLab-PegInsert-v1"
 
 
 class _Lazy(dict):

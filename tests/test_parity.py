@@ -5,8 +5,8 @@
 * both backends describe the cameras identically;
 * the scripted demonstrators succeed on PyBullet.
 
-The ManiSkill tests skip (with the reason) when ManiSkill cannot render on this machine; everything
-skips while the task specs are missing.
+The ManiSkill tests skip (with the reason) when ManiSkill cannot render on this machine (a device
+probe); an import error of the project's own modules fails.
 """
 from __future__ import annotations
 
@@ -15,16 +15,9 @@ import pytest
 
 pytestmark = pytest.mark.sim
 
-try:
-    from sphinx_lab import tasks
+from sphinx_lab import tasks
 
-    TASKS = tasks.names()
-    for _t in TASKS:
-        tasks.get(_t)
-    _TASKS_MISSING = None
-except Exception as e:  # the tasks issue has not landed (or a task does not import)
-    TASKS, _TASKS_MISSING = ["can", "square", "drawer"], f"task specs not available yet: {e}"
-
+TASKS = tasks.names()
 from sphinx_lab import geometry as G
 from sphinx_lab.sim.base import SimConfig, make_backend
 
@@ -42,8 +35,6 @@ FULL = SimConfig(num_points=65536)  # more points than any cloud has: FPS keeps 
 @pytest.fixture(scope="module", params=TASKS)
 def pair(request):
     """(task name, ManiSkill backend, PyBullet backend) for one task, built once per task."""
-    if _TASKS_MISSING:
-        pytest.skip(_TASKS_MISSING)
     reason = _maniskill_reason()
     if reason:
         pytest.skip(reason)
@@ -108,8 +99,6 @@ def test_camera_descriptions_agree(pair):
 
 @pytest.mark.parametrize("name", TASKS)
 def test_scripted_demonstrator_succeeds_on_pybullet(name):
-    if _TASKS_MISSING:
-        pytest.skip(_TASKS_MISSING)
     from sphinx_lab.recorder import record_episode
 
     spec = tasks.get(name)

@@ -230,6 +230,28 @@ def test_capture_observation(sim):
     wrist = np.array(info["wrist"]["cam2world_cv"])  # the wrist camera rides on the TCP
     assert np.allclose(wrist, (st.ee_pose * sim._cameras[2].mount_pose).matrix())
     assert info["wrist"]["width"] == 96 and info["front"]["intrinsic"][0][2] == 64.0
+    # one camera's RGB image, part of the SimBackend interface (the wrist image is the one in obs)
+    assert np.array_equal(sim.render_rgb("wrist"), obs.wrist_rgb)
+    front = sim.render_rgb("front")
+    assert front.shape == (128, 128, 3) and front.dtype == np.uint8 and front.std() > 5
+    with pytest.raises(KeyError, match="no camera 'nope'"):
+        sim.render_rgb("nope")
+
+
+def test_home_posture_comes_from_the_spec():
+    from sphinx_lab.spec import PANDA_REST_QPOS
+
+    assert MiniSpec.home_qpos == PANDA_REST_QPOS  # the TaskSpec default: ManiSkill's rest keyframe
+
+    class Bent(MiniSpec):
+        home_qpos = (0.3, *PANDA_REST_QPOS[1:])
+
+    s = make_backend("pybullet", Bent(), SimConfig(num_points=256))
+    try:
+        s.reset(0)
+        assert np.allclose(s._joint_positions(), Bent.home_qpos, atol=1e-9)
+    finally:
+        s.close()
 
 
 def test_ik_reaches_targets(sim):

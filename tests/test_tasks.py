@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from sphinx_lab import tasks
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.geometry import quat_to_matrix
-from sphinx_lab.spec import (Body, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation, SimState, TaskSpec,
-                             WaypointSegment, yaw_quat)
+from sphinx_lab.spec import (PANDA_REST_QPOS, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation, SimState, TaskSpec,
+                             WaypointSegment)
 from sphinx_lab.tasks import _common as C
 from sphinx_lab.tasks import can as can_mod
 from sphinx_lab.tasks import drawer as drawer_mod
@@ -37,10 +38,21 @@ def test_registry_lists_and_builds_every_task():
 
 
 def test_unknown_task_error_lists_known_names():
-    with pytest.raises(KeyError) as e:
+    with pytest.raises(ConfigError) as e:  # the CLI catches the SphinxLabError base class
         tasks.get("cupstack")
+    assert isinstance(e.value, tasks.UnknownTaskError) and isinstance(e.value, KeyError)
     msg = str(e.value)
     assert "cupstack" in msg and all(n in msg for n in NAMES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_task_declares_the_backend_contract(name):
+    """Every member a backend reads is declared on TaskSpec and set (or defaulted) by the task."""
+    spec = tasks.get(name)
+    assert spec.name == name and spec.max_steps > 0
+    assert tuple(spec.home_qpos) == PANDA_REST_QPOS == C.HOME_QPOS and len(spec.home_qpos) == 9
+    for member in ("scene", "sample_initial_state", "success", "solve"):  # the task implements each
+        assert getattr(type(spec), member) is not getattr(TaskSpec, member), member
 
 
 @pytest.mark.parametrize("name", NAMES)

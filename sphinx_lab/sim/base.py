@@ -8,23 +8,34 @@ simulator API::
     state = sim.reset(seed)                  # SimState: object poses, joints, ee pose, gripper
     obs = sim.capture()                      # Observation, rendered only when asked for
     info = sim.apply(ee_target, gripper)     # one control step (absolute TCP target, world frame)
+    rgb = sim.render_rgb("cam_left")         # one camera's RGB image now (docs, notebooks, debugging)
+    sim.camera_info()                        # intrinsics + extrinsics of every camera
     sim.close()
 
 Action meaning (identical on every backend): ``ee_target`` is the absolute world-frame TCP pose
 to track, ``gripper`` is 1.0 open .. 0.0 closed.
+
+What a backend reads from the task is declared on :class:`sphinx_lab.spec.TaskSpec` (its
+docstring lists it). Errors a user can cause derive from :class:`sphinx_lab.errors.BackendError`:
+:class:`IKError` and :class:`RenderUnavailableError`.
 """
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Callable, Dict, Optional
 
 import numpy as np
 
+from sphinx_lab.errors import BackendError, ConfigError
+from sphinx_lab.sim.render_device import RenderUnavailableError
 from sphinx_lab.spec import Pose, SimState, TaskSpec
 
+__all__ = ["BackendError", "IKError", "RenderUnavailableError", "SimConfig", "Observation", "StepInfo", "SimBackend",
+           "register_backend", "backend_names", "make_backend"]
 
-class IKError(RuntimeError):
+
+class IKError(BackendError):
     """The arm cannot reach a commanded TCP target (inverse kinematics failed)."""
 
 
@@ -103,6 +114,11 @@ class SimBackend(ABC):
     def camera_info(self) -> Dict[str, Any]:
         """JSON-able intrinsics (3x3) and extrinsics (cam2world 4x4, OpenCV axes) per camera."""
 
+    @abstractmethod
+    def render_rgb(self, camera: str) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 of camera ``camera`` (a name from the spec's scene) right now,
+        at the resolution the backend renders it (``SimConfig`` overrides included)."""
+
     def success(self) -> bool:
         return bool(self.spec.success(self.get_state()))
 
@@ -139,7 +155,7 @@ def make_backend(name: str, spec: TaskSpec, cfg: Optional[SimConfig] = None) -> 
     import importlib
 
     if name not in BACKEND_MODULES:
-        raise ValueError(f"unknown backend '{name}'; known backends: {', '.join(backend_names())}")
+        raise ConfigError(f"unknown backend '{name}'; known backends: {', '.join(backend_names())}")
     if name not in _BACKENDS:
         importlib.import_module(BACKEND_MODULES[name])
     return _BACKENDS[name](spec, cfg)

@@ -5,10 +5,11 @@ Two layers:
 * :class:`SphinxLabEnv` is an ordinary ManiSkill ``BaseEnv``. It builds the spec's scene from
   primitives (boxes, cylinders, convex meshes, compound bodies, a prismatic-drawer articulation),
   a Panda *without* the stock wrist-camera mesh (the wrist camera is mounted on the TCP link with
-  no visual at all, so it costs nothing to render; NOTES §1: the 425k-triangle ``d415.stl`` makes
-  every camera 2-3x slower on CPU), the spec's cameras and its initial-state randomization.
-  ``SphinxLab-Can-v1``, ``SphinxLab-Square-v1`` and ``SphinxLab-Drawer-v1`` are registered with
-  ``@register_env``, so ManiSkill users can ``gym.make("SphinxLab-Can-v1")``.
+  no visual at all, so it costs nothing to render; ``docs/backends.md``, "Measured facts": the
+  425k-triangle ``d415.stl`` makes every camera 2-3x slower on CPU), the spec's cameras and its
+  initial-state randomization. Every registered task (``sphinx_lab.tasks``, ``@register_task``)
+  gets an env ``SphinxLab-<Task>-v1`` (:func:`env_id`) registered with ``@register_env``, also one
+  registered after this module is imported, so ManiSkill users can ``gym.make("SphinxLab-Can-v1")``.
 * :class:`ManiSkillBackend` (registered as backend ``"maniskill"``) wraps such an env behind the
   simulator-free :class:`sphinx_lab.sim.base.SimBackend` interface: absolute world-frame TCP
   targets, on-demand capture of the fused/cropped cloud + wrist image, and IK-failure detection.
@@ -22,8 +23,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, Optional
 
 import numpy as np
 
@@ -31,7 +33,6 @@ from sphinx_lab.sim import render_device
 
 _DEVICE = render_device.configure()  # must run before sapien / mani_skill are imported
 
-import gymnasium as gym  # noqa: E402
 import sapien  # noqa: E402
 import torch  # noqa: E402
 import transforms3d  # noqa: E402
@@ -44,10 +45,12 @@ from mani_skill.utils.registration import register_env  # noqa: E402
 from mani_skill.utils.structs.pose import Pose as MSPose  # noqa: E402
 from mani_skill.utils.structs.types import SimConfig as MSSimConfig  # noqa: E402
 
+from sphinx_lab import tasks as _tasks  # noqa: E402  (importing it registers the task files)
 from sphinx_lab.geometry import fps, fuse_and_crop, matrix_to_quat, quat_to_matrix  # noqa: E402
-from sphinx_lab.sim.base import IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend  # noqa: E402
+from sphinx_lab.sim.base import (BackendError, IKError, Observation, SimBackend, SimConfig, StepInfo,  # noqa: E402
+                                 register_backend)
 from sphinx_lab.spec import (ROBOT_BASE_POS, Body, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation,  # noqa: E402
-                             SimState, TaskSpec)
+                             SimState, TaskSpec, on_task_registered)
 
 # OpenCV camera axes (x right, y down, z forward) -> SAPIEN camera axes (x forward, y left, z up):
 # the columns are SAPIEN's x, y, z written in OpenCV coordinates.
@@ -209,11 +212,9 @@ class SphinxLabEnv(BaseEnv):
     def __init__(self, *args, spec: Optional[TaskSpec] = None, camera_size: Optional[int] = None,
                  wrist_size: Optional[int] = None, robot_uids="panda_sphinx_light", **kwargs):
         if spec is None:
-            from sphinx_lab import tasks
-
             if not self.task_name:
                 raise ValueError("SphinxLabEnv needs spec=<TaskSpec>, or use a registered env such as SphinxLab-Can-v1")
-            spec = tasks.get(self.task_name)
+            spec = _tasks.get(self.task_name)
         self.task_spec = spec
         self.scene_spec = spec.scene()
         self._camera_size = camera_size
@@ -307,9 +308,7 @@ class SphinxLabEnv(BaseEnv):
             q = float(init.joint_positions.get(a.joint_name, 0.0))
             art.set_qpos(torch.tensor([[q]], dtype=torch.float32))
             art.set_qvel(torch.zeros(1, 1))
-        home = getattr(self.task_spec, "home_qpos", None)
-        if home is None:
-            home = self.agent.keyframes["rest"].qpos
+        home = self.task_spec.home_qpos
         self.agent.robot.set_qpos(torch.tensor([list(home)], dtype=torch.float32))
         self.agent.robot.set_qvel(torch.zeros(1, len(home)))
         self.agent.robot.set_pose(sapien.Pose(p=list(ROBOT_BASE_POS)))
@@ -341,20 +340,33 @@ class SphinxLabEnv(BaseEnv):
         return info["success"].float()
 
 
-def _make_registered(task: str, env_id: str):
-    cls = type(f"SphinxLab{task.capitalize()}Env", (SphinxLabEnv,), {"task_name": task,
-                                                                    "__doc__": f"The sphinx-lab '{task}' task (see tasks/{task}.py)."})
-    from sphinx_lab import tasks
-
-    max_steps = tasks.get(task).max_steps
-    return register_env(env_id, max_episode_steps=max_steps)(cls)
+def env_id(task: str) -> str:
+    """The ManiSkill env id of task ``task``: ``SphinxLab-<Task>-v1`` (``peg_insert`` -> ``PegInsert``)."""
+    return f"SphinxLab-{_camel(task)}-v1"
 
 
-ENV_IDS = {"can": "SphinxLab-Can-v1", "square": "SphinxLab-Square-v1", "drawer": "SphinxLab-Drawer-v1"}
-"""Task name -> registered ManiSkill env id."""
-SphinxLabCanEnv = _make_registered("can", ENV_IDS["can"])
-SphinxLabSquareEnv = _make_registered("square", ENV_IDS["square"])
-SphinxLabDrawerEnv = _make_registered("drawer", ENV_IDS["drawer"])
+def _camel(task: str) -> str:
+    return "".join(w[:1].upper() + w[1:] for w in re.split(r"[^0-9A-Za-z]+", task) if w)
+
+
+ENV_IDS: Dict[str, str] = {}
+"""Task name -> registered ManiSkill env id, one entry per registered task (kept up to date)."""
+ENV_CLASSES: Dict[str, type] = {}
+"""Task name -> the :class:`SphinxLabEnv` subclass registered for it."""
+
+
+def _register_env(task_cls) -> None:
+    """Register ``SphinxLab-<Task>-v1`` for a registered task class (once per task name)."""
+    task = task_cls.name
+    if task in ENV_IDS:
+        return
+    cls = type(f"SphinxLab{_camel(task)}Env", (SphinxLabEnv,),
+               {"task_name": task, "__doc__": f"The sphinx-lab '{task}' task ({task_cls.__module__}.{task_cls.__qualname__})."})
+    ENV_CLASSES[task] = register_env(env_id(task), max_episode_steps=int(task_cls.max_steps))(cls)
+    ENV_IDS[task] = env_id(task)
+
+
+on_task_registered(_register_env)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -467,7 +479,7 @@ class ManiSkillBackend(SimBackend):
         count = int(len(xyz))
         n = self.cfg.num_points
         if count == 0:
-            raise RuntimeError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras")
+            raise BackendError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras")
         idx = fps(xyz, n, rng=self._fps_rng)
         if self._wrist:
             w = sensors[self._wrist].get_obs(rgb=True, depth=False, position=False, segmentation=False)
@@ -491,8 +503,10 @@ class ManiSkillBackend(SimBackend):
         return out
 
     def render_rgb(self, camera: str) -> np.ndarray:
-        """RGB image (H, W, 3) of one of the spec's cameras right now (for docs and debugging)."""
+        """RGB image (H, W, 3) uint8 of one of the spec's cameras right now (see :class:`SimBackend`)."""
         env = self.env
+        if camera not in env.scene.sensors:
+            raise KeyError(f"task '{self.spec.name}' has no camera '{camera}'; its cameras: {', '.join(env.scene.sensors)}")
         env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         s = env.scene.sensors[camera]
         s.capture()

@@ -8,7 +8,8 @@ the ManiSkill backend (:mod:`sphinx_lab.sim.base`):
   physics at ``SimConfig.sim_freq``; gripper 1 open .. 0 closed.
 * **TCP**: the ManiSkill ``panda_hand_tcp`` frame, 0.1034 m below the hand. PyBullet's link 11
   ``panda_grasptarget`` sits 0.105 m below the hand, so the backend shifts it by 1.6 mm.
-* **Home**: the spec's ``home_qpos`` if it has one, else ManiSkill's Panda keyframe ``rest``.
+* **Home**: the spec's ``TaskSpec.home_qpos`` (by default ManiSkill's Panda keyframe ``rest``,
+  :data:`sphinx_lab.spec.PANDA_REST_QPOS`).
 * **Scene**: exactly the spec's bodies (the table is one of them), as on ManiSkill; no floor
   (a floor box in view costs TinyRenderer ~2.5 ms per image).
 * **Cameras**: the spec's intrinsics (``CameraSpec.intrinsic()``) and extrinsics
@@ -16,7 +17,8 @@ the ManiSkill backend (:mod:`sphinx_lab.sim.base`):
   TinyRenderer in DIRECT mode; the fused cloud is cropped to the spec's box and FPS'd to
   ``SimConfig.num_points``.
 
-Pitfalls measured on this machine (NOTES section 2) and how they are handled here:
+Pitfalls measured on a CPU-only machine (``docs/backends.md``, "Pitfalls handled in the PyBullet
+backend" and "Measured facts") and how they are handled here:
 
 * IK: ``maxNumIterations=100, residualThreshold=1e-5``, 9-entry null-space arrays, no
   ``currentPositions=``. IK runs in a second, robot-only physics client (seeded by resetting its
@@ -57,7 +59,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from sphinx_lab import geometry as G
-from sphinx_lab.sim.base import IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend
+from sphinx_lab.sim.base import BackendError, IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend
 from sphinx_lab.spec import (
     ROBOT_BASE_POS,
     Body,
@@ -70,10 +72,6 @@ from sphinx_lab.spec import (
     SimState,
     TaskSpec,
 )
-
-REST_QPOS = (0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04)
-"""ManiSkill's Panda keyframe ``rest`` (7 arm joints, 2 finger joints), read from
-``mani_skill/agents/robots/panda/panda.py``."""
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
@@ -264,7 +262,7 @@ class PyBulletBackend(SimBackend):
             raise ValueError(f"sim_freq ({c.sim_freq}) must be a multiple of control_freq ({c.control_freq})")
         self._n_sub = c.sim_freq // c.control_freq
         self._scene = spec.scene()
-        self._home = tuple(float(x) for x in getattr(spec, "home_qpos", REST_QPOS))
+        self._home = tuple(float(x) for x in spec.home_qpos)
         if len(self._home) != 9:
             raise ValueError(f"{type(spec).__name__}.home_qpos must have 9 entries (7 arm + 2 finger joints), "
                              f"got {len(self._home)}")
@@ -624,6 +622,15 @@ class PyBulletBackend(SimBackend):
         depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cam.height, cam.width), cam.near, cam.far)
         return rgb, depth, T
 
+    def render_rgb(self, camera: str) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 of the spec's camera named ``camera``, now (see :class:`SimBackend`)."""
+        self._need_built()
+        for cam in self._cameras:
+            if cam.name == camera:
+                return np.ascontiguousarray(self.render(cam)[0])
+        raise KeyError(f"task '{self.spec.name}' has no camera '{camera}'; its cameras: "
+                       f"{', '.join(c.name for c in self._cameras)}")
+
     def capture_cloud(self) -> Tuple[np.ndarray, np.ndarray]:
         """The fused, cropped cloud of the external cameras before FPS: xyz (M, 3), rgb (M, 3)."""
         self._need_built()
@@ -681,7 +688,7 @@ class PyBulletBackend(SimBackend):
         xyz, rgb = self.capture_cloud()  # (M, 3), (M, 3)
         n = self.cfg.num_points
         if len(xyz) == 0:
-            raise RuntimeError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box "
+            raise BackendError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box "
                                "and cameras")
         idx = G.fps(xyz, n, rng=self._fps_rng)  # (N,) random start, a per-episode stream as on ManiSkill
         xyz_n, rgb_n = xyz[idx], rgb[idx]

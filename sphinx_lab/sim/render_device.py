@@ -12,6 +12,8 @@ import subprocess
 from dataclasses import dataclass
 from typing import Optional
 
+from sphinx_lab.errors import BackendError
+
 ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
 LVP_FIX = (
     "install Mesa's lavapipe CPU Vulkan driver (Mesa >= 24). On Debian 12: `make setup` does it, or by hand:\n"
@@ -19,6 +21,10 @@ LVP_FIX = (
     "    apt-get update && apt-get install -y -t bookworm-backports mesa-vulkan-drivers\n"
     "  Or use the PyBullet backend, which needs no Vulkan: --backend pybullet"
 )
+
+
+class RenderUnavailableError(BackendError):
+    """No usable Vulkan device for SAPIEN/ManiSkill; the message says how to install one."""
 
 
 @dataclass
@@ -95,14 +101,15 @@ _configured: Optional[RenderDevice] = None
 def configure() -> RenderDevice:
     """Set up the environment for SAPIEN before it is imported; returns the chosen device.
 
-    Raises ``RuntimeError`` with the fix when no usable device exists.
+    Raises :class:`RenderUnavailableError` (a ``BackendError``, and so a ``RuntimeError``) with
+    the fix when no usable device exists.
     """
     global _configured
     if _configured is not None:
         return _configured
     dev = detect()
     if not dev.usable:
-        raise RuntimeError(f"ManiSkill rendering is unavailable: {dev.detail}.\n  Fix: {LVP_FIX}")
+        raise RenderUnavailableError(f"ManiSkill rendering is unavailable: {dev.detail}.\n  Fix: {LVP_FIX}")
     if dev.kind == "lavapipe" and not dev.user_set:
         os.environ["VK_ICD_FILENAMES"] = dev.icd  # the user set nothing, so this overrides nothing
     _configured = dev
