@@ -10,10 +10,10 @@ PY        := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 PYTEST_ARGS ?=
 
-.PHONY: setup system venv demo test test-fast bench docs clean help
+.PHONY: setup system venv demo test test-fast lint format bench docs clean help
 
 help:
-	@echo "make setup | demo | test | test-fast | bench | docs | clean"
+	@echo "make setup | demo | test | test-fast | lint | format | bench | docs | clean"
 
 setup: system venv
 
@@ -40,6 +40,15 @@ test: setup
 # Unit tests only (no simulator).
 test-fast: setup
 	$(PY) -m pytest -q -m "not sim" $(PYTEST_ARGS)
+
+# ruff: lint rules and formatting (pyproject.toml [tool.ruff]); `make format` fixes what it can.
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
 
 bench: setup
 	$(PY) benchmarks/bench_pointcloud.py

@@ -37,6 +37,7 @@ import torch
 
 from sphinx_lab import io
 from sphinx_lab.config import flatten, from_dict, override, to_dict
+from sphinx_lab.data.format import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
 from sphinx_lab.errors import CheckpointError, ConfigError
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
@@ -108,7 +109,7 @@ class TrainConfig:
 PRESETS: Dict[str, TrainConfig] = {
     # the paper's (appendix B): 6 layers, 512 wide, 8 heads, 1024 points, lr 1e-4, 2000 epochs (a GPU preset)
     "paper": TrainConfig(),
-    # a few minutes on 2 CPU cores (docs/presets.md: ~0.3 s per batch-64 step at this size).
+    # a few minutes on 2 CPU cores (docs/presets.md, measured throughput: ~0.3 s per batch-64 step).
     # Attention-probability dropout off (on a CPU it makes attention ~4x slower); a 10x higher
     # learning rate because the model is small and the schedule ~15x shorter than the paper's;
     # position terms x1000 (metres^2 are ~1000x smaller than the salient cross-entropy's excess: at
@@ -240,13 +241,16 @@ def run(cfg: TrainConfig) -> dict:
     dev = resolve_device(cfg.device)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
-    os.makedirs(cfg.out, exist_ok=True)
     ckpt_path = os.path.join(cfg.out, "ckpt.pt")
     log_path = os.path.join(cfg.out, "log.jsonl")
 
     ds = WaypointDataset(cfg.dataset, cfg.dataset_config(), seed=cfg.seed)
     spe = len(batch_order(len(ds), ocfg.batch_size, cfg.seed, 0))  # steps per epoch
     total = total_steps(ocfg, spe)
+    data_fp = dataset_fingerprint(cfg.dataset, ds.num_episodes)
+    if os.path.exists(cfg.out) and not os.path.isdir(cfg.out):
+        raise ConfigError(f"--out {cfg.out} is a file, not a run directory; pass a folder")
+    os.makedirs(cfg.out, exist_ok=True)  # only now: a run that fails its checks leaves no empty folder
 
     torch.manual_seed(cfg.seed)
     model = WaypointPolicy(pcfg).to(dev)
@@ -258,19 +262,21 @@ def run(cfg: TrainConfig) -> dict:
     cfg_dict = to_dict(cfg)
     if os.path.exists(ckpt_path):
         ck = load_checkpoint(ckpt_path, map_location=dev)
-        old = {k: v for k, v in flatten(ck["train_config"]).items() if k not in _RESUME_FREE}
-        new = {k: v for k, v in flatten(cfg_dict).items() if k not in _RESUME_FREE}
+        old, new = _resume_key(ck["train_config"]), _resume_key(cfg_dict)
         if old != new:
             diff = sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
             raise CheckpointError(f"{ckpt_path} was trained with a different config (differs in {diff}); "
                                   "use another --out or delete the run directory")
+        if ck.get("dataset_fingerprint", data_fp) != data_fp:
+            raise CheckpointError(f"{ckpt_path} was trained on other data: {cfg.dataset} changed since (episodes added "
+                                  "or replaced); use another --out, or restore the dataset the run started with")
         model.load_state_dict(ck["model"])
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["optimizer"])
         step = int(ck["step"])
         if "torch_rng" in ck:  # the dropout masks continue as in an uninterrupted run
             torch.set_rng_state(ck["torch_rng"].cpu())
-        _truncate_log(log_path, step)
+    _truncate_log(log_path, step)  # lines past the checkpoint (all of them without one) are redone
     io.write_json(os.path.join(cfg.out, "config.json"), {"train": cfg_dict})
     io.write_json(os.path.join(cfg.out, "dataset.json"), ds.describe())
 
@@ -279,6 +285,7 @@ def run(cfg: TrainConfig) -> dict:
             "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(), "step": step,
             "total_steps": total, "train_config": cfg_dict, "policy_config": to_dict(pcfg), "code_version": code_version(),
             "task": ds.task, "controller": ds.controller, "dataset": ds.describe(), "torch": torch.__version__,
+            "dataset_fingerprint": data_fp,
             "torch_rng": torch.get_rng_state(),
         }, ckpt_path)
 
@@ -348,8 +355,27 @@ def run(cfg: TrainConfig) -> dict:
             "final": last, "dataset": ds.describe(), "parameters": count_parameters(model), "device": str(dev)}
 
 
-_RESUME_FREE = {"progress", "log_every", "ckpt_every", "num_workers", "threads", "device", "stop_after"}
-"""Config fields that may differ when resuming a run."""
+_RESUME_FREE = {"out", "progress", "log_every", "ckpt_every", "num_workers", "threads", "device", "stop_after"}
+"""Config fields that may differ when resuming a run (``out`` is where the checkpoint was found)."""
+
+
+def _resume_key(train_config: dict) -> dict:
+    """The flattened config fields a resumed run must share with its checkpoint (paths resolved)."""
+    flat = {k: v for k, v in flatten(train_config).items() if k not in _RESUME_FREE}
+    if isinstance(flat.get("dataset"), str):
+        flat["dataset"] = os.path.realpath(flat["dataset"])
+    return flat
+
+
+def dataset_fingerprint(path: str, num_episodes: int) -> str:
+    """A hash of the episodes a run trains on (the first ``num_episodes`` committed ones: their
+    names, seeds and step counts, and the file's task-spec hash and creation time)."""
+    import hashlib
+
+    hd = HybridDataset(path)
+    eps = [[n, int(m["seed"]), int(m["num_steps"])] for n, m in zip(hd.names[:num_episodes], hd.meta[:num_episodes])]
+    blob = json.dumps({"episodes": eps, "spec": hd.attrs.get("task_spec_hash"), "created": hd.attrs.get("created")})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def _truncate_log(path: str, step: int) -> None:

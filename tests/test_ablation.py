@@ -348,3 +348,33 @@ def test_alpha_curve_plot(tmp_path):
     assert Path(out / "alpha_curve.png").read_bytes()[:4] == b"\x89PNG"
     md = (out / "report.md").read_text()
     assert "(paper n/a)" in md and "(paper 77.5)" in md
+
+
+def test_csv_columns_are_unique_and_read_back(tmp_path):
+    abl = ablations.get("temporal_aug")
+    out = tmp_path / "out"
+    for c in ab.expand(abl, abl.budget("smoke"), seeds=1):
+        _save_cell(out, c.name, 0, c.cfg, 1, 2)
+    ab.write_report(abl, out)
+    for name in ("results.csv", "summary.csv"):
+        with open(out / name) as f:
+            header = next(csv.reader(f))
+        assert len(header) == len(set(header)), header
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["axis_task"], r["task"]) for r in rows} == {("can", "can")}
+    assert {r["axis_method"] for r in rows} == {"vanilla", "vanilla_auxsp", "sphinx"}
+    assert {r["method"] for r in rows} == {"vanilla", "vanilla_auxsp", "sphinx"}
+
+
+def test_a_killed_invocation_still_counts_in_the_protocol(tmp_path):
+    plan = _plan(tmp_path)
+    ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    sweep = io.read_json(plan.out / "sweep.json")
+    assert [s["status"] for s in sweep["sessions"]] == ["finished"]
+    # a second invocation that was SIGKILLed mid-run: its record says "running" and is never finished
+    sweep["sessions"].append({**sweep["sessions"][0], "status": "running", "wall_s": 30.0})
+    io.write_json(plan.out / "sweep.json", sweep)
+    ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    md = ab.write_report(plan.ablation, plan.out) and (plan.out / "report.md").read_text()
+    assert "over 3 invocation(s) (1 interrupted" in md

@@ -106,3 +106,60 @@ def test_presets_are_config_instances_and_overrides_are_checked():
         preset("huge")
     # one home each: the dataset's points per cloud are the policy's
     assert preset("smoke").dataset_config().num_points == PRESETS["smoke"].policy.num_points
+
+
+def test_resume_without_checkpoint_does_not_duplicate_log_lines(syn_path, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    # a run killed after logging steps 5 and 10 but before its first checkpoint
+    (out / "log.jsonl").write_text("".join(json.dumps({"step": s, "loss": 9.0}) + "\n" for s in (5, 10)))
+    run(preset("smoke", dataset=syn_path, out=str(out), progress=False, log_every=5, threads=1))
+    steps = [json.loads(x)["step"] for x in open(out / "log.jsonl")]
+    assert steps == [5, 10, 15, 20]
+    assert all(json.loads(x)["loss"] != 9.0 for x in open(out / "log.jsonl"))
+
+
+def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_another_path(tmp_path, monkeypatch):
+    import shutil
+
+    import numpy as np
+
+    from sphinx_lab.data.format import DatasetWriter
+    from sphinx_lab.data.synthetic import synthetic_episode
+
+    data = str(tmp_path / "grow.h5")
+    w = DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic")
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+    out = tmp_path / "run"
+    kw = {"dataset": data, "progress": False, "threads": 1, "optim.steps": 6}
+    assert run(preset("smoke", out=str(out), stop_after=3, **kw))["steps"] == 3
+    # the same folder given as a relative path, and the dataset too: the same run, resumed
+    monkeypatch.chdir(tmp_path)
+    rel = {**kw, "dataset": "grow.h5"}
+    r = run(preset("smoke", out="run", stop_after=1, **rel))
+    assert r["resumed_from"] == 3 and r["steps"] == 4
+    shutil.copy(data, tmp_path / "before.h5")
+    DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic").append(
+        synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+    with pytest.raises(CheckpointError, match="trained on other data"):
+        run(preset("smoke", out="run", **rel))
+    # with data.max_episodes the run only ever sees the first 2 episodes: a grown file is the same data
+    out2 = tmp_path / "run2"
+    kw2 = {**kw, "dataset": str(tmp_path / "before.h5"), "data.max_episodes": 2}
+    run(preset("smoke", out=str(out2), stop_after=2, **kw2))
+    shutil.copy(data, tmp_path / "before.h5")  # grows by one episode
+    assert run(preset("smoke", out=str(out2), **kw2))["steps"] == 6
+
+
+def test_bad_out_and_missing_data_leave_nothing_behind(syn_path, tmp_path):
+    from sphinx_lab.errors import DatasetError
+
+    f = tmp_path / "afile"
+    f.write_text("x")
+    with pytest.raises(ConfigError, match="is a file"):
+        run(preset("smoke", dataset=syn_path, out=str(f), progress=False))
+    with pytest.raises(DatasetError):
+        run(preset("smoke", dataset=str(tmp_path / "none.h5"), out=str(tmp_path / "never"), progress=False))
+    assert not (tmp_path / "never").exists()

@@ -64,12 +64,18 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult]) -> List[Tu
     return out
 
 
+def axis_columns(ablation: Ablation) -> List[str]:
+    """The CSV columns that hold each axis's modifier name: ``axis_<name>`` (never clashing with the
+    config columns ``task``, ``method`` ... that follow them)."""
+    return [f"axis_{a.name}" for a in ablation.axes]
+
+
 def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> None:
-    """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point."""
-    axes = [a.name for a in ablation.axes]
+    """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point.
+    Every column name is unique, so ``csv.DictReader`` reads every value."""
     buf = _io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["ablation", "cell", *axes, "task", "demos", "paper_demos", "method", "alpha", "preset", "backend",
+    w.writerow(["ablation", "cell", *axis_columns(ablation), "task", "demos", "paper_demos", "method", "alpha", "preset", "backend",
                 "seed", "episodes", "successes", "success_rate", "train_s", "eval_s", "paper"])
     for name, r in results.items():
         for sd in sorted((out / "cells" / name).glob("seed*")) if (out / "cells" / name).exists() else []:
@@ -84,7 +90,7 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
     io.write_text(out / "results.csv", buf.getvalue())
     buf = _io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["ablation", "cell", *axes, "status", "seeds", "episodes", "successes", "mean_pct", "std_pct",
+    w.writerow(["ablation", "cell", *axis_columns(ablation), "status", "seeds", "episodes", "successes", "mean_pct", "std_pct",
                 "wilson_lo_pct", "wilson_hi_pct", "paper_pct"])
     for name, r in results.items():
         lo, hi = wilson(r.successes, r.episodes)
@@ -108,6 +114,8 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     budget = sweep.get("budget", {})
     sessions = sweep.get("sessions", [])
     wall = sum(s["wall_s"] for s in sessions)
+    killed = sum(1 for s in sessions if s.get("status") == "running")
+    interrupted = f" ({killed} interrupted, counted up to its last finished cell)" if killed else ""
     gen_s = 0.0
     for p in sweep.get("datasets", {}):
         d = dataset_done_path(p)
@@ -128,7 +136,7 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
         f"Numbers are success rate %, mean ± sample std over seeds; the paper's number (its protocol: "
         f"human waypoint-mode demos, 100 evaluation episodes per evaluation in the authors' code, the 6-layer "
         f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
-        f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s) "
+        f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s){interrupted} "
         f"(work: generation {fmt_s(gen_s)}, training {fmt_s(train_s)}, evaluation {fmt_s(eval_s)}, summed over "
         f"processes). Machine: {mach.get('cpu', '?')}, {mach.get('cores', '?')} cores, GPU {mach.get('gpu', '?')}, "
         f"{mach.get('os', '?')}, Python {mach.get('python', '?')}, torch {mach.get('torch', '?')}."

@@ -278,6 +278,7 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
     ran: List[str] = []
     with io.file_lock(out / ".sweep.lock", f"output folder {out}"):
         todo = [c for c in plan.cells if c.cfg.runnable and not plan.done(c)]
+        session = _record_session(plan, workers, t_start, ran, failed, status="running")  # a killed run still counts
         # 1. datasets, each once, in this process; the generator parallelises over episodes itself
         bad_data: Dict[str, str] = {}
         for p in sorted({plan.cell_dataset[c.key] for c in todo}):
@@ -306,6 +307,7 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
                 log(f"[ablation] cell {cell.key} FAILED: {type(error).__name__}: {error}")
             else:
                 ran.append(cell.key)
+                _record_session(plan, workers, t_start, ran, failed, status="running", index=session)
                 bar.set_postfix_str(f"{cell.key}: {100 * float(result.get('success_rate', float('nan'))):.0f}%")
 
         def args(c: Cell):
@@ -337,7 +339,7 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
         finally:
             bar.close()
         wall = time.time() - t_start
-        _record_session(plan, workers, wall, ran, failed)
+        _record_session(plan, workers, t_start, ran, failed, status="finished", index=session)
     return {"ran": ran, "failed": failed, "skipped": len(plan.cells) - len(todo), "wall_s": wall}
 
 
@@ -350,13 +352,23 @@ def _set_threads(threads: int) -> None:
         pass
 
 
-def _record_session(plan: Plan, workers: int, wall: float, ran: List[str], failed: Dict[str, str]) -> None:
-    """Append this invocation to ``<out>/sweep.json`` (sessions: budget, workers, wall time, machine)."""
+def _record_session(plan: Plan, workers: int, t_start: float, ran: List[str], failed: Dict[str, str], status: str,
+                    index: Optional[int] = None) -> int:
+    """Record this invocation in ``<out>/sweep.json`` (budget, workers, wall time so far, machine):
+    appended when it starts (``index`` None), then updated in place after each cell and at the end,
+    so an invocation that was killed still counts, with the wall time up to its last finished cell.
+    Returns the session's index."""
     p = plan.out / "sweep.json"
     data = io.read_json(p) if p.exists() else {"ablation": plan.ablation.name, "sessions": []}
-    data["sessions"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() - wall)),
-                             "wall_s": wall, "budget": plan.budget.name, "workers": workers,
-                             "ran": ran, "failed": failed, "machine": machine_info(), "argv": sys.argv})
+    rec = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)), "wall_s": time.time() - t_start,
+           "status": status, "budget": plan.budget.name, "workers": workers, "ran": list(ran), "failed": dict(failed),
+           "machine": machine_info(), "argv": sys.argv}
+    if index is None:
+        data["sessions"].append(rec)
+        index = len(data["sessions"]) - 1
+    else:
+        data["sessions"][index] = rec
     data["budget"] = dataclasses.asdict(plan.budget)
     data["datasets"] = {p2: r for p2, r in plan.datasets.items()}
     io.write_json(p, data)
+    return index
