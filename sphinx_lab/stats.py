@@ -21,3 +21,36 @@ def wilson(successes: int, n: int, z: float = Z95) -> Tuple[float, float]:
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def two_proportion_test(k1: int, n1: int, k2: int, n2: int) -> Tuple[float, float]:
+    """Two-sided two-proportion z-test of ``k1/n1`` against ``k2/n2`` (pooled variance).
+
+    Returns ``(z, p_value)``; ``z > 0`` when the first rate is the larger. With no trials on a side,
+    or a pooled rate of 0 or 1 (the two rates are equal), there is no evidence: ``(0.0, 1.0)``."""
+    if n1 <= 0 or n2 <= 0:
+        return (0.0, 1.0)
+    pooled = (k1 + k2) / (n1 + n2)
+    var = pooled * (1.0 - pooled) * (1.0 / n1 + 1.0 / n2)
+    if var <= 0.0:
+        return (0.0, 1.0)
+    z = (k1 / n1 - k2 / n2) / math.sqrt(var)
+    return (z, math.erfc(abs(z) / math.sqrt(2.0)))
+
+
+ORDER_VERDICTS = ("reversed (significant)", "reversed within noise", "tied", "holds within noise", "holds (significant)")
+"""Verdicts of an ordering ``a ≥ b``, from worst to best (:func:`order_verdict`)."""
+
+
+def order_verdict(k1: int, n1: int, k2: int, n2: int, alpha: float = 0.05) -> str:
+    """Whether the rate ``k1/n1`` is at least ``k2/n2``, honestly: 'holds (significant)' only when
+    the two-proportion test rejects equality at level ``alpha``; equal rates (0 ≥ 0 included) are
+    'tied', never 'holds'."""
+    r1, r2 = k1 / n1, k2 / n2
+    if r1 == r2:
+        return "tied"
+    _, p = two_proportion_test(k1, n1, k2, n2)
+    sig = p < alpha
+    if r1 > r2:
+        return "holds (significant)" if sig else "holds within noise"
+    return "reversed (significant)" if sig else "reversed within noise"

@@ -378,3 +378,48 @@ def test_a_killed_invocation_still_counts_in_the_protocol(tmp_path):
     ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     md = ab.write_report(plan.ablation, plan.out) and (plan.out / "report.md").read_text()
     assert "over 3 invocation(s) (1 interrupted" in md
+
+
+def test_ordering_checks_are_honest(tmp_path):
+    """'holds' needs evidence: a significant gap, not 0 ≥ 0, not a gap inside the noise."""
+    from sphinx_lab.stats import two_proportion_test
+
+    abl = ablations.get("temporal_aug")
+    out = tmp_path / "out"
+    cells = {c.name: c for c in ab.expand(abl, abl.budget("teach"), tasks=["can", "square"], seeds=1)}
+    k = {"can-sphinx-ta": 45, "can-sphinx-no_ta": 20,            # 90 % vs 40 %: significant
+         "square-sphinx-ta": 26, "square-sphinx-no_ta": 25,      # 52 % vs 50 %: noise
+         "square-vanilla_auxsp-ta": 0, "square-vanilla-ta": 0}   # 0 ≥ 0: tied, not "holds"
+    for name, kk in k.items():
+        _save_cell(out, name, 0, cells[name].cfg, kk, 50)
+    checks = dict(ab.check_results(abl, ab.collect(abl, out)))
+    ta = checks["SPHINX with temporal augmentation ≥ SPHINX without"]
+    assert ta.startswith("holds within noise:")  # the worst of its two pairs
+    assert "can-sphinx-ta 90.0 ≥ can-sphinx-no_ta 40.0 (holds (significant)" in ta
+    z, p = two_proportion_test(45, 50, 20, 50)
+    assert p < 1e-6 and f"p = {p:.2g}" in ta
+    order = checks["Square (w/ TA): SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla"]
+    assert order.startswith("tied:") and "(tied, p = 1)" in order
+    # a check whose cells never ran says so
+    (out / "cells" / "square-vanilla-ta").rename(out / "gone")
+    order = dict(ab.check_results(abl, ab.collect(abl, out)))["Square (w/ TA): SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla"]
+    assert "not run: square-vanilla-ta" in order
+
+
+def test_protocol_states_seeds_per_cell_and_all_generation_time(tmp_path):
+    abl = ablations.get("temporal_aug")
+    out = tmp_path / "out"
+    cells = {c.name: c for c in ab.expand(abl, abl.budget("smoke"), seeds=1)}
+    # two datasets made by different invocations, 30 s and 12 s
+    for i, g in enumerate((30.0, 12.0)):
+        io.write_json(ab.dataset_done_path(tmp_path / f"d{i}.h5"), {"gen_s": g})
+    for j, (name, c) in enumerate(sorted(cells.items())):
+        for s in ((0, 1) if j == 0 else (0,)):
+            cfg = c.cfg.copy()
+            cfg.seed = s
+            _save_cell(out, name, s, cfg, 1, 2)
+            io.write_json(out / "cells" / name / f"seed{s}" / "config.json",
+                          {"cell": cfg.to_dict(), "dataset": str(tmp_path / f"d{j % 2}.h5")})
+    text = ab.protocol_text(abl, out, ab.collect(abl, out))
+    assert "Seeds: differ by cell: 0 in 5 cell(s); 0, 1 in 1 cell(s)" in text
+    assert "generation 42 s" in text

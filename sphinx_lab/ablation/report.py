@@ -17,7 +17,7 @@ from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellCon
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, axis_label, collect
 from sphinx_lab.ablation.sweep import fmt_s, machine_info
-from sphinx_lab.stats import wilson
+from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
 
 def table_markdown(ablation: Ablation, results: Dict[str, CellResult]) -> str:
@@ -44,22 +44,28 @@ def table_markdown(ablation: Ablation, results: Dict[str, CellResult]) -> str:
     return "\n".join(lines)
 
 
-def check_results(ablation: Ablation, results: Dict[str, CellResult]) -> List[Tuple[str, str]]:
-    """Evaluate each :class:`Check`: 'holds', 'does not hold (...)' or 'not enough data'."""
+def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: float = 0.05) -> List[Tuple[str, str]]:
+    """Evaluate each :class:`Check` honestly, pair by pair, on the episodes pooled over seeds:
+    'holds (significant)' (a two-proportion test rejects equality at ``alpha``), 'holds within
+    noise', 'tied' (equal rates: 0 ≥ 0 never "holds"), 'reversed within noise' or 'reversed
+    (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped."""
     out = []
     for c in ablation.checks:
-        verdicts = []
-        ok, missing = True, False
+        verdicts, worst, missing = [], None, []
         for big, small in c.pairs:
             a, b = results[big], results[small]
-            if not a.rates or not b.rates:
-                missing = True
+            if not a.episodes or not b.episodes:
+                missing.append(big if not a.episodes else small)
                 continue
-            verdicts.append(f"{big} {a.mean:.1f} {'≥' if a.mean >= b.mean else '<'} {small} {b.mean:.1f}")
-            ok &= a.mean >= b.mean
-        status = "not enough data" if missing and not verdicts else ("holds" if ok else "does not hold")
-        if missing and verdicts:
-            status += " (some cells missing)"
+            v = order_verdict(a.successes, a.episodes, b.successes, b.episodes, alpha)
+            _, p = two_proportion_test(a.successes, a.episodes, b.successes, b.episodes)
+            sign = "≥" if a.mean >= b.mean else "<"
+            verdicts.append(f"{big} {a.mean:.1f} {sign} {small} {b.mean:.1f} ({v}, p = {p:.2g})")
+            worst = v if worst is None or ORDER_VERDICTS.index(v) < ORDER_VERDICTS.index(worst) else worst
+        if worst is None:
+            status = "not enough data"
+        else:
+            status = worst if not missing else f"{worst} where run; not run: {', '.join(sorted(set(missing)))}"
         out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
     return out
 
@@ -108,7 +114,19 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
-    seeds = sorted({int(p.name[4:]) for p in out.glob("cells/*/seed*") if (p / "done").exists()})
+    done_dirs = [p for p in out.glob("cells/*/seed*") if (p / "done").exists()]
+    seeds = sorted({int(p.name[4:]) for p in done_dirs})
+    per_cell: Dict[str, List[int]] = {}
+    for p in done_dirs:
+        per_cell.setdefault(p.parent.name, []).append(int(p.name[4:]))
+    seed_sets: Dict[Tuple[int, ...], int] = {}
+    for v in per_cell.values():
+        seed_sets[tuple(sorted(v))] = seed_sets.get(tuple(sorted(v)), 0) + 1
+    if len(seed_sets) <= 1:
+        seed_txt = f"{len(seeds)} ({', '.join(map(str, seeds)) or '—'})"
+    else:  # cells finished different seeds: say which, never one list for all
+        seed_txt = "differ by cell: " + "; ".join(
+            f"{', '.join(map(str, k))} in {n} cell(s)" for k, n in sorted(seed_sets.items(), key=lambda kv: -kv[1]))
     eps = sorted({r.episodes // max(1, len(r.rates)) for r in results.values() if r.rates})
     tot = sorted({r.episodes for r in results.values() if r.rates})
     budget = sweep.get("budget", {})
@@ -116,10 +134,10 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     wall = sum(s["wall_s"] for s in sessions)
     killed = sum(1 for s in sessions if s.get("status") == "running")
     interrupted = f" ({killed} interrupted, counted up to its last finished cell)" if killed else ""
-    gen_s = 0.0
-    for p in sweep.get("datasets", {}):
+    gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
+    for p in sorted({io.read_json(d / "config.json").get("dataset", "") for d in done_dirs}):
         d = dataset_done_path(p)
-        if d.exists():
+        if p and d.exists():
             gen_s += float(io.read_json(d).get("gen_s", 0.0))
     train_s = sum(r.train_s for r in results.values())
     eval_s = sum(r.eval_s for r in results.values())
@@ -130,7 +148,7 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. "
-        f"Seeds: {len(seeds)} ({', '.join(map(str, seeds)) or '—'}), one model trained per seed. "
+        f"Seeds: {seed_txt}, one model trained per seed. "
         f"Evaluation: {', '.join(map(str, eps)) or '—'} episodes per seed, {', '.join(map(str, tot)) or '—'} per cell "
         f"in total; the evaluation initial states never overlap the demo seeds, and every cell with the same seed sees the same ones. "
         f"Numbers are success rate %, mean ± sample std over seeds; the paper's number (its protocol: "
