@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
-from typing import List, Literal, Optional
+from typing import List, Optional
 
 import tyro
 
@@ -31,8 +31,9 @@ class RunArgs:
 
     name: tyro.conf.Positional[Optional[str]] = None
     """The ablation to run (``--list`` shows them)."""
-    budget: Literal["smoke", "teach", "paper"] = "smoke"
-    """Compute budget: smoke (minutes, CI), teach (about half an hour on 2 CPU cores), paper (the paper's protocol)."""
+    budget: str = "smoke"
+    """Compute budget: smoke (a minute, CI), demo (`make demo`, where the ablation has one), teach (about an
+    hour on 2 CPU cores), paper (the paper's protocol, a GPU); `--dry-run` shows what one costs."""
     tasks: Optional[str] = None
     """Comma-separated task names to run (default: the budget's choice; smoke runs the first task only)."""
     seeds: Optional[int] = None
@@ -96,8 +97,10 @@ def _main(args: RunArgs) -> int:
           f"failed {len(res['failed'])}, wall {res['wall_s']:.0f} s")
     for k, v in res["failed"].items():
         print(f"  FAILED {k}: {v} (see {os.path.join(out, 'cells', k, 'error.txt')})")
-    print(f"[ablation] report: {rep['report']}\n")
     print(open(rep["report"]).read())
+    print(f"[ablation] report: {rep['report']}")
+    for text, verdict in rep["checks"]:
+        print(f"[ablation] {text}: {verdict}")
     return 1 if res["failed"] else 0
 
 

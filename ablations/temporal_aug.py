@@ -4,9 +4,15 @@
 {Can (20 demos), Square (50 demos)}. Temporal augmentation trains on the observations of the
 first ``alpha * k`` interpolation steps of each waypoint segment with that segment's target.
 """
-from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table
+from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table
 
 from ablations import CAN, NO_TA, SQUARE, TA, WAYPOINT_METHODS
+
+DEMO = Budget("demo", preset="teach", seeds=1, eval_episodes=30, max_tasks=1,
+              select={"method": ["vanilla", "sphinx"], "ta": ["ta"]},
+              est_gen_s_per_demo=2.5, est_train_s=400.0, est_eval_s_per_episode=1.0)
+"""`make demo`: Can, SPHINX against Vanilla with temporal augmentation, one seed, 30 episodes per
+cell, the teach preset; the paper's headline gap in about ten minutes on 2 cores."""
 
 ABLATION = Ablation(
     name="temporal_aug",
@@ -22,7 +28,9 @@ ABLATION = Ablation(
     paper_source="the paper's appendix table 'Waypoint Policy Ablations' (Robomimic Can / Square, human "
                  "waypoint-mode demos, 100 evaluation episodes).",
     bars=Bars(panel="task", x="method", hue="ta"),
+    budgets={"demo": DEMO},
     checks=[
+        Check("SPHINX ≥ Vanilla (w/ TA)", [("can-sphinx-ta", "can-vanilla-ta"), ("square-sphinx-ta", "square-vanilla-ta")]),
         Check("SPHINX with temporal augmentation ≥ SPHINX without",
               [("can-sphinx-ta", "can-sphinx-no_ta"), ("square-sphinx-ta", "square-sphinx-no_ta")]),
         Check("Square (w/ TA): SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla",

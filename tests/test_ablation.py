@@ -423,3 +423,15 @@ def test_protocol_states_seeds_per_cell_and_all_generation_time(tmp_path):
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
     assert "Seeds: differ by cell: 0 in 5 cell(s); 0, 1 in 1 cell(s)" in text
     assert "generation 42 s" in text
+
+
+def test_a_budget_can_select_a_sub_grid():
+    abl = ablations.get("temporal_aug")
+    cells = ab.expand(abl, abl.budget("demo"))
+    assert [c.name for c in cells] == ["can-vanilla-ta", "can-sphinx-ta"]
+    assert all(c.cfg.preset == "teach" and c.cfg.eval.episodes == 30 and c.cfg.demos == 20 for c in cells)
+    bad = ab.Budget("b", preset="smoke", seeds=1, eval_episodes=1, select={"method": ["sphnx"]})
+    with pytest.raises(ab.AblationError, match="selects \\['sphnx'\\] on axis 'method'"):
+        ab.expand(abl, bad)
+    with pytest.raises(ab.AblationError, match="selects axis 'ta'"):
+        ab.expand(ablations.get("alpha_sweep"), abl.budget("demo"))

@@ -220,6 +220,9 @@ class Budget:
     """Per-task demo counts that replace the paper's (applied before ``max_demos``)."""
     max_tasks: Optional[int] = None
     """Run only the first N tasks of the task axis (unless ``--tasks`` names them)."""
+    select: Dict[str, List[str]] = field(default_factory=dict)
+    """Run only these modifiers of these axes (axis name -> modifier names), e.g. a short demo of
+    two columns of a table; the other cells show as not run in this budget's report."""
     overrides: Dict[str, Any] = field(default_factory=dict)
     """Dotted :class:`CellConfig` fields set for every cell before the modifiers (which win),
     e.g. ``{"eval.max_decisions": 15}``."""
@@ -313,7 +316,7 @@ class Ablation:
     paper_source: str = ""
     """Where the paper numbers come from."""
     budgets: Dict[str, Budget] = field(default_factory=dict)
-    """Budgets of this ablation (default: :data:`DEFAULT_BUDGETS`)."""
+    """Budgets of this ablation, beside (or replacing by name) :data:`DEFAULT_BUDGETS`."""
     bars: Optional[Bars] = None
     """The bar plot, or None."""
     curve: Optional[Curve] = None
@@ -372,7 +375,7 @@ class Ablation:
         raise KeyError(name)
 
     def budget(self, name: str) -> Budget:
-        b = self.budgets or DEFAULT_BUDGETS
+        b = {**DEFAULT_BUDGETS, **self.budgets}
         if name not in b:
             raise AblationError(f"unknown budget '{name}'; known budgets: {', '.join(b)}")
         return b[name]
@@ -436,10 +439,22 @@ def expand(ablation: Ablation, budget: Budget, seeds: Optional[int] = None, task
     n_seeds = budget.seeds if seeds is None else int(seeds)
     if n_seeds < 1:
         raise AblationError(f"--seeds must be >= 1 (got {n_seeds})")
+    for ax, keep_mods in budget.select.items():
+        try:
+            axis = ablation.axis(ax)
+        except KeyError:
+            raise AblationError(f"budget '{budget.name}' selects axis '{ax}', which ablation '{ablation.name}' does not "
+                                f"have ({[a.name for a in ablation.axes]})") from None
+        bad = [m for m in keep_mods if m not in [x.name for x in axis.modifiers]]
+        if bad:
+            raise AblationError(f"budget '{budget.name}' selects {bad} on axis '{ax}', which has "
+                                f"{[x.name for x in axis.modifiers]}")
     task_names_seen: List[str] = []
     cells: List[Cell] = []
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
         name = CELL_JOIN.join(m.name for m in combo)
+        if any(m.name not in budget.select.get(a.name, [m.name]) for a, m in zip(ablation.axes, combo)):
+            continue
         cfg = budget.start()
         for k, v in {**ablation.base, **(base or {})}.items():
             set_field(cfg, k, v)
