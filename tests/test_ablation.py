@@ -433,5 +433,5 @@ def test_a_budget_can_select_a_sub_grid():
     bad = ab.Budget("b", preset="smoke", seeds=1, eval_episodes=1, select={"method": ["sphnx"]})
     with pytest.raises(ab.AblationError, match="selects \\['sphnx'\\] on axis 'method'"):
         ab.expand(abl, bad)
-    with pytest.raises(ab.AblationError, match="selects axis 'ta'"):
+    with pytest.raises(ab.AblationError, match="budget 'demo' selects \\['vanilla'\\] on axis 'method'"):
         ab.expand(ablations.get("alpha_sweep"), abl.budget("demo"))
