@@ -26,12 +26,14 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Tuple
 
 import numpy as np
 import tyro
+
+from sphinx_lab import io
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,14 +64,6 @@ class BenchConfig:
     """Only time the backends and check parity (the sweep takes the longest)."""
     skip_maniskill: bool = False
     """Skip everything that needs ManiSkill (no Vulkan device); timing then covers PyBullet only."""
-
-
-def _atomic_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
 
 
 def time_backends(backends: List[str], task: str, steps: int, num_points: int) -> Dict[str, Dict[str, float]]:
@@ -264,20 +258,20 @@ def main(cfg: BenchConfig) -> dict:
         result["demo_parity"] = {t: demo_parity(t, cfg.demo_parity_seeds) for t in cfg.tasks}
         for t, r in result["demo_parity"].items():
             print(t, "demo parity", json.dumps(r))
-    _atomic_json(out_path, result)
+    io.write_json(out_path, result)
 
     if not cfg.skip_sweep:
         partial = {}
         if cfg.resume and partial_path.exists():
-            partial = json.loads(partial_path.read_text())
+            partial = io.read_json(partial_path)
         elif partial_path.exists():
             partial_path.unlink()
         result["sweep"] = {}
         for task in cfg.tasks:
-            result["sweep"][task] = sweep(task, cfg.seeds, partial, lambda: _atomic_json(partial_path, partial))
+            result["sweep"][task] = sweep(task, cfg.seeds, partial, lambda: io.write_json(partial_path, partial))
             print(task, "sweep", result["sweep"][task]["successes"], "/", cfg.seeds)
         result["sweep_goal_met"] = bool(all(r["success_rate"] >= 0.95 for r in result["sweep"].values()))
-    _atomic_json(out_path, result)
+    io.write_json(out_path, result)
     return result
 
 

@@ -24,6 +24,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Dict, List
 
+from sphinx_lab import io
+
 
 @dataclass
 class BenchConfig:
@@ -61,17 +63,9 @@ def task_fingerprint(task: str) -> str:
 
     from sphinx_lab import tasks as registry
 
-    mod = importlib.import_module(f"tasks.{task}")
-    src = inspect.getsource(mod) + inspect.getsource(importlib.import_module("tasks._common"))
+    mod = importlib.import_module(f"sphinx_lab.tasks.{task}")
+    src = inspect.getsource(mod) + inspect.getsource(importlib.import_module("sphinx_lab.tasks._common"))
     return hashlib.sha256((src + registry.get(task).spec_hash()).encode()).hexdigest()[:16]
-
-
-def _save(path: str, data: Dict) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1)
-    os.replace(tmp, path)
 
 
 def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Dict:
@@ -138,8 +132,7 @@ def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dic
 def main(cfg: BenchConfig) -> Dict:
     data: Dict = {}
     if os.path.exists(cfg.out) and not cfg.fresh:
-        with open(cfg.out) as f:
-            data = json.load(f)
+        data = io.read_json(cfg.out)
     data.setdefault("sweep", {})
     if cfg.sweep:
         for task in cfg.tasks:
@@ -151,12 +144,12 @@ def main(cfg: BenchConfig) -> Dict:
             data["sweep"][task] = sweep_task(task, cfg.seeds, cfg.backend, cfg.observe)
             data["sweep"][task]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
             data["sweep"][task]["fingerprint"] = fp
-            _save(cfg.out, data)
+            io.write_json(cfg.out, data, indent=1)
             print(json.dumps(data["sweep"][task]))
     if cfg.generation:
         data["generation"] = time_generation(cfg.gen_task, cfg.gen_episodes, cfg.gen_workers, cfg.backend)
         data["generation"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-        _save(cfg.out, data)
+        io.write_json(cfg.out, data, indent=1)
         print(json.dumps(data["generation"]))
     return data
 

@@ -7,7 +7,6 @@ Writes ``benchmarks/results/pointcloud.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -15,6 +14,7 @@ import time
 import numpy as np
 
 from sphinx_lab import geometry as G
+from sphinx_lab import io
 
 
 def timeit(fn, repeats):
@@ -58,12 +58,8 @@ def main():
 
     med, best = timeit(fuse, a.repeats)
     res["fuse_two_128px_views_ms"] = {"median": 1e3 * med, "min": 1e3 * best}
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    tmp = a.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(res, f, indent=2)
-    os.replace(tmp, a.out)
-    print(json.dumps(res, indent=2))
+    io.write_json(a.out, res)
+    print(io.dumps(res))
 
 
 if __name__ == "__main__":

@@ -25,18 +25,19 @@ import json
 import multiprocessing as mp
 import os
 import platform
-import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
 import torch
 
-from sphinx_lab.data.waypoint_dataset import WaypointDataset, collate, write_synthetic_dataset
+from sphinx_lab import io
+from sphinx_lab.data.synthetic import write_synthetic_dataset
+from sphinx_lab.data.waypoint_dataset import WaypointDataset, collate
 from sphinx_lab.policies.waypoint import WaypointPolicy, count_parameters
-from sphinx_lab.train import PRESETS, TrainConfig, run
+from sphinx_lab.train import TrainConfig, preset, run
 
 
 @dataclass
@@ -68,8 +69,8 @@ def _fixed_batch(ds: WaypointDataset, batch_size: int):
 def bare_loop(tcfg: TrainConfig, batch, steps: int, warmup: int) -> float:
     """Seconds per step of forward + loss + backward + Adam on one fixed batch."""
     torch.manual_seed(0)
-    model = WaypointPolicy(tcfg.policy_config()).train()
-    opt = torch.optim.Adam(model.parameters(), lr=tcfg.base_lr())
+    model = WaypointPolicy(tcfg.policy).train()
+    opt = torch.optim.Adam(model.parameters(), lr=tcfg.optim.lr)
     ts = []
     for i in range(warmup + steps):
         t = time.perf_counter()
@@ -86,17 +87,16 @@ def bare_loop(tcfg: TrainConfig, batch, steps: int, warmup: int) -> float:
 def full_loop(tcfg: TrainConfig, steps: int, warmup: int) -> float:
     """Seconds per step of ``train.run`` (its own timer, excluding dataset loading), warm-up steps excluded."""
     with tempfile.TemporaryDirectory() as d:
-        kw = dict(tcfg.__dict__)
-        kw.update(out=d, steps=warmup + steps, progress=False, log_every=1, ckpt_every=10**9)
-        run(TrainConfig(**kw))
+        run(replace(tcfg, out=d, progress=False, log_every=1, ckpt_every=10**9,
+                    optim=replace(tcfg.optim, steps=warmup + steps)))
         lines = [json.loads(x) for x in open(os.path.join(d, "log.jsonl"))]
     el = [x["elapsed_s"] for x in lines]  # cumulative wall time after each step
     return float((el[-1] - el[warmup - 1]) / steps) if warmup > 0 else float(el[-1] / steps)
 
 
-def measure_preset(preset: str, data: str, steps: int, warmup: int, repeats: int, batch_size: int = 64,
+def measure_preset(name: str, data: str, steps: int, warmup: int, repeats: int, batch_size: int = 64,
                    threads: Optional[int] = None) -> dict:
-    tcfg = TrainConfig(data=data, preset=preset, batch_size=batch_size, threads=threads, progress=False)
+    tcfg = preset(name, dataset=data, threads=threads, progress=False, **{"optim.batch_size": batch_size})
     if threads:
         torch.set_num_threads(threads)
     ds = WaypointDataset(data, tcfg.dataset_config())
@@ -111,8 +111,8 @@ def measure_preset(preset: str, data: str, steps: int, warmup: int, repeats: int
     for _ in range(3):
         collate([ds[i % len(ds)] for i in range(batch_size)])
     data_s = (time.perf_counter() - t) / 3
-    pc = tcfg.policy_config()
-    return {"preset": preset, "batch_size": batch_size, "n_layer": pc.n_layer, "n_embd": pc.n_embd, "n_head": pc.n_head,
+    pc = tcfg.policy
+    return {"preset": name, "batch_size": batch_size, "n_layer": pc.n_layer, "n_embd": pc.n_embd, "n_head": pc.n_head,
             "num_points": pc.num_points, "attn_dropout": pc.attn_dropout,
             "parameters": count_parameters(WaypointPolicy(pc)), "bare_s_per_step": b, "full_s_per_step": f,
             "bare_samples_per_s": batch_size / b, "full_samples_per_s": batch_size / f, "overhead": f / b,
@@ -165,11 +165,7 @@ def main(cfg: BenchConfig) -> dict:
     res["results"].append(r)
     res["results"] += measure_paper(data, cfg)
     res["host"]["load_avg_end"] = os.getloadavg()
-    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-    tmpf = cfg.out + ".tmp"
-    with open(tmpf, "w") as f:
-        json.dump(res, f, indent=2)
-    os.replace(tmpf, cfg.out)
+    io.write_json(cfg.out, res)
     if tmp is not None:
         tmp.cleanup()
     return res

@@ -17,8 +17,9 @@ What to implement
     * If a cloud has no point within r, give its nearest point probability 1 (a one-hot).
 
 Evaluation criterion
-    ``python -m sphinx_lab.exercises check soft_salient_target`` passes: your map matches
-    ``sphinx_lab.policies.losses.soft_salient_target`` to 1e-5 on random clouds and on the edge
+    ``python -m sphinx_lab.exercises check soft_salient_target`` passes: your map matches the
+    library's labels (``sphinx_lab.data.waypoint_dataset.soft_salient_target_np``, the targets the
+    policy is trained on) to 1e-5 on random clouds and on the edge
     cases (click on a point, a single point in range, points at the radius, several clouds in a
     batch, no point in range). A hard one-hot target fails it.
 

@@ -10,11 +10,14 @@ wrong *and* what to do about it.
     ├── ConfigError        a bad option value, an unknown name (task, preset, ablation, budget)
     │   └── ConfigKeyError a config field that does not exist (a typo in a modifier or override)
     ├── DatasetError       a dataset file is missing, truncated, of the wrong schema or invalid
+    │                      (raised by sphinx_lab.data; also importable from sphinx_lab.data.format)
     ├── CheckpointError    a checkpoint is missing or was trained with another config
     ├── BackendError       a simulator backend cannot run (no render device, IK failure, ...)
     └── LockError          a file or folder is in use by another process
 """
 from __future__ import annotations
+
+from typing import Optional
 
 
 class SphinxLabError(Exception):
@@ -27,6 +30,26 @@ class ConfigError(SphinxLabError, ValueError):
 
 class ConfigKeyError(ConfigError, AttributeError):
     """A config field that does not exist (a typo in a modifier, a budget or an override)."""
+
+
+class DatasetError(SphinxLabError):
+    """A dataset file is missing, truncated, of the wrong schema or holds invalid values.
+
+    The message names the file, and where it applies the episode and the field, then the hint
+    (what to do) on a second line: ``<path>, episode <e>, field '<f>': <msg>\n  -> <hint>``.
+    """
+
+    def __init__(self, path, msg: str, episode: Optional[str] = None, field: Optional[str] = None, hint: str = ""):
+        where = str(path)
+        if episode is not None:
+            where += f", episode {episode}"
+        if field is not None:
+            where += f", field '{field}'"
+        text = f"{where}: {msg}"
+        if hint:
+            text += f"\n  -> {hint}"
+        super().__init__(text)
+        self.path, self.episode, self.field = str(path), episode, field
 
 
 class CheckpointError(SphinxLabError):

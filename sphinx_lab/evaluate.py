@@ -21,21 +21,21 @@ first episodes and a plot of the cloud with the predicted salient points and way
 """
 from __future__ import annotations
 
-import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, fields
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 
+from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.data.format import MODE_DENSE, MODE_NAMES, MODE_TERMINATE
 from sphinx_lab.policies.waypoint import WaypointPolicy
 from sphinx_lab.spec import Pose, WaypointSegment
-from sphinx_lab.train import atomic_write_text, load_checkpoint, policy_from_checkpoint
+from sphinx_lab.stats import wilson
+from sphinx_lab.train import load_checkpoint, policy_from_checkpoint
 
 
 @dataclass
@@ -80,35 +80,12 @@ class EvalConfig:
     """torch intra-op threads for the policy (None: torch's default; 1 is fastest on a busy CPU)."""
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> Tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion ``successes / n``."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
 def controller_config(recorded: dict, speed: float) -> ControllerConfig:
     """The controller the demonstrations were recorded with (unknown keys dropped), at ``speed``."""
     names = {f.name for f in fields(ControllerConfig)}
     cfg = ControllerConfig(**{k: v for k, v in (recorded or {}).items() if k in names})
     cfg.speed = float(speed)
     return cfg
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    return x
 
 
 def rollout(sim, policy: WaypointPolicy, ctl_cfg: ControllerConfig, seed: int, max_steps: int, max_decisions: int,
@@ -202,19 +179,19 @@ def plot_prediction(obs, pred: dict, path: str, demo_waypoints: Optional[np.ndar
         ax.scatter(d[:, 0], d[:, 1], d[:, 2], c="k", marker="x", s=60, label="demonstrator waypoints")
     ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with io.atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)
 
 
 def _save_gif(frames: List[np.ndarray], path: str, fps: int = 20) -> None:
     from PIL import Image
 
     imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames[::2]]
-    tmp = path + ".tmp.gif"
-    imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=int(2000 / fps), loop=0)
-    os.replace(tmp, path)
+    with io.atomic_path(path) as tmp:
+        imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(2000 / fps), loop=0)
 
 
 def run(cfg: EvalConfig) -> dict:
@@ -252,8 +229,7 @@ def run(cfg: EvalConfig) -> dict:
             seed = cfg.seed_offset + i
             path = os.path.join(ep_dir, f"ep_{seed:07d}.json")
             if cfg.resume and os.path.exists(path):
-                with open(path) as f:
-                    results.append(json.load(f))
+                results.append(io.read_json(path))
                 continue
             if sim is None:
                 if cfg.backend == "maniskill":
@@ -272,7 +248,7 @@ def run(cfg: EvalConfig) -> dict:
                 demo = np.array([sg.pose.pa for sg in segs if isinstance(sg, WaypointSegment)]) if segs else None
                 plot_prediction(first["obs"], first["pred"], os.path.join(out, f"prediction_{seed:07d}.png"), demo)
             rec["episode"] = i
-            atomic_write_text(path, json.dumps(_jsonable(rec), indent=1))
+            io.write_json(path, rec, indent=1)
             results.append(rec)
             n_new += 1
             bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.2f}")
@@ -282,7 +258,7 @@ def run(cfg: EvalConfig) -> dict:
     wall = time.time() - t0
     n = len(results)
     k = int(sum(bool(r["success"]) for r in results))
-    lo, hi = wilson_interval(k, n)
+    lo, hi = wilson(k, n)
     reasons: Dict[str, int] = {}
     for r in results:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
@@ -295,7 +271,7 @@ def run(cfg: EvalConfig) -> dict:
         "seed_offset": cfg.seed_offset, "speed": cfg.speed, "ema": cfg.ema, "code_version": ckpt.get("code_version"),
         "config": asdict(cfg),
     }
-    atomic_write_text(os.path.join(out, "summary.json"), json.dumps(_jsonable(summary), indent=2))
+    io.write_json(os.path.join(out, "summary.json"), summary)
     print(f"{task_name} / {summary['method']} / {cfg.backend}: success {k}/{n} = {summary['success_rate']:.1%} "
           f"(95% Wilson CI {lo:.1%}-{hi:.1%}), {wall:.0f} s")
     return summary

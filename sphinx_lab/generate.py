@@ -22,6 +22,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from typing import Any, Dict, Optional, Tuple
 
+from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig
 
 
@@ -103,19 +104,15 @@ def _load_attempts(out: str, spec_hash: str) -> Dict[int, Dict[str, Any]]:
     p = _attempts_path(out)
     if not os.path.exists(p) or not os.path.exists(out):
         return {}
-    with open(p) as f:
-        d = json.load(f)
+    d = io.read_json(p)
     if d.get("task_spec_hash") != spec_hash:
         return {}
     return {int(k): v for k, v in d.get("attempts", {}).items()}
 
 
 def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]]) -> None:
-    p = _attempts_path(out)
-    tmp = f"{p}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump({"task": task, "task_spec_hash": spec_hash, "attempts": {str(k): v for k, v in sorted(attempts.items())}}, f)
-    os.replace(tmp, p)
+    io.write_json(_attempts_path(out), {"task": task, "task_spec_hash": spec_hash,
+                                        "attempts": {str(k): v for k, v in sorted(attempts.items())}})
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,21 +1,12 @@
-"""Closed-loop evaluation: the Wilson interval, and real rollouts in the simulators."""
+"""Closed-loop evaluation: real rollouts in the simulators (the Wilson interval: test_stats.py)."""
 import json
-import os
 
 import numpy as np
 import pytest
 
-from sphinx_lab.evaluate import EvalConfig, controller_config, rollout, run, wilson_interval
-
-
-def test_wilson_interval_known_values():
-    lo, hi = wilson_interval(8, 10)
-    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
-    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-4)
-    assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
-    lo, hi = wilson_interval(40, 50)
-    assert lo < 0.8 < hi
-    assert wilson_interval(0, 0) == (0.0, 1.0)
+from sphinx_lab import tasks
+from sphinx_lab.evaluate import EvalConfig, controller_config, rollout, run
+from sphinx_lab.sim.base import make_backend
 
 
 def test_controller_config_from_recording():
@@ -24,19 +15,14 @@ def test_controller_config_from_recording():
 
 
 def _backend_ok(name):
+    """Skip only when the machine has no render device; an import error of the project fails."""
     if name == "maniskill":
         from sphinx_lab.sim import render_device
 
         dev = render_device.configure()
         if dev is not None and hasattr(dev, "usable") and not dev.usable:
             pytest.skip("no Vulkan device for SAPIEN (see `sphinx-lab doctor`)")
-    try:
-        from sphinx_lab import tasks
-        from sphinx_lab.sim.base import make_backend
-
-        return tasks, make_backend
-    except ImportError as e:  # pragma: no cover
-        pytest.skip(f"backend {name} unavailable: {e}")
+    return tasks, make_backend
 
 
 class ScriptedWaypointPolicy:
@@ -88,7 +74,7 @@ def test_eval_run_writes_results_and_resumes(tmp_path, backend):
     from sphinx_lab.data.format import DatasetWriter
     from sphinx_lab.recorder import record_episode
     from sphinx_lab.sim.base import SimConfig
-    from sphinx_lab.train import TrainConfig
+    from sphinx_lab.train import preset
     from sphinx_lab.train import run as train_run
 
     spec = tasks.get("can")
@@ -97,7 +83,7 @@ def test_eval_run_writes_results_and_resumes(tmp_path, backend):
         ep, info = record_episode(sim, spec, 0)
     assert info["success"], info["error"]
     DatasetWriter(data, task=spec.name, task_spec_hash=spec.spec_hash(), backend=backend).append(ep)
-    train_run(TrainConfig(data=data, out=str(tmp_path / "run"), preset="smoke", steps=3, progress=False, threads=1))
+    train_run(preset("smoke", dataset=data, out=str(tmp_path / "run"), progress=False, threads=1, **{"optim.steps": 3}))
     cfg = EvalConfig(ckpt=str(tmp_path / "run"), episodes=1, backend=backend, max_steps=40, max_decisions=5, progress=False,
                      num_points=512, plot=1)
     s = run(cfg)

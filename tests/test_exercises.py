@@ -2,28 +2,32 @@
 catches plausible wrong solutions; the solutions agree with hand computations."""
 from __future__ import annotations
 
+import inspect
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from sphinx_lab.errors import SphinxLabError
 from sphinx_lab.exercises import (
     EXERCISES,
     ExerciseCheckError,
-    ReferenceMissingError,
     check,
+    exercises_dir,
     load,
     make_episode_layout,
+    reference,
     try_check,
 )
 from sphinx_lab.exercises.__main__ import main as cli_main
 
 
 def _need_reference(name):
-    try:
-        EXERCISES[name].reference()
-    except ReferenceMissingError as e:
-        pytest.skip(f"reference not built yet: {e}")
+    """The library reference of every exercise imports (an import error fails the test, never skips it)."""
+    EXERCISES[name].reference()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -50,8 +54,6 @@ def test_solution_passes(name, capsys):
 
 @pytest.mark.parametrize("name", list(EXERCISES))
 def test_stub_and_solution_are_apart(name):
-    import inspect
-
     stub_src = inspect.getsource(load(name, solution=False))
     sol_src = inspect.getsource(load(name, solution=True))
     assert "YOUR CODE HERE" in stub_src and "YOUR CODE HERE" not in sol_src
@@ -72,6 +74,47 @@ def test_cli_exit_codes(capsys):
     out = capsys.readouterr().out
     for name in EXERCISES:
         assert name in out
+
+
+def test_load_works_from_any_directory(tmp_path, monkeypatch):
+    """The stubs are found next to the package (an editable checkout), not through the cwd."""
+    monkeypatch.chdir(tmp_path)
+    f = load("linear_step", solution=True)
+    assert Path(inspect.getsourcefile(f)) == exercises_dir() / "solutions" / "linear_step.py"
+    assert exercises_dir() == Path(__file__).resolve().parents[1] / "exercises"
+
+
+def test_missing_exercises_folder_is_a_clear_error(tmp_path, monkeypatch):
+    import sphinx_lab.exercises as ex
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(ex, "__file__", str(tmp_path / "site-packages" / "sphinx_lab" / "exercises" / "__init__.py"))
+    with pytest.raises(SphinxLabError, match="cannot find the exercises/ folder.*pip install -e"):
+        load("linear_step")
+    assert cli_main(["check", "linear_step"]) == 2
+
+
+def test_module_cli_from_the_repo_root():
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout", "--solution"], cwd=root,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "PASS topk_readout" in r.stdout, r.stderr
+    r = subprocess.run([sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout"], cwd=root,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and "YOUR CODE HERE" in r.stderr
+
+
+def test_reference_is_the_library_function():
+    """soft_salient_target is checked against the dataset's own numpy labels (one implementation)."""
+    import torch
+
+    from sphinx_lab.data.waypoint_dataset import soft_salient_target_np
+
+    g = np.random.default_rng(0)
+    xyz, click = g.uniform(-0.1, 0.1, (2, 30, 3)), g.uniform(-0.05, 0.05, (2, 3))
+    got = reference("soft_salient_target")(torch.tensor(xyz, dtype=torch.float32), torch.tensor(click, dtype=torch.float32), 0.08)
+    assert isinstance(got, torch.Tensor) and got.shape == (2, 30)
+    np.testing.assert_allclose(got.numpy(), soft_salient_target_np(xyz.astype(np.float32), click.astype(np.float32), 0.08))
 
 
 def test_try_check_prints_instead_of_raising(capsys):

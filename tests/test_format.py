@@ -1,6 +1,5 @@
 """Hybrid dataset format: round trip, bad files, crash safety."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,11 +12,6 @@ import pytest
 from sphinx_lab.data.format import (SCHEMA_VERSION, STEP_FIELDS, DatasetError, DatasetWriter, HybridDataset,
                                     validate_episode_arrays)
 from sphinx_lab.data.synthetic import synthetic_episode
-
-
-@pytest.fixture
-def rng():
-    return np.random.default_rng(0)
 
 
 def _write(path, eps, task="synthetic"):

@@ -1,23 +1,12 @@
-"""The waypoint losses against independent numpy computations (paper eqs. 1-3, appendix A)."""
-import math
+"""The waypoint losses against independent numpy computations (paper eqs. 2-3, appendix A); the soft
+salient target (eq. 1) is tested in test_waypoint_dataset.py."""
 
 import numpy as np
 import pytest
 import torch
 
+from sphinx_lab.data.waypoint_dataset import soft_salient_target_np  # the labels the losses are trained against
 from sphinx_lab.policies import losses
-
-
-def _soft_target_loop(xyz, click, r):
-    """Independent per-point loop: w = r - d inside r, / max, / sum."""
-    out = np.zeros(xyz.shape[:2])
-    for b in range(xyz.shape[0]):
-        w = np.array([max(r - math.dist(p, click[b]), 0.0) for p in xyz[b]])
-        if w.max() == 0:
-            w[np.argmin([math.dist(p, click[b]) for p in xyz[b]])] = 1.0
-        w = w / w.max()
-        out[b] = w / w.sum()
-    return out
 
 
 def _rand(seed=0, B=3, N=50):
@@ -25,34 +14,6 @@ def _rand(seed=0, B=3, N=50):
     xyz = g.uniform(-0.1, 0.1, size=(B, N, 3))
     click = xyz[:, 0] + g.normal(0, 0.01, size=(B, 3))
     return xyz, click
-
-
-def test_soft_target_matches_loop_and_is_normalised():
-    xyz, click = _rand()
-    xyz[2] += 1.0  # third sample: no point within r -> one-hot fallback on the nearest point
-    got = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05).numpy()
-    ref = _soft_target_loop(xyz, click, 0.05)
-    np.testing.assert_allclose(got, ref, atol=1e-12)
-    np.testing.assert_allclose(got.sum(1), 1.0, atol=1e-12)
-    d = np.linalg.norm(xyz - click[:, None], axis=-1)
-    assert (got[:2][d[:2] > 0.05] == 0).all()  # zero outside the radius
-    assert got[2].max() == 1.0 and (got[2] > 0).sum() == 1
-    # weights decrease with distance inside r
-    b = 0
-    inside = d[b] <= 0.05
-    order = np.argsort(d[b][inside])
-    assert np.all(np.diff(got[b][inside][order]) <= 1e-12)
-
-
-def test_soft_target_without_fallback_and_errors():
-    xyz, click = _rand(B=1)
-    xyz += 1.0
-    t = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05, fallback_nearest=False)
-    assert float(t.abs().sum()) == 0.0
-    with pytest.raises(ValueError, match="expects xyz"):
-        losses.soft_salient_target(torch.zeros(2, 5), torch.zeros(2, 3))
-    with pytest.raises(ValueError, match="radius"):
-        losses.soft_salient_target(torch.zeros(1, 5, 3), torch.zeros(1, 3), radius=0.0)
 
 
 def test_salient_loss_is_cross_entropy_with_mask():
@@ -73,7 +34,7 @@ def test_salient_loss_is_cross_entropy_with_mask():
 def test_offset_loss_soft_and_paper_mask():
     xyz, click = _rand(2, B=2, N=40)
     wp = click + np.array([0.0, 0.0, 0.1])
-    tgt = losses.soft_salient_target(torch.tensor(xyz), torch.tensor(click), 0.05).numpy()
+    tgt = soft_salient_target_np(xyz, click, 0.05)
     g = np.random.default_rng(3)
     pred = g.normal(0, 0.05, size=xyz.shape)
     e = ((pred - (xyz - wp[:, None])) ** 2).sum(-1)  # (B, N) squared error summed over xyz

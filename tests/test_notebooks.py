@@ -3,11 +3,10 @@ small CI budget ``SPHINX_LAB_NB_BUDGET=smoke``, and the notebooks are committed 
 
 Notebooks are stored only as jupytext percent scripts (``notebooks/NN_name.py``); open one in
 Jupyter with the jupytext extension, or convert it with ``jupytext --to notebook notebooks/01_tour.py``.
-A notebook whose library dependencies are not importable is skipped with the missing module named.
+A notebook that fails to import a module of the project fails its test (nothing is skipped).
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -18,32 +17,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NB_DIR = ROOT / "notebooks"
 
-# notebook -> (library modules it needs, uses a simulator)
+# notebook -> uses a simulator (those run only without `-m "not sim"`)
 NOTEBOOKS = {
-    "01_tour.py": (["tasks.can"], False),
-    "02_tasks_and_demos.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.sim.maniskill"], True),
-    "03_hybrid_episode.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder"], True),
-    "04_salient_points.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.recorder", "sphinx_lab.policies.losses"], True),
-    "05_waypoint_transformer.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.generate",
-                                    "sphinx_lab.policies.waypoint", "sphinx_lab.train"], True),
-    "06_temporal_augmentation.py": (["tasks.can", "sphinx_lab.sim.pybullet", "sphinx_lab.generate",
-                                     "sphinx_lab.data.waypoint_dataset", "sphinx_lab.train"], True),
-    "07_ablation_tables.py": (["ablations.run", "sphinx_lab.ablation", "sphinx_lab.evaluate", "sphinx_lab.generate"], True),
+    "01_tour.py": False,
+    "02_tasks_and_demos.py": True,
+    "03_hybrid_episode.py": True,
+    "04_salient_points.py": True,
+    "05_waypoint_transformer.py": True,
+    "06_temporal_augmentation.py": True,
+    "07_ablation_tables.py": True,
 }
 
 CELL_TIMEOUT_S = 600
 """Per-cell cap of nbclient, a safety net on a loaded CI machine (each notebook targets <= 5 min on 2 cores)."""
-
-
-def _missing(mods):
-    out = []
-    for m in mods:
-        try:
-            if importlib.util.find_spec(m) is None:
-                out.append(m)
-        except ModuleNotFoundError:
-            out.append(m)
-    return out
 
 
 def test_every_notebook_is_listed():
@@ -112,10 +98,6 @@ def nb_out(tmp_path_factory):
 
 
 def _run(name, tmp_path, solutions=False):
-    mods, _ = NOTEBOOKS[name]
-    missing = _missing(mods)
-    if missing:
-        pytest.skip(f"{name} needs {', '.join(missing)}, which is not built yet")
     nb = execute_notebook(NB_DIR / name, tmp_path, solutions=solutions)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
@@ -146,7 +128,7 @@ def test_notebook_01_tour(nb_out):
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("name", [n for n in sorted(NOTEBOOKS) if NOTEBOOKS[n][1]])
+@pytest.mark.parametrize("name", [n for n in sorted(NOTEBOOKS) if NOTEBOOKS[n]])
 def test_notebook_executes(name, nb_out):
     nb = _run(name, nb_out)
     assert _images(nb) >= 1, f"{name} drew no figure"

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from sphinx_lab import geometry
+from sphinx_lab.policies import processor
 from sphinx_lab.policies.waypoint import (METHODS, WaypointPolicy, WaypointPolicyConfig, argmax_readout, prob_readout,
                                           topk_readout)
 
@@ -110,6 +111,38 @@ def test_predict_sphinx_position_is_mean_over_passes_of_topk():
     qs = np.stack([geometry.tool_euler_to_quat(e) for e in pr["euler"].double().numpy()])
     qs[1] *= -1
     assert geometry.quat_angle(out["quat"], geometry.quat_average(qs)) < 1e-6
+
+
+def test_processor_tensor_interface():
+    obs = _obs(2)
+    o = processor.read_observation(obs)  # cut to points_count
+    assert o["points_xyz"].shape == (300, 3) and o["points_xyz"].dtype == np.float32 and o["points_rgb"].dtype == np.uint8
+    idx = np.stack([geometry.fps(o["points_xyz"], 48, rng=np.random.default_rng(p)) for p in range(3)])  # (P, N)
+    enc = processor.encode_observation(**o, idx=idx)
+    assert enc["xyz"].shape == (3, 48, 3) and enc["rgb"].shape == (3, 48, 3) and enc["proprio"].shape == (processor.PROPRIO_DIM,)
+    assert all(v.dtype == np.float32 for v in enc.values())
+    np.testing.assert_array_equal(enc["xyz"], obs["points_xyz"][idx])
+    np.testing.assert_allclose(enc["rgb"], obs["points_rgb"][idx] / 255.0, atol=1e-7)
+    np.testing.assert_allclose(enc["proprio"], np.r_[obs["ee_pos"], geometry.tool_euler(obs["ee_quat"]), 1.0], atol=1e-6)
+    t = processor.to_model_inputs(enc)
+    assert t["xyz"].shape == (3, 48, 3) and t["rgb"].shape == (3, 48, 3) and t["proprio"].shape == (3, 7)
+    one = processor.to_model_inputs(processor.encode_observation(**o, idx=idx[0]))  # one sample: B = 1
+    assert one["xyz"].shape == (1, 48, 3) and one["proprio"].shape == (1, 7)
+    assert one["xyz"].shape[-1] + one["rgb"].shape[-1] == processor.POINT_DIM
+
+
+def test_predict_encodes_with_the_processor(monkeypatch):
+    calls = []
+    real = processor.encode_observation
+
+    def spy(*a, **kw):
+        calls.append(kw["idx"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(processor, "encode_observation", spy)
+    m = WaypointPolicy(WaypointPolicyConfig(**TINY))
+    out = m.predict(_obs(), rng=np.random.default_rng(0))
+    assert len(calls) == 1 and np.array_equal(calls[0], out["points_idx"])
 
 
 def test_bad_config_errors():

@@ -38,6 +38,9 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 
+from sphinx_lab import io
+from sphinx_lab.errors import DatasetError  # noqa: F401 (re-exported: ``from sphinx_lab.data.format import DatasetError``)
+
 FORMAT_NAME = "sphinx-lab-hybrid"
 SCHEMA_VERSION = 1
 MODE_WAYPOINT, MODE_DENSE, MODE_TERMINATE = 0, 1, 2
@@ -63,25 +66,6 @@ STEP_FIELDS: Dict[str, tuple] = {
 }
 EPISODE_ATTRS = ("seed", "success", "task", "backend", "demonstrator", "demonstrator_version", "controller", "cameras", "num_steps")
 ROOT_ATTRS = ("format", "schema_version", "created", "task", "task_spec_hash", "package_versions", "committed")
-
-
-class DatasetError(Exception):
-    """A dataset file is missing, truncated, of the wrong schema or holds invalid values.
-
-    The message names the file, and where it applies the episode and the field.
-    """
-
-    def __init__(self, path, msg: str, episode: Optional[str] = None, field: Optional[str] = None, hint: str = ""):
-        where = str(path)
-        if episode is not None:
-            where += f", episode {episode}"
-        if field is not None:
-            where += f", field '{field}'"
-        text = f"{where}: {msg}"
-        if hint:
-            text += f"\n  -> {hint}"
-        super().__init__(text)
-        self.path, self.episode, self.field = str(path), episode, field
 
 
 @dataclass
@@ -185,9 +169,7 @@ class DatasetWriter:
                 if "episodes/.pending" in f:
                     del f["episodes/.pending"]
         else:
-            os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-            tmp = self.path + f".tmp{os.getpid()}"
-            with h5py.File(tmp, "w") as f:
+            with io.atomic_path(self.path) as tmp, h5py.File(tmp, "w") as f:
                 f.attrs["format"] = FORMAT_NAME
                 f.attrs["schema_version"] = SCHEMA_VERSION
                 f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -197,7 +179,6 @@ class DatasetWriter:
                 f.attrs["package_versions"] = json.dumps(package_versions())
                 f.attrs["committed"] = "[]"
                 f.create_group("episodes")
-            os.replace(tmp, self.path)
 
     def committed(self) -> List[str]:
         with _h5().File(self.path, "r") as f:
@@ -341,13 +322,13 @@ class HybridDataset:
     def summary(self) -> Dict[str, Any]:
         """Episodes, steps, steps per mode, waypoints per episode, demo success rate, size."""
         steps = 0
-        per_mode = [0, 0, 0]
+        per_mode = [0] * len(MODE_NAMES)
         wps = []
         for i in range(len(self)):
             e = self.load(i, fields=("mode", "segment_id"))
             m = e["mode"]
             steps += len(m)
-            for k in range(3):
+            for k in range(len(MODE_NAMES)):
                 per_mode[k] += int((m == k).sum())
             wps.append(len(np.unique(e["segment_id"][m == MODE_WAYPOINT])))
         succ = [bool(m["success"]) for m in self.meta]
@@ -359,7 +340,7 @@ class HybridDataset:
             "created": self.attrs["created"],
             "episodes": len(self),
             "steps": steps,
-            "steps_per_mode": dict(zip(("waypoint", "dense", "terminate"), per_mode)),
+            "steps_per_mode": dict(zip(MODE_NAMES, per_mode)),
             "waypoints_per_episode": (float(np.mean(wps)) if wps else 0.0, int(min(wps)) if wps else 0, int(max(wps)) if wps else 0),
             "success_rate": float(np.mean(succ)) if succ else float("nan"),
             "size_mb": os.path.getsize(self.path) / 2**20,

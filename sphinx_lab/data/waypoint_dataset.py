@@ -17,7 +17,8 @@ Per sample (each time it is drawn):
 
 1. the soft salient target is computed on the stored cloud (before FPS, as the authors do);
 2. farthest-point sampling from a random start picks ``num_points`` points; the labels are gathered
-   with them and renormalised to sum 1;
+   with them and renormalised to sum 1; the points and the proprio are encoded by
+   :func:`sphinx_lab.policies.processor.encode_observation`, the encoder the policy uses at inference;
 3. one random translation ``U(-5 cm, 5 cm)`` per axis is added to the points, the target waypoint
    position, the click and the proprio position;
 4. RGB (0..1) gets Gaussian noise ``N(0, 0.03)``.
@@ -26,18 +27,20 @@ There is no coordinate normalisation (as in the authors' code).
 """
 from __future__ import annotations
 
-import math
-import os
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
 from sphinx_lab import geometry
-from sphinx_lab.data.format import (MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError, DatasetWriter, Episode,
-                                    HybridDataset)
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError, HybridDataset
+from sphinx_lab.policies import processor
+
+# Temporary re-export: the synthetic generator lives in sphinx_lab.data.synthetic (tests/test_train.py
+# still imports write_synthetic_dataset from here).
+from sphinx_lab.data.synthetic import synthetic_episode, write_synthetic_dataset  # noqa: F401
 
 NEEDED_FIELDS = ("points_xyz", "points_rgb", "points_count", "ee_pos", "ee_quat", "gripper", "mode", "waypoint",
                  "segment_start", "segment_len", "salient")
@@ -73,17 +76,43 @@ def temporal_aug_indices(mode, segment_start, segment_len, alpha: float, modes: 
     return np.nonzero(keep)[0].astype(np.int64)
 
 
-def soft_salient_target_np(xyz: np.ndarray, click: np.ndarray, radius: float) -> np.ndarray:
-    """Numpy twin of :func:`sphinx_lab.policies.losses.soft_salient_target` for one cloud:
-    xyz (M, 3), click (3,) -> (M,) weights ``max(r − d, 0) / max``, normalised to sum 1; a cloud
-    with no point within ``r`` gets a one-hot on its nearest point."""
-    d = np.linalg.norm(xyz.astype(np.float64) - np.asarray(click, np.float64), axis=1)  # (M,)
+def soft_salient_target_np(xyz: np.ndarray, click: np.ndarray, radius: float, fallback_nearest: bool = True) -> np.ndarray:
+    """The soft salient map ``p`` over the points (paper eq. 1, with the authors' weighting): the
+    one implementation, used by the dataset's labels and as the exercise checks' reference.
+
+    The paper writes ``p_i ∝ ||c_i − c_k|| if ||c_i − c_k|| <= r else 0`` but states in words that
+    the probability *decreases* with the distance to the click; the authors' code uses the
+    decreasing weight ``r − d``, which this function follows::
+
+        d_i = ||c_i − c_k||,   w_i = max(r − d_i, 0),   w_i <- w_i / max_j w_j,   p_i = w_i / sum_j w_j
+
+    Args:
+        xyz: (M, 3) point positions (metres), or a batch (B, M, 3).
+        click: (3,) the salient click ``c_k``, or (B, 3).
+        radius: r, metres (paper: 5 cm).
+        fallback_nearest: a cloud with no point within ``r`` gets a one-hot target on its nearest
+            point (otherwise its row is all zeros).
+
+    Returns:
+        (M,) or (B, M) non-negative weights summing to 1 per cloud; float64 for float64 points,
+        else float32. Computed in float64.
+    """
+    xyz, click = np.asarray(xyz), np.asarray(click)
+    if xyz.ndim < 2 or xyz.shape[-1] != 3 or click.shape != xyz.shape[:-2] + (3,):
+        raise ValueError(f"soft_salient_target expects xyz (M,3) or (B,M,3) and click (3,) or (B,3); "
+                         f"got {xyz.shape}, {click.shape}")
+    if radius <= 0:
+        raise ValueError(f"radius must be > 0 metres, got {radius}")
+    d = np.linalg.norm(xyz.astype(np.float64) - click.astype(np.float64)[..., None, :], axis=-1)  # (..., M)
     w = np.clip(radius - d, 0.0, None)
-    if w.max() <= 0:
-        w = np.zeros_like(d)
-        w[int(np.argmin(d))] = 1.0
-    w = w / w.max()
-    return (w / w.sum()).astype(np.float32)
+    wmax = w.max(axis=-1, keepdims=True)  # (..., 1)
+    empty = wmax[..., 0] <= 0  # no point within r
+    w = w / np.maximum(wmax, 1e-300)
+    if fallback_nearest and empty.any():
+        onehot = (np.arange(d.shape[-1]) == d.argmin(axis=-1)[..., None]).astype(np.float64)
+        w = np.where(empty[..., None], onehot, w)
+    p = w / np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)
+    return p.astype(np.float64 if xyz.dtype == np.float64 else np.float32)
 
 
 @dataclass
@@ -130,7 +159,7 @@ class WaypointDataset(Dataset):
         n_eps = len(hd) if self.cfg.max_episodes is None else min(len(hd), int(self.cfg.max_episodes))
         self.num_episodes = n_eps
         # Per kept step, in memory: cloud, proprio, targets. Only the selected steps are kept.
-        xyz, rgb, counts, proprio, wp, click, mode, valid, kind = [], [], [], [], [], [], [], [], []
+        xyz, rgb, counts, ee_pos, ee_quat, grip, wp, click, mode, valid, kind = [], [], [], [], [], [], [], [], [], [], []
         self.counts = {"episodes": n_eps, "waypoints": 0, "temporal_aug": 0, "dense_mode_only": 0, "terminate_mode_only": 0}
         for e in range(n_eps):
             ep = hd.load(e, fields=NEEDED_FIELDS)
@@ -155,8 +184,9 @@ class WaypointDataset(Dataset):
                 xyz.append(s["points_xyz"][t][:c].astype(np.float32))
                 rgb.append(s["points_rgb"][t][:c])
                 counts.append(c)
-                proprio.append(np.concatenate([s["ee_pos"][t], geometry.tool_euler(s["ee_quat"][t].astype(np.float64)),
-                                               [s["gripper"][t]]]).astype(np.float32))
+                ee_pos.append(s["ee_pos"][t])
+                ee_quat.append(s["ee_quat"][t])
+                grip.append(s["gripper"][t])
                 wp.append(s["waypoint"][t].astype(np.float32))
                 click.append(np.nan_to_num(s["salient"][t].astype(np.float32)))  # dense steps have no click (NaN)
                 mode.append(int(m[t]))
@@ -166,7 +196,7 @@ class WaypointDataset(Dataset):
             raise DatasetError(self.path, f"no waypoint or mode samples at alpha={self.cfg.alpha}",
                                hint="the episodes have no waypoint segments; is this a dense-only dataset?")
         self._xyz, self._rgb = xyz, rgb
-        self._proprio = np.stack(proprio)  # (S, 7)
+        self._ee_pos, self._ee_quat, self._gripper = np.stack(ee_pos), np.stack(ee_quat), np.asarray(grip)  # (S,3), (S,4), (S,)
         self._wp = np.stack(wp)  # (S, 7)
         self._click = np.stack(click)  # (S, 3)
         self._mode = np.asarray(mode, np.int64)  # (S,)
@@ -201,15 +231,14 @@ class WaypointDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
         xyz_all, rgb_all, label_all = self._xyz[i], self._rgb[i], self._label[i]  # (M,3), (M,3), (M,)
         idx = geometry.fps(xyz_all, cfg.num_points, rng=rng if cfg.augment else None)  # (D,)
-        xyz = xyz_all[idx].astype(np.float32)  # (D, 3)
-        rgb = rgb_all[idx].astype(np.float32) / 255.0  # (D, 3)
+        enc = processor.encode_observation(xyz_all, rgb_all, self._ee_pos[i], self._ee_quat[i], self._gripper[i], idx)
+        xyz, rgb, proprio = enc["xyz"], enc["rgb"], enc["proprio"]  # (D, 3), (D, 3) in 0..1, (7,)
         label = label_all[idx].astype(np.float32)  # (D,)
         if self._valid[i]:
             if label.sum() <= 0:  # FPS dropped every point within r: one-hot on the nearest sampled point
                 label[int(np.argmin(np.linalg.norm(xyz - self._click[i], axis=1)))] = 1.0
             label = label / label.sum()
         wp = self._wp[i].copy()  # (7,) pos, tool-Euler, gripper
-        proprio = self._proprio[i].copy()  # (7,)
         click = self._click[i].copy()  # (3,)
         if cfg.augment and cfg.translate > 0:
             shift = rng.uniform(-cfg.translate, cfg.translate, size=3).astype(np.float32)  # one offset for everything
@@ -236,105 +265,3 @@ class WaypointDataset(Dataset):
 def collate(samples: List[Dict[str, torch.Tensor]]) -> Dict[str, torch.Tensor]:
     """Stack a list of samples into a batch (every field gains a leading B)."""
     return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
-
-
-# ----------------------------------------------------------------------------------------------
-# A synthetic dataset with a known structure (tests, benchmarks, exercises without a simulator)
-# ----------------------------------------------------------------------------------------------
-
-
-def synthetic_episode(seed: int, num_points: int = 512, seg_len: int = 10, settle: int = 3) -> Episode:
-    """A pick-and-place episode with exactly known waypoints, clicks and segments.
-
-    The scene is a 4 cm red cube (the object) at a random xy and a flat blue pad (the goal) at
-    another; the cloud holds both plus a few table-height distractor points. Waypoints:
-    above the cube (open), at the cube (close, ``settle`` gripper steps), lift, above the pad,
-    release (open). Each motion segment lasts ``seg_len`` steps along a straight line; the episode
-    ends with one terminate step. Salient clicks are on the cube top, then on the pad.
-    """
-    rng = np.random.default_rng([seed, 77])
-    cube = np.array([rng.uniform(-0.15, 0.05), rng.uniform(-0.2, 0.2), 0.02])
-    pad = np.array([rng.uniform(0.1, 0.2), rng.uniform(-0.2, 0.2), 0.005])
-    yaw = rng.uniform(-0.6, 0.6)
-    n_cube, n_pad = num_points // 2, num_points // 3
-    n_rest = num_points - n_cube - n_pad
-    cube_pts0 = rng.uniform(-0.02, 0.02, size=(n_cube, 3)) - np.array([0, 0, 0.0])  # relative to cube centre
-    pad_pts = pad + np.c_[rng.uniform(-0.05, 0.05, size=(n_pad, 2)), np.zeros(n_pad)]
-    rest = np.c_[rng.uniform(-0.3, 0.3, size=(n_rest, 2)), rng.uniform(0.005, 0.01, size=n_rest)]
-    q_top = geometry.top_down_quat(yaw)
-    home = np.array([-0.2, 0.0, 0.3])
-    # (position, gripper after the segment, click, object attached during segment)
-    plan = [
-        (cube + [0, 0, 0.10], 1.0, cube + [0, 0, 0.02], False),
-        (cube + [0, 0, 0.00], 0.0, cube + [0, 0, 0.02], False),
-        (cube + [0, 0, 0.15], 0.0, cube + [0, 0, 0.02], True),
-        (pad + [0, 0, 0.10], 0.0, pad, True),
-        (pad + [0, 0, 0.06], 1.0, pad, True),
-    ]
-    steps: Dict[str, list] = {k: [] for k in ("points_xyz", "points_rgb", "ee_pos", "ee_quat", "gripper", "mode", "waypoint",
-                                              "segment_id", "segment_start", "segment_len", "salient", "action")}
-    ee, grip, obj = home.copy(), 1.0, cube.copy()
-    t = 0
-
-    def emit(mode, wp, seg, start, k, click, cmd_pos, cmd_g):
-        cloud = np.concatenate([obj + cube_pts0, pad_pts, rest]).astype(np.float32)
-        col = np.concatenate([np.tile([200, 30, 30], (n_cube, 1)), np.tile([30, 30, 200], (n_pad, 1)),
-                              np.tile([120, 120, 120], (n_rest, 1))]).astype(np.uint8)
-        steps["points_xyz"].append(cloud)
-        steps["points_rgb"].append(col)
-        steps["ee_pos"].append(ee.copy())
-        steps["ee_quat"].append(q_top)
-        steps["gripper"].append(grip)
-        steps["mode"].append(mode)
-        steps["waypoint"].append(wp)
-        steps["segment_id"].append(seg)
-        steps["segment_start"].append(start)
-        steps["segment_len"].append(k)
-        steps["salient"].append(click)
-        steps["action"].append(np.r_[cmd_pos, q_top, cmd_g])
-
-    for seg, (pos, g, click, attached) in enumerate(plan):
-        gripper_change = abs(g - grip) > 0.25
-        k = seg_len + (settle if gripper_change else 0)
-        wp = np.r_[pos, geometry.tool_euler(q_top), g].astype(np.float32)
-        start, p0 = t, ee.copy()
-        for j in range(k):
-            cmd = p0 + (pos - p0) * min(1.0, (j + 1) / seg_len)
-            emit(MODE_WAYPOINT, wp, seg, start, k, click, cmd, g if j >= seg_len else grip)
-            ee = cmd.copy()
-            if attached:
-                obj = ee - np.array([0, 0, 0.0])
-            if j >= seg_len:
-                grip = g
-            t += 1
-        grip = g
-    emit(MODE_TERMINATE, np.r_[ee, geometry.tool_euler(q_top), grip].astype(np.float32), len(plan), t, 1, obj, ee, grip)
-    T = len(steps["mode"])
-    arr = {
-        "points_xyz": np.stack(steps["points_xyz"]).astype(np.float32),
-        "points_rgb": np.stack(steps["points_rgb"]).astype(np.uint8),
-        "points_count": np.full(T, num_points, np.int32),
-        "wrist_rgb": np.zeros((T, 8, 8, 3), np.uint8),
-        "ee_pos": np.stack(steps["ee_pos"]).astype(np.float32),
-        "ee_quat": np.stack(steps["ee_quat"]).astype(np.float32),
-        "gripper": np.asarray(steps["gripper"], np.float32),
-        "action": np.stack(steps["action"]).astype(np.float32),
-        "mode": np.asarray(steps["mode"], np.uint8),
-        "waypoint": np.stack(steps["waypoint"]).astype(np.float32),
-        "segment_id": np.asarray(steps["segment_id"], np.int32),
-        "segment_start": np.asarray(steps["segment_start"], np.int32),
-        "segment_len": np.asarray(steps["segment_len"], np.int32),
-        "salient": np.stack(steps["salient"]).astype(np.float32),
-    }
-    return Episode(steps=arr, seed=seed, success=True, task="synthetic", backend="synthetic", demonstrator="synthetic",
-                   demonstrator_version="1", controller={"delta": 0.01}, cameras={})
-
-
-def write_synthetic_dataset(path: str, episodes: int = 4, num_points: int = 512, seg_len: int = 10, seed: int = 0) -> str:
-    """Write ``episodes`` :func:`synthetic_episode` s to a hybrid dataset at ``path``; returns the path."""
-    if os.path.exists(path):
-        raise FileExistsError(f"{path} exists; choose another path or delete it")
-    w = DatasetWriter(path, task="synthetic", task_spec_hash="synthetic", backend="synthetic")
-    for e in range(episodes):
-        w.append(synthetic_episode(seed + e, num_points=num_points, seg_len=seg_len))
-    return path

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import tyro
 
+from sphinx_lab.errors import SphinxLabError
 from sphinx_lab.exercises import EXERCISES, ExerciseCheckError, check, load
 
 
@@ -40,6 +41,9 @@ def main(argv=None) -> int:
     except ExerciseCheckError as e:
         print(f"FAIL {e}", file=sys.stderr)
         return 1
+    except SphinxLabError as e:  # no exercises/ folder, a missing file, a missing reference
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

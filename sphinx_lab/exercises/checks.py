@@ -15,7 +15,8 @@ On success a one-line ``PASS`` message is printed and the number of cases is ret
 The exercises, their references and the notebooks that use them:
 
 * ``linear_step``: ``sphinx_lab.controller.linear_step`` (notebook 03);
-* ``soft_salient_target``: ``sphinx_lab.policies.losses.soft_salient_target`` (04);
+* ``soft_salient_target``: ``sphinx_lab.data.waypoint_dataset.soft_salient_target_np``, the
+  dataset's labels, seen through torch (batched tensors in and out) (04);
 * ``offset_loss``: ``sphinx_lab.policies.losses.offset_loss`` with ``weighting="mask"``, the
   paper's eq. 3 (05);
 * ``topk_readout``: ``sphinx_lab.policies.waypoint.topk_readout`` (05);
@@ -31,6 +32,9 @@ from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
+
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT
+from sphinx_lab.errors import SphinxLabError
 
 # ----------------------------------------------------------------------------------------------
 # Machinery
@@ -51,7 +55,7 @@ class ExerciseCheckError(AssertionError):
         self.expected, self.actual = expected, actual
 
 
-class ReferenceMissingError(ImportError):
+class ReferenceMissingError(SphinxLabError, ImportError):
     """The library function an exercise is checked against cannot be imported (not built yet)."""
 
 
@@ -379,6 +383,24 @@ def _soft_salient_cases(rng: np.random.Generator) -> List[Case]:
     return cases
 
 
+def _soft_target(xyz, click, radius):
+    """(B,N,3), (B,3) numpy -> (B,N): the library's soft salient map (the one numpy implementation)."""
+    from sphinx_lab.data.waypoint_dataset import soft_salient_target_np
+
+    return soft_salient_target_np(xyz, click, radius)
+
+
+def _torch_soft_target(soft_salient_target_np: Callable) -> Callable:
+    """The library's numpy soft target in the exercise's contract: torch (B,N,3), (B,3) -> (B,N)."""
+
+    def soft_salient_target(xyz, click, radius: float = 0.05):
+        torch = _torch()
+        p = soft_salient_target_np(xyz.detach().cpu().numpy(), click.detach().cpu().numpy(), float(radius))
+        return torch.from_numpy(p).to(device=xyz.device)
+
+    return soft_salient_target
+
+
 def _soft_salient_compare(expected, actual, inputs) -> Optional[str]:
     prob = compare_arrays(expected, actual, atol=1e-5, rtol=1e-4, what="the target map")
     if prob:
@@ -397,7 +419,7 @@ def _offset_cases(rng: np.random.Generator) -> List[Case]:
         B, N = int(rng.integers(1, 5)), int(rng.integers(16, 128))
         xyz = _cloud(rng, B, N)
         wp = xyz[np.arange(B), rng.integers(0, N, size=B)] + rng.normal(scale=0.05, size=(B, 3))
-        target = _soft_target_np(xyz, xyz[np.arange(B), rng.integers(0, N, size=B)], float(rng.choice([0.05, 0.1])))
+        target = _soft_target(xyz, xyz[np.arange(B), rng.integers(0, N, size=B)], float(rng.choice([0.05, 0.1])))
         pred = (xyz - wp[:, None]) + rng.normal(scale=0.02, size=(B, N, 3))
         cases.append(Case(f"random {i} (B={B}, N={N})", _fixed_torch(pred_offset=pred, xyz=xyz, waypoint_pos=wp, target=target),
                           hint="per cloud: squared error summed over xyz, averaged over the points whose target > 0; "
@@ -432,16 +454,6 @@ def _eq3_reference(offset_loss: Callable) -> Callable:
         return offset_loss(pred_offset, xyz, waypoint_pos, target, weighting="mask")
 
     return eq3
-
-
-def _soft_target_np(xyz, click, r):
-    """(B,N,3), (B,3) -> (B,N) soft map (r - d)+ normalised; nearest point one-hot if none is within r."""
-    d = np.linalg.norm(xyz - click[:, None], axis=-1)  # (B, N)
-    w = np.clip(r - d, 0.0, None)
-    for b in range(len(w)):
-        if w[b].sum() <= 0:
-            w[b, np.argmin(d[b])] = 1.0
-    return w / w.sum(-1, keepdims=True)
 
 
 def _scalar_compare(expected, actual, inputs) -> Optional[str]:
@@ -519,12 +531,12 @@ def make_episode_layout(segments: Sequence[tuple]) -> Dict[str, np.ndarray]:
     modes, starts, lens = [], [], []
     t = 0
     for kind, n in segments:
-        m = {"waypoint": 0, "dense": 1}[kind]
+        m = {"waypoint": MODE_WAYPOINT, "dense": MODE_DENSE}[kind]
         modes += [m] * n
         starts += [t] * n
         lens += [n] * n
         t += n
-    modes.append(2)
+    modes.append(MODE_TERMINATE)
     starts.append(t)
     lens.append(1)
     return {"mode": np.array(modes, np.uint8), "segment_start": np.array(starts, np.int32),
@@ -606,7 +618,8 @@ EXERCISES: Dict[str, Exercise] = {
         "sphinx_lab.controller:linear_step", _linear_step_cases, _linear_step_compare),
     "soft_salient_target": Exercise(
         "soft_salient_target", "The soft salient-point target map", "04_salient_points",
-        "sphinx_lab.policies.losses:soft_salient_target", _soft_salient_cases, _soft_salient_compare),
+        "sphinx_lab.data.waypoint_dataset:soft_salient_target_np", _soft_salient_cases, _soft_salient_compare,
+        prepare_reference=_torch_soft_target),
     "offset_loss": Exercise(
         "offset_loss", "The masked offset loss (paper eq. 3)", "05_waypoint_transformer",
         "sphinx_lab.policies.losses:offset_loss", _offset_cases, _scalar_compare, extra=_offset_grad_extra,

@@ -3,7 +3,9 @@
 Notation (paper): ``c_i`` / ``phi_i`` is the position of point i, ``c_k`` the demonstrator's salient
 click, ``r`` the saliency radius, ``xi`` the target waypoint position, ``hat`` a prediction.
 
-Every function takes batched torch tensors and returns a scalar. The waypoint terms take an
+Every function takes batched torch tensors and returns a scalar. The soft salient target ``p`` they
+are trained against is a label, made by the dataset
+(:func:`sphinx_lab.data.waypoint_dataset.soft_salient_target_np`). The waypoint terms take an
 optional ``valid`` (B,) mask: samples with ``valid == 0`` (the *mode-only* samples taken at dense
 or terminate steps, which carry no waypoint target) contribute nothing, and the term is averaged
 over the valid samples only (0 when there are none). The total waypoint loss is the unweighted sum
@@ -27,41 +29,6 @@ def _masked_mean(per_sample: torch.Tensor, valid: Optional[torch.Tensor]) -> tor
     return (per_sample * w).sum() / w.sum().clamp(min=1.0)
 
 
-def soft_salient_target(xyz: torch.Tensor, click: torch.Tensor, radius: float = 0.05,
-                        fallback_nearest: bool = True) -> torch.Tensor:
-    """The soft salient map ``p`` over the points (paper eq. 1, with the authors' weighting).
-
-    The paper writes ``p_i ∝ ||c_i − c_k|| if ||c_i − c_k|| <= r else 0`` but states in words that
-    the probability *decreases* with the distance to the click; the authors' code uses the
-    decreasing weight ``r − d``, which this function follows::
-
-        d_i = ||c_i − c_k||,   w_i = max(r − d_i, 0),   w_i <- w_i / max_j w_j,   p_i = w_i / sum_j w_j
-
-    Args:
-        xyz: (B, N, 3) point positions (metres).
-        click: (B, 3) the salient click ``c_k`` of each sample.
-        radius: r, metres (paper: 5 cm).
-        fallback_nearest: a sample with no point within ``r`` gets a one-hot target on its nearest
-            point (otherwise its row is all zeros and its salient and offset losses vanish).
-
-    Returns:
-        (B, N) non-negative weights summing to 1 per row (or 0 for an empty row without fallback).
-    """
-    if xyz.ndim != 3 or xyz.shape[-1] != 3 or click.shape != (xyz.shape[0], 3):
-        raise ValueError(f"soft_salient_target expects xyz (B,N,3) and click (B,3); got {tuple(xyz.shape)}, {tuple(click.shape)}")
-    if radius <= 0:
-        raise ValueError(f"radius must be > 0 metres, got {radius}")
-    d = torch.linalg.norm(xyz - click[:, None, :], dim=-1)  # (B, N)
-    w = (radius - d).clamp(min=0.0)  # (B, N)
-    wmax = w.amax(dim=1, keepdim=True)  # (B, 1)
-    empty = wmax[:, 0] <= 0  # (B,) no point within r
-    w = w / wmax.clamp(min=1e-12)
-    if fallback_nearest and bool(empty.any()):
-        onehot = F.one_hot(d.argmin(dim=1), d.shape[1]).to(w.dtype)  # (B, N)
-        w = torch.where(empty[:, None], onehot, w)
-    return w / w.sum(dim=1, keepdim=True).clamp(min=1e-12)
-
-
 def salient_loss(logits: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Cross-entropy of the predicted salient distribution against the soft target (paper eq. 2)::
 
@@ -69,7 +36,8 @@ def salient_loss(logits: torch.Tensor, target: torch.Tensor, valid: Optional[tor
 
     Args:
         logits: (B, N) one salient logit per point.
-        target: (B, N) soft target from :func:`soft_salient_target` (rows sum to 1).
+        target: (B, N) soft target (rows sum to 1), from
+            :func:`sphinx_lab.data.waypoint_dataset.soft_salient_target_np`.
         valid: optional (B,) mask of samples that carry a waypoint target.
     """
     logp = F.log_softmax(logits.float(), dim=-1)  # (B, N)
@@ -159,3 +127,15 @@ def mode_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         target: (B,) integer mode labels. Every sample counts (no mask).
     """
     return F.cross_entropy(logits.float(), target.long())
+
+
+def __getattr__(name: str):
+    # Temporary: notebooks 04 and 05 still call ``losses.soft_salient_target`` (torch, batched).
+    # The one implementation is sphinx_lab.data.waypoint_dataset.soft_salient_target_np; this
+    # returns the exercise's torch view of it (sphinx_lab.exercises.reference). Remove it once the
+    # notebooks use those.
+    if name == "soft_salient_target":
+        from sphinx_lab.exercises import reference
+
+        return reference("soft_salient_target")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -21,15 +21,15 @@ Read this file top to bottom:
    :class:`GripperHead`, :class:`ModeHead`): small modules, each reading the token(s) it needs and
    owning its loss. A variant is a list of heads (:data:`METHODS`); register a new list to plug in
    a new head.
-5. Inference (:meth:`WaypointPolicy.predict`): several farthest-point-sampling passes with random
-   starts, a read-out rule over the salient logits (:func:`topk_readout` by default), quaternion
-   averaging of the rotations with sign alignment.
+5. Inference (:meth:`WaypointPolicy.predict`): the observation is encoded by
+   :mod:`sphinx_lab.policies.processor` (the encoder of the training samples too), with several
+   farthest-point-sampling passes with random starts; a read-out rule over the salient logits
+   (:func:`topk_readout` by default); quaternion averaging of the rotations with sign alignment.
 
 Shapes: B batch, N points per cloud, D embedding width, T = N + 4 tokens.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Callable, Dict, List, Optional
 
@@ -39,7 +39,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from sphinx_lab import geometry
-from sphinx_lab.policies import losses
+from sphinx_lab.errors import ConfigError
+from sphinx_lab.policies import losses, processor
 
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT  # noqa: F401 (re-exported)
 
@@ -89,15 +90,15 @@ class WaypointPolicyConfig:
 
     def __post_init__(self):
         if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose one of {sorted(METHODS)}")
+            raise ConfigError(f"unknown method {self.method!r}; choose one of {sorted(METHODS)}")
         if self.n_embd % self.n_head:
-            raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})")
+            raise ConfigError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})")
         if self.selection not in READOUTS:
-            raise ValueError(f"unknown selection {self.selection!r}; choose one of {sorted(READOUTS)}")
+            raise ConfigError(f"unknown selection {self.selection!r}; choose one of {sorted(READOUTS)}")
         if self.offset_weighting not in ("soft", "mask"):
-            raise ValueError(f"offset_weighting must be 'soft' or 'mask', got {self.offset_weighting!r}")
+            raise ConfigError(f"offset_weighting must be 'soft' or 'mask', got {self.offset_weighting!r}")
         if self.num_points < 1 or self.topk < 1 or self.fps_passes < 1:
-            raise ValueError("num_points, topk and fps_passes must be >= 1")
+            raise ConfigError("num_points, topk and fps_passes must be >= 1")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -381,21 +382,13 @@ class WaypointPolicy(nn.Module):
         salient variants, ``salient_idx`` (indices into the observed cloud of the selected points)
         and ``salient_xyz``; ``points_idx`` (P, N) the FPS samples of each pass.
         """
-        get = (lambda k: obs[k]) if isinstance(obs, dict) else (lambda k: getattr(obs, k))
         rng = rng if rng is not None else np.random.default_rng()
-        count = int(get("points_count"))
-        xyz_all = np.asarray(get("points_xyz"), dtype=np.float32)[:count]  # (M, 3)
-        rgb_all = np.asarray(get("points_rgb"), dtype=np.float32)[:count] / 255.0  # (M, 3)
-        if len(xyz_all) == 0:
-            raise ValueError("predict() got an empty point cloud; check the task's crop box and cameras")
+        o = processor.read_observation(obs)  # the cloud cut to its real points
+        xyz_all = o["points_xyz"]  # (M, 3)
         P, N = self.cfg.fps_passes, self.cfg.num_points
         idx = np.stack([geometry.fps(xyz_all, N, rng=rng) for _ in range(P)])  # (P, N)
-        proprio = np.concatenate([np.asarray(get("ee_pos"), np.float64), geometry.tool_euler(np.asarray(get("ee_quat"), np.float64)),
-                                  [float(get("gripper"))]]).astype(np.float32)  # (7,)
-        dev = next(self.parameters()).device
-        xyz = torch.as_tensor(xyz_all[idx], device=dev)  # (P, N, 3)
-        rgb = torch.as_tensor(rgb_all[idx], device=dev)  # (P, N, 3)
-        prop = torch.as_tensor(proprio, device=dev)[None].expand(P, -1)  # (P, 7)
+        inputs = processor.to_model_inputs(processor.encode_observation(**o, idx=idx), next(self.parameters()).device)
+        xyz, rgb, prop = inputs["xyz"], inputs["rgb"], inputs["proprio"]  # (P, N, 3), (P, N, 3), (P, 7)
         was_training = self.training
         self.eval()
         pred = self(xyz, rgb, prop)

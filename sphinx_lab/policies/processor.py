@@ -1,0 +1,89 @@
+"""Observation processing, kept apart from the model (as LeRobot's processors): one observation
+in, the waypoint policy's input tensors out.
+
+Training and inference use the same code, so they cannot drift apart:
+:meth:`sphinx_lab.data.waypoint_dataset.WaypointDataset.__getitem__` (training samples, before
+augmentation) and :meth:`sphinx_lab.policies.waypoint.WaypointPolicy.predict` (closed loop) both
+call :func:`encode_observation`.
+
+One observation (the fields of ``sphinx_lab.sim.base.Observation`` and of one dataset step)::
+
+    points_xyz    (M, 3) float      fused, cropped world-frame cloud, metres
+    points_rgb    (M, 3) uint8      colours 0..255
+    points_count  ()     int        real points; rows >= points_count are padding
+    ee_pos        (3,)   float      TCP position (world, metres)
+    ee_quat       (4,)   float      TCP orientation, wxyz (world)
+    gripper       ()     float      measured opening, 1 open .. 0 closed
+
+Encoded (:func:`encode_observation`; ``idx`` (..., N) picks N cloud points, e.g. one FPS sample
+(N,) for training or P FPS passes (P, N) at inference)::
+
+    xyz      (..., N, 3) float32    world metres, no normalisation (as in the authors' code)
+    rgb      (..., N, 3) float32    colours in 0..1
+    proprio  (7,)        float32    ee position (3), ee tool-Euler xyz (3), gripper opening (1)
+
+Model inputs (:func:`to_model_inputs`, what ``WaypointPolicy.forward`` takes), batched::
+
+    xyz (B, N, 3), rgb (B, N, 3), proprio (B, 7)      float32 torch tensors; B = P passes at inference
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+import numpy as np
+import torch
+
+from sphinx_lab import geometry
+
+PROPRIO_DIM = 7
+"""ee position (3) + ee tool-Euler (3) + gripper opening (1)."""
+POINT_DIM = 6
+"""Per-point features: xyz (3) + rgb (3)."""
+
+
+def encode_proprio(ee_pos, ee_quat, gripper) -> np.ndarray:
+    """Proprio vector (7,) float32: ee position (3,), tool-Euler angles of ``ee_quat`` (wxyz) (3,), gripper (1,)."""
+    return np.concatenate([np.asarray(ee_pos, np.float64), geometry.tool_euler(np.asarray(ee_quat, np.float64)),
+                           [float(gripper)]]).astype(np.float32)
+
+
+def read_observation(obs: Any) -> Dict[str, np.ndarray]:
+    """The fields of one observation (an ``Observation`` or a dict with the same keys), with the
+    cloud cut to its ``points_count`` real points: points_xyz (M, 3) float32, points_rgb (M, 3)
+    uint8, ee_pos (3,), ee_quat (4,), gripper (). Raises ValueError on an empty cloud."""
+    get = (lambda k: obs[k]) if isinstance(obs, dict) else (lambda k: getattr(obs, k))
+    count = int(get("points_count"))
+    out = {
+        "points_xyz": np.asarray(get("points_xyz"), dtype=np.float32)[:count],
+        "points_rgb": np.asarray(get("points_rgb"))[:count],
+        "ee_pos": np.asarray(get("ee_pos")),
+        "ee_quat": np.asarray(get("ee_quat")),
+        "gripper": np.asarray(get("gripper")),
+    }
+    if len(out["points_xyz"]) == 0:
+        raise ValueError("got an empty point cloud (points_count = 0); check the task's crop box and cameras")
+    return out
+
+
+def encode_observation(points_xyz, points_rgb, ee_pos, ee_quat, gripper, idx: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
+    """One observation -> ``{"xyz": (..., N, 3), "rgb": (..., N, 3), "proprio": (7,)}`` float32
+    numpy arrays (see the module docstring). ``idx`` (..., N) selects the points (None: all M)."""
+    xyz = np.asarray(points_xyz, dtype=np.float32)
+    rgb = np.asarray(points_rgb)
+    if idx is not None:
+        xyz, rgb = xyz[idx], rgb[idx]
+    return {"xyz": xyz.astype(np.float32), "rgb": rgb.astype(np.float32) / 255.0,
+            "proprio": encode_proprio(ee_pos, ee_quat, gripper)}
+
+
+def to_model_inputs(enc: Dict[str, np.ndarray], device: Optional[torch.device] = None) -> Dict[str, torch.Tensor]:
+    """Encoded arrays -> batched torch tensors ``xyz`` (B, N, 3), ``rgb`` (B, N, 3), ``proprio``
+    (B, 7) on ``device``; an unbatched cloud (N, 3) becomes B = 1, the proprio is repeated B times."""
+    xyz = torch.as_tensor(enc["xyz"], device=device)
+    rgb = torch.as_tensor(enc["rgb"], device=device)
+    if xyz.ndim == 2:
+        xyz, rgb = xyz[None], rgb[None]
+    prop = torch.as_tensor(enc["proprio"], device=device)
+    if prop.ndim == 1:
+        prop = prop[None].expand(xyz.shape[0], -1)
+    return {"xyz": xyz, "rgb": rgb, "proprio": prop}
