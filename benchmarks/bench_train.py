@@ -99,7 +99,7 @@ def measure_preset(name: str, data: str, steps: int, warmup: int, repeats: int, 
     tcfg = preset(name, dataset=data, threads=threads, progress=False, **{"optim.batch_size": batch_size})
     if threads:
         torch.set_num_threads(threads)
-    ds = WaypointDataset(data, tcfg.dataset_config())
+    ds = WaypointDataset(data, tcfg.data, num_points=tcfg.policy.num_points)
     batch = _fixed_batch(ds, batch_size)
     bare, full = [], []
     for _ in range(repeats):

@@ -73,12 +73,13 @@ print(f"cloud of {len(xyz)} points; click {np.round(click, 3)}; nearest cloud po
 # ## Exercise: the soft salient target
 #
 # Open `exercises/soft_salient_target.py` and fill in the box. The check compares your function
-# with `sphinx_lab.policies.losses.soft_salient_target`; then the rest of this notebook uses your
+# with the kit's own `soft_salient_target_np` (in `sphinx_lab/data/waypoint_dataset.py`); then the rest of this notebook uses your
 # function (or the reference while your check does not pass yet).
 
 # %%
-from sphinx_lab.exercises import load, try_check
-from sphinx_lab.policies.losses import soft_salient_target as reference_soft_salient_target
+from sphinx_lab.exercises import load, reference, try_check
+
+reference_soft_salient_target = reference("soft_salient_target")
 
 USE_SOLUTIONS = os.environ.get("SPHINX_LAB_NB_SOLUTIONS") == "1"  # True: run exercises/solutions/ instead of your stub
 passed = try_check("soft_salient_target", solution=USE_SOLUTIONS)

@@ -51,8 +51,8 @@ import torch
 from sphinx_lab import tasks
 from sphinx_lab import geometry as G
 from sphinx_lab.data.format import HybridDataset
-from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
-from sphinx_lab.policies import losses
+from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate, soft_salient_target_np
+from sphinx_lab.policies import losses, processor
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.generate import GenerateConfig
@@ -94,7 +94,7 @@ print({k: summary[k] for k in ("episodes", "steps", "steps_per_mode", "waypoints
 
 # %%
 NUM_POINTS = 64 if BUDGET == "smoke" else 256
-ds = WaypointDataset(str(DATA), WaypointDatasetConfig(alpha=0.2, num_points=NUM_POINTS), seed=0)
+ds = WaypointDataset(str(DATA), WaypointDatasetConfig(alpha=0.2), seed=0, num_points=NUM_POINTS)
 print(ds.describe())
 sample = ds[0]
 for k, v in sample.items():
@@ -165,13 +165,14 @@ topk_readout = load("topk_readout", USE_SOLUTIONS) if passed_topk else reference
 # D = 512, 1024 points, 2000 epochs) is a GPU job. Here a short run, so expect a rough policy.
 
 # %%
-from sphinx_lab.train import TrainConfig, policy_from_checkpoint, load_checkpoint
+from sphinx_lab.train import load_checkpoint, policy_from_checkpoint, preset
 from sphinx_lab.train import run as train_run
 
 STEPS = 30 if BUDGET == "smoke" else 200
-tcfg = TrainConfig(data=str(DATA), out=str(OUT / "runs" / f"nb05_{BUDGET}"), method="sphinx", alpha=0.2,
-                   preset="smoke" if BUDGET == "smoke" else "teach", steps=STEPS, batch_size=32, seed=0,
-                   log_every=5, ckpt_every=100, progress=False)
+# a preset (a TrainConfig instance) with some fields overridden by their dotted names
+tcfg = preset("smoke" if BUDGET == "smoke" else "teach", dataset=str(DATA), out=str(OUT / "runs" / f"nb05_{BUDGET}"),
+              seed=0, log_every=5, ckpt_every=100, progress=False,
+              **{"policy.method": "sphinx", "data.alpha": 0.2, "optim.steps": STEPS, "optim.batch_size": 32})
 res = train_run(tcfg)
 print(f"{res['steps']} steps, {res['epochs']:.1f} epochs, {res['parameters']:,} parameters, {res['wall_s']:.0f} s")
 log = [json.loads(line) for line in open(Path(tcfg.out) / "log.jsonl")]
@@ -205,14 +206,14 @@ for j, name in enumerate(names):
     t = int(np.flatnonzero(s["segment_id"] == j)[0])
     xyz_all = s["points_xyz"][t].astype(np.float32)
     idx = G.fps(xyz_all, NUM_POINTS, rng=rng)  # (N,)
-    xyz = torch.as_tensor(xyz_all[idx])[None]  # (1, N, 3)
-    rgb = torch.as_tensor(s["points_rgb"][t][idx] / 255.0, dtype=torch.float32)[None]  # (1, N, 3)
-    prop = torch.as_tensor(np.concatenate([s["ee_pos"][t], G.tool_euler(s["ee_quat"][t].astype(np.float64)),
-                                           [s["gripper"][t]]]), dtype=torch.float32)[None]  # (1, 7)
+    # the same observation encoder the dataset and `predict` use
+    inp = processor.to_model_inputs(processor.encode_observation(
+        s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx))
+    xyz, rgb, prop = inp["xyz"], inp["rgb"], inp["proprio"]  # (1, N, 3), (1, N, 3), (1, 7)
     with torch.no_grad():
         out = policy(xyz, rgb, prop)
     prob = torch.softmax(out["salient_logit"][0], 0).numpy()  # (N,)
-    label = losses.soft_salient_target(xyz, torch.as_tensor(s["salient"][t])[None], 0.05)[0].numpy()  # (N,)
+    label = soft_salient_target_np(xyz[0].numpy(), s["salient"][t], 0.05)  # (N,)
     wp_pred = topk_readout(xyz[0].double(), out["salient_logit"][0].double(), out["offset"][0].double(), 3).numpy()
     err = float(np.linalg.norm(wp_pred - s["waypoint"][t, :3]))
     errors.append(err)
@@ -235,8 +236,8 @@ print("waypoint position error per waypoint (cm):", np.round(np.array(errors) * 
 # Look at the bottom row: does the predicted salient mass sit on the right object (the can for
 # the first three waypoints, the bin for the last two), and how far is the read-out from the
 # demonstrator's waypoint? This run is short; compare it with a full teach run
-# (`sphinx-lab train waypoint --preset teach`, 1000 steps) and with the Vanilla variant
-# (`method="vanilla"`), whose position comes from the translation token instead of the points.
+# (`sphinx-lab train waypoint teach`, 1000 steps) and with the Vanilla variant
+# (`--policy.method vanilla`), whose position comes from the translation token instead of the points.
 #
 # **Questions.**
 # 1. Why does the mode head read the *proprio* token rather than a learned one?

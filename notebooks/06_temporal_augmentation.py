@@ -155,7 +155,8 @@ print(f"ambiguous share at alpha 0.2: {frac[i02] * 100:.1f} %, at alpha 1: {frac
 
 # %%
 from sphinx_lab.policies.waypoint import topk_readout
-from sphinx_lab.train import TrainConfig, load_checkpoint, policy_from_checkpoint
+from sphinx_lab.policies import processor
+from sphinx_lab.train import load_checkpoint, policy_from_checkpoint, preset
 from sphinx_lab.train import run as train_run
 
 STEPS = 20 if BUDGET == "smoke" else 80
@@ -173,10 +174,9 @@ def heldout_error(policy, eps, rng):
         s = ep.steps
         for t in np.flatnonzero((s["segment_start"] == np.arange(ep.num_steps)) & (s["mode"] == 0)):
             idx = G.fps(s["points_xyz"][t].astype(np.float32), NUM_POINTS, rng=rng)
-            xyz = torch.as_tensor(s["points_xyz"][t][idx], dtype=torch.float32)[None]  # (1, N, 3)
-            rgb = torch.as_tensor(s["points_rgb"][t][idx] / 255.0, dtype=torch.float32)[None]  # (1, N, 3)
-            prop = torch.as_tensor(np.concatenate([s["ee_pos"][t], G.tool_euler(s["ee_quat"][t].astype(np.float64)),
-                                                   [s["gripper"][t]]]), dtype=torch.float32)[None]  # (1, 7)
+            inp = processor.to_model_inputs(processor.encode_observation(   # the dataset's and predict's encoder
+                s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx))
+            xyz, rgb, prop = inp["xyz"], inp["rgb"], inp["proprio"]  # (1, N, 3), (1, N, 3), (1, 7)
             with torch.no_grad():
                 out = policy(xyz, rgb, prop)
             wp = topk_readout(xyz[0].double(), out["salient_logit"][0].double(), out["offset"][0].double(), 3).numpy()
@@ -186,9 +186,9 @@ def heldout_error(policy, eps, rng):
 
 results = {}
 for a in RUN_ALPHAS:
-    cfg = TrainConfig(data=str(DATA), out=str(OUT / "runs" / f"nb06_{BUDGET}_alpha{a}"), method="sphinx", alpha=a,
-                      preset="smoke" if BUDGET == "smoke" else "teach", steps=STEPS, batch_size=32, seed=0,
-                      log_every=5, ckpt_every=100, progress=False)
+    cfg = preset("smoke" if BUDGET == "smoke" else "teach", dataset=str(DATA), out=str(OUT / "runs" / f"nb06_{BUDGET}_alpha{a}"),
+                 seed=0, log_every=5, ckpt_every=100, progress=False,
+                 **{"policy.method": "sphinx", "data.alpha": a, "optim.steps": STEPS, "optim.batch_size": 32})
     res = train_run(cfg)
     pol = policy_from_checkpoint(load_checkpoint(res["ckpt"]), ema=True)
     log = [json.loads(line) for line in open(Path(cfg.out) / "log.jsonl")]

@@ -86,7 +86,7 @@ def _default(o: Any) -> Any:
 
 def dumps(obj: Any, indent: int = 2) -> str:
     """JSON text of ``obj`` (keys sorted; numpy values and dataclasses converted)."""
-    return json.dumps(obj, indent=indent, sort_keys=True, default=_default)
+    return json.dumps(to_jsonable(obj), indent=indent, sort_keys=True, default=_default)
 
 
 def write_json(path: PathLike, obj: Any, indent: int = 2) -> None:

@@ -20,7 +20,9 @@ def wilson(successes: int, n: int, z: float = Z95) -> Tuple[float, float]:
     den = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)  # exact at the ends (no 0.99999...)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return (lo, hi)
 
 
 def two_proportion_test(k1: int, n1: int, k2: int, n2: int) -> Tuple[float, float]:

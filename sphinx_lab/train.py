@@ -29,7 +29,7 @@ import math
 import os
 import subprocess
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Dict, Iterator, List, Optional
 
 import numpy as np
@@ -100,10 +100,6 @@ class TrainConfig:
     """Show a tqdm progress bar."""
     stop_after: Optional[int] = None
     """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
-
-    def dataset_config(self) -> WaypointDatasetConfig:
-        """The dataset settings with the policy's points per cloud (the one home of ``num_points``)."""
-        return replace(self.data, num_points=self.policy.num_points)
 
 
 PRESETS: Dict[str, TrainConfig] = {
@@ -191,9 +187,6 @@ def atomic_torch_save(obj, path: str) -> None:
         torch.save(obj, tmp)
 
 
-atomic_write_text = io.write_text  # TEMP: evaluate.py still imports it (removed when it uses sphinx_lab.io)
-
-
 def batch_order(n: int, batch_size: int, seed: int, epoch: int) -> List[np.ndarray]:
     """The batches of one epoch: a seeded permutation cut into full batches (the last partial batch
     is dropped unless the dataset is smaller than one batch)."""
@@ -244,7 +237,7 @@ def run(cfg: TrainConfig) -> dict:
     ckpt_path = os.path.join(cfg.out, "ckpt.pt")
     log_path = os.path.join(cfg.out, "log.jsonl")
 
-    ds = WaypointDataset(cfg.dataset, cfg.dataset_config(), seed=cfg.seed)
+    ds = WaypointDataset(cfg.dataset, cfg.data, seed=cfg.seed, num_points=pcfg.num_points)
     spe = len(batch_order(len(ds), ocfg.batch_size, cfg.seed, 0))  # steps per epoch
     total = total_steps(ocfg, spe)
     data_fp = dataset_fingerprint(cfg.dataset, ds.num_episodes)

@@ -90,8 +90,6 @@ def test_to_jsonable_round_trips_numpy_dataclasses_and_paths(tmp_path):
     assert text.index('"a"') < text.index('"b"')  # keys sorted: stable files
 
 
-@pytest.mark.xfail(strict=True, reason="io.dumps converts values (default=) but not dict keys: mixed int/str "
-                   "or numpy keys fail; fix: json.dumps(to_jsonable(obj), ...) in io.dumps")
 def test_write_json_converts_keys(tmp_path):
     io.write_json(tmp_path / "k.json", {3: "a", "b": 1, np.int64(4): "c"})
     assert io.read_json(tmp_path / "k.json") == {"3": "a", "b": 1, "4": "c"}

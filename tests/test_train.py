@@ -1,21 +1,20 @@
 """Training: the smoke preset runs and resumes exactly, a tiny model overfits a few samples, the
 EMA and learning-rate schedules follow their formulas."""
 import json
-import math
 import os
 
 import numpy as np
 import pytest
 import torch
 
-from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate, write_synthetic_dataset
+from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
 from sphinx_lab.errors import CheckpointError, ConfigError, ConfigKeyError
 from sphinx_lab.train import (PRESETS, cosine_lr, ema_decay, load_checkpoint, policy_from_checkpoint, preset, run)
 
 
-@pytest.fixture(scope="module")
-def syn_path(tmp_path_factory):
-    return write_synthetic_dataset(str(tmp_path_factory.mktemp("tr") / "syn.h5"), episodes=3, num_points=256)
+@pytest.fixture
+def syn_path(synthetic_dataset):
+    return synthetic_dataset  # conftest: 3 synthetic episodes of 256 points, shared by the session
 
 
 def test_schedules():
@@ -70,7 +69,7 @@ def test_tiny_model_overfits_a_few_samples(syn_path, tmp_path, method):
           "data.max_episodes": 1, "data.alpha": 0.0, "data.translate": 0.0, "data.rgb_noise": 0.0, "policy.n_layer": 2,
           "policy.n_embd": 64, "policy.num_points": 64, "optim.batch_size": 8, "progress": False, "log_every": 10, "threads": 1}
     cfg = preset("smoke", out=str(tmp_path / method), **kw)
-    ds = WaypointDataset(syn_path, WaypointDatasetConfig(alpha=0.0, num_points=64, augment=False, max_episodes=1))
+    ds = WaypointDataset(syn_path, WaypointDatasetConfig(alpha=0.0, augment=False, max_episodes=1), num_points=64)
     batch = collate([ds[i] for i in range(len(ds))])
     t = batch["salient_target"][batch["valid"] > 0]
     floor = float(-(t * torch.log(t.clamp(min=1e-12))).sum(1).mean()) if method == "sphinx" else 0.0
@@ -104,8 +103,8 @@ def test_presets_are_config_instances_and_overrides_are_checked():
         preset("teach", **{"policy.n_head": 3})
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("huge")
-    # one home each: the dataset's points per cloud are the policy's
-    assert preset("smoke").dataset_config().num_points == PRESETS["smoke"].policy.num_points
+    # one home each: points per cloud on the policy (its input size), the saliency radius on the data (labels)
+    assert not hasattr(PRESETS["smoke"].data, "num_points") and not hasattr(PRESETS["smoke"].policy, "radius")
 
 
 def test_resume_without_checkpoint_does_not_duplicate_log_lines(syn_path, tmp_path):

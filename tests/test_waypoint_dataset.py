@@ -85,21 +85,21 @@ def test_temporal_aug_indices_rule():
 
 def test_counts_alpha0_and_alpha02(synthetic_dataset, synthetic_spec):
     n = synthetic_spec["episodes"]
-    d0 = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, num_points=64))
+    d0 = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0), num_points=64)
     assert d0.describe()["waypoints"] == n * WPS
     assert d0.num_waypoint_samples == n * WPS  # the paper's "demos x waypoints" count
     assert d0.describe()["terminate_mode_only"] == n
     assert len(d0) == n * WPS + n
-    d2 = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.2, num_points=64))
+    d2 = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.2), num_points=64)
     # k = 10 or 13 steps: rel <= 2 (or 2.6) kept -> 3 steps per waypoint = 3x
     assert d2.num_waypoint_samples == 3 * n * WPS
-    d_no = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.2, num_points=64, mode_only_samples=False))
+    d_no = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.2, mode_only_samples=False), num_points=64)
     assert len(d_no) == d2.num_waypoint_samples
 
 
 def test_sample_fields_labels_and_translation(synthetic_dataset, synthetic_spec):
-    cfg = WaypointDatasetConfig(alpha=0.2, num_points=64, rgb_noise=0.0)
-    ds = WaypointDataset(synthetic_dataset, cfg, seed=3)
+    cfg = WaypointDatasetConfig(alpha=0.2, rgb_noise=0.0)
+    ds = WaypointDataset(synthetic_dataset, cfg, seed=3, num_points=64)
     ep = synthetic_episode(0, num_points=synthetic_spec["num_points"], seg_len=synthetic_spec["seg_len"])
     for i in range(12):
         s = ds[i]
@@ -129,14 +129,14 @@ def test_sample_fields_labels_and_translation(synthetic_dataset, synthetic_spec)
 
 
 def test_rgb_noise_and_no_augment(synthetic_dataset, synthetic_spec):
-    ds = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, num_points=64, augment=False))
+    ds = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, augment=False), num_points=64)
     a, b = ds[1], ds[1]
     torch.testing.assert_close(a["xyz"], b["xyz"])
     ep = synthetic_episode(0, num_points=synthetic_spec["num_points"], seg_len=synthetic_spec["seg_len"])
     t = int(np.nonzero(ep["segment_start"] == synthetic_spec["seg_len"])[0][0])  # second waypoint's first step
     np.testing.assert_allclose(a["target_pos"].numpy(), ep["waypoint"][t, :3], atol=1e-7)
     assert set(np.unique(a["rgb"].numpy() * 255).round().astype(int)) <= {30, 120, 200}
-    noisy = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, num_points=64, translate=0.0))[1]
+    noisy = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, translate=0.0), num_points=64)[1]
     palette = torch.tensor([[200, 30, 30], [30, 30, 200], [120, 120, 120]], dtype=torch.float32) / 255  # the 3 clean colours
     clean = palette[torch.cdist(noisy["rgb"], palette).argmin(1)]  # (64, 3)
     resid = (noisy["rgb"] - clean).flatten()
@@ -159,7 +159,7 @@ def test_bad_files(tmp_path):
 def test_samples_use_the_inference_encoder(synthetic_dataset, synthetic_spec):
     """Without augmentation a sample's xyz, rgb and proprio are exactly what the policy's
     observation encoder makes of the same step (training and inference see the same inputs)."""
-    ds = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, num_points=64, augment=False))
+    ds = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, augment=False), num_points=64)
     ep = synthetic_episode(0, num_points=synthetic_spec["num_points"], seg_len=synthetic_spec["seg_len"])
     for i, t in enumerate(np.nonzero(ep["segment_start"] == np.arange(len(ep["mode"])))[0][:WPS]):
         obs = processor.read_observation({k: ep[k][t] for k in ("points_xyz", "points_rgb", "points_count", "ee_pos",

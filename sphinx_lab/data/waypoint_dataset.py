@@ -35,12 +35,10 @@ import torch
 from torch.utils.data import Dataset
 
 from sphinx_lab import geometry
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError, HybridDataset
 from sphinx_lab.policies import processor
 
-# Temporary re-export: the synthetic generator lives in sphinx_lab.data.synthetic (tests/test_train.py
-# still imports write_synthetic_dataset from here).
-from sphinx_lab.data.synthetic import synthetic_episode, write_synthetic_dataset  # noqa: F401
 
 NEEDED_FIELDS = ("points_xyz", "points_rgb", "points_count", "ee_pos", "ee_quat", "gripper", "mode", "waypoint",
                  "segment_start", "segment_len", "salient")
@@ -121,10 +119,8 @@ class WaypointDatasetConfig:
 
     alpha: float = 0.2
     """Temporal augmentation: keep interpolated steps with (t − t')/k <= alpha (paper: 0.2)."""
-    num_points: int = 1024
-    """Points per sample after farthest-point sampling."""
     radius: float = 0.05
-    """Saliency radius r (metres)."""
+    """Saliency radius r of the soft salient target (metres, paper: 5 cm)."""
     translate: float = 0.05
     """Random translation half-range per axis (metres); 0 disables it."""
     rgb_noise: float = 0.03
@@ -140,14 +136,19 @@ class WaypointDatasetConfig:
 class WaypointDataset(Dataset):
     """Torch dataset of waypoint-policy samples from a hybrid HDF5 file (see module docstring).
 
+    ``num_points`` (D) is the policy's input size (``WaypointPolicyConfig.num_points``, the one home
+    of that number): each sample is farthest-point sampled to D points, as inference does.
     ``ds[i]`` is a dict of tensors: xyz (D,3), rgb (D,3), proprio (7,), salient_target (D,),
     target_pos (3,), target_euler (3,), target_gripper (), mode (), valid (), click (3,).
     The per-sample randomness is drawn from ``(seed, epoch, i)``: call :meth:`set_epoch` once per
     epoch for fresh augmentations; the same epoch gives the same samples (resumable training).
     """
 
-    def __init__(self, path: str, cfg: Optional[WaypointDatasetConfig] = None, seed: int = 0):
+    def __init__(self, path: str, cfg: Optional[WaypointDatasetConfig] = None, seed: int = 0, num_points: int = 1024):
         self.cfg = cfg or WaypointDatasetConfig()
+        if num_points < 1:
+            raise ConfigError(f"num_points must be >= 1 (got {num_points})")
+        self.num_points = int(num_points)
         self.path = str(path)
         self.seed = int(seed)
         self.epoch = 0
@@ -230,7 +231,7 @@ class WaypointDataset(Dataset):
         cfg = self.cfg
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
         xyz_all, rgb_all, label_all = self._xyz[i], self._rgb[i], self._label[i]  # (M,3), (M,3), (M,)
-        idx = geometry.fps(xyz_all, cfg.num_points, rng=rng if cfg.augment else None)  # (D,)
+        idx = geometry.fps(xyz_all, self.num_points, rng=rng if cfg.augment else None)  # (D,)
         enc = processor.encode_observation(xyz_all, rgb_all, self._ee_pos[i], self._ee_quat[i], self._gripper[i], idx)
         xyz, rgb, proprio = enc["xyz"], enc["rgb"], enc["proprio"]  # (D, 3), (D, 3) in 0..1, (7,)
         label = label_all[idx].astype(np.float32)  # (D,)

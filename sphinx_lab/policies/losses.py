@@ -127,15 +127,3 @@ def mode_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         target: (B,) integer mode labels. Every sample counts (no mask).
     """
     return F.cross_entropy(logits.float(), target.long())
-
-
-def __getattr__(name: str):
-    # Temporary: notebooks 04 and 05 still call ``losses.soft_salient_target`` (torch, batched).
-    # The one implementation is sphinx_lab.data.waypoint_dataset.soft_salient_target_np; this
-    # returns the exercise's torch view of it (sphinx_lab.exercises.reference). Remove it once the
-    # notebooks use those.
-    if name == "soft_salient_target":
-        from sphinx_lab.exercises import reference
-
-        return reference("soft_salient_target")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -70,8 +70,6 @@ class WaypointPolicyConfig:
     the CPU presets set it to 0."""
     num_points: int = 1024
     """D in the paper: points per cloud after farthest-point sampling (paper: 1024)."""
-    radius: float = 0.05
-    """Saliency radius r of the soft salient target, metres (paper: 5 cm)."""
     offset_weighting: str = "soft"
     """Offset-loss weighting: 'soft' (authors' code: weighted by the soft labels) or 'mask'
     (paper eq. 3: plain mean over points with p > 0)."""
