@@ -12,6 +12,7 @@ wrong *and* what to do about it.
     ├── DatasetError       a dataset file is missing, truncated, of the wrong schema or invalid
     │                      (raised by sphinx_lab.data; also importable from sphinx_lab.data.format)
     ├── CheckpointError    a checkpoint is missing or was trained with another config
+    ├── TrainingError      training cannot go on (a non-finite loss)
     ├── BackendError       a simulator backend cannot run (no render device, IK failure, ...)
     └── LockError          a file or folder is in use by another process
 """
@@ -54,6 +55,10 @@ class DatasetError(SphinxLabError):
 
 class CheckpointError(SphinxLabError):
     """A checkpoint is missing, unreadable, or was trained with a different config."""
+
+
+class TrainingError(SphinxLabError):
+    """Training cannot go on, e.g. a non-finite loss (the message names the step and the episodes)."""
 
 
 class BackendError(SphinxLabError, RuntimeError):

@@ -39,7 +39,7 @@ from sphinx_lab import io
 from sphinx_lab.config import flatten, from_dict, override, to_dict
 from sphinx_lab.data.format import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
-from sphinx_lab.errors import CheckpointError, ConfigError
+from sphinx_lab.errors import CheckpointError, ConfigError, TrainingError
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
 
 @dataclass
@@ -207,9 +207,14 @@ def load_checkpoint(path: str, map_location="cpu") -> dict:
     if not os.path.exists(path):
         raise CheckpointError(f"no checkpoint at {path}; train one with `sphinx-lab train waypoint --out <dir>`")
     try:
-        return torch.load(path, map_location=map_location, weights_only=False)
-    except (RuntimeError, EOFError, OSError) as e:
-        raise CheckpointError(f"cannot read the checkpoint {path} ({e}); delete it and train again") from None
+        ck = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # truncated, empty, random bytes, an .h5 ...: torch raises many kinds
+        raise CheckpointError(f"cannot read the checkpoint {path} ({type(e).__name__}: {str(e)[:120]}); "
+                              "pass a run directory or ckpt.pt written by `sphinx-lab train`") from None
+    if not isinstance(ck, dict) or not {"model", "ema", "policy_config", "step"} <= set(ck):
+        raise CheckpointError(f"{path} is not a sphinx-lab checkpoint (no model/EMA/config); "
+                              "pass a run directory or ckpt.pt written by `sphinx-lab train`")
+    return ck
 
 
 def policy_from_checkpoint(ckpt: dict, ema: bool = True, device="cpu") -> WaypointPolicy:
@@ -315,6 +320,12 @@ def run(cfg: TrainConfig) -> dict:
                     g["lr"] = lr
                 with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
                     loss, terms = model.loss(batch)
+                if not torch.isfinite(loss):  # never train on (or checkpoint) a NaN: stop at once, say where
+                    eps = sorted({ds.episode_names[int(e)] for e in batch["episode"].tolist()})
+                    bad = [k for k, v in terms.items() if not torch.isfinite(v)]
+                    raise TrainingError(f"non-finite loss at step {step + 1} (terms {bad or ['loss']}) on a batch from "
+                                        f"episodes {eps} of {cfg.dataset}; check them with `sphinx-lab inspect "
+                                        f"{cfg.dataset} --validate`. The last checkpoint is kept.")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), ocfg.grad_clip)

@@ -162,3 +162,67 @@ def test_bad_out_and_missing_data_leave_nothing_behind(syn_path, tmp_path):
     with pytest.raises(DatasetError):
         run(preset("smoke", dataset=str(tmp_path / "none.h5"), out=str(tmp_path / "never"), progress=False))
     assert not (tmp_path / "never").exists()
+
+
+def test_a_non_finite_loss_stops_training_and_names_step_and_episodes(syn_path, tmp_path, monkeypatch):
+    from sphinx_lab.errors import TrainingError
+    from sphinx_lab.policies.waypoint import WaypointPolicy
+
+    real = WaypointPolicy.loss
+    calls = {"n": 0}
+
+    def poisoned(self, batch):
+        loss, terms = real(self, batch)
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third step's batch
+            terms = {**terms, "offset": terms["offset"] * float("nan")}
+            loss = loss + terms["offset"]
+        return loss, terms
+
+    monkeypatch.setattr(WaypointPolicy, "loss", poisoned)
+    out = tmp_path / "run"
+    with pytest.raises(TrainingError, match=r"non-finite loss at step 3 \(terms \['offset'\]\) on a batch from episodes \['ep_"):
+        run(preset("smoke", dataset=syn_path, out=str(out), progress=False, threads=1, ckpt_every=2))
+    assert load_checkpoint(str(out))["step"] == 2  # the last good checkpoint is kept
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00garbage" * 50, b"PK\x03\x04truncated zip"])
+def test_unreadable_checkpoints_are_checkpoint_errors(tmp_path, content):
+    p = tmp_path / "ckpt.pt"
+    p.write_bytes(content)
+    with pytest.raises(CheckpointError, match="cannot read the checkpoint"):
+        load_checkpoint(str(tmp_path))
+
+
+def test_a_dataset_passed_as_checkpoint_is_a_checkpoint_error(syn_path):
+    with pytest.raises(CheckpointError):
+        load_checkpoint(syn_path)
+    import torch as _t
+
+    p = os.path.join(os.path.dirname(syn_path), "not_a_ckpt.pt")
+    _t.save({"weights": 1}, p)
+    with pytest.raises(CheckpointError, match="not a sphinx-lab checkpoint"):
+        load_checkpoint(p)
+
+
+def test_a_full_disk_during_a_checkpoint_leaves_no_temp_file(syn_path, tmp_path, monkeypatch):
+    import errno
+
+    import torch as _t
+
+    out = tmp_path / "run"
+    run(preset("smoke", dataset=syn_path, out=str(out), progress=False, threads=1, stop_after=4))
+    before = (out / "ckpt.pt").read_bytes()
+    real_save = _t.save
+
+    def full_disk(obj, f, *a, **k):
+        with open(f, "wb") as fh:
+            fh.write(b"partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(_t, "save", full_disk)
+    with pytest.raises(OSError):
+        run(preset("smoke", dataset=syn_path, out=str(out), progress=False, threads=1, stop_after=4))
+    monkeypatch.setattr(_t, "save", real_save)
+    assert sorted(p.name for p in out.iterdir() if "tmp" in p.name) == []
+    assert (out / "ckpt.pt").read_bytes() == before  # the old checkpoint is intact

@@ -139,7 +139,8 @@ class WaypointDataset(Dataset):
     ``num_points`` (D) is the policy's input size (``WaypointPolicyConfig.num_points``, the one home
     of that number): each sample is farthest-point sampled to D points, as inference does.
     ``ds[i]`` is a dict of tensors: xyz (D,3), rgb (D,3), proprio (7,), salient_target (D,),
-    target_pos (3,), target_euler (3,), target_gripper (), mode (), valid (), click (3,).
+    target_pos (3,), target_euler (3,), target_gripper (), mode (), valid (), click (3,), episode ()
+    (the index of the sample's episode, for error messages).
     The per-sample randomness is drawn from ``(seed, epoch, i)``: call :meth:`set_epoch` once per
     epoch for fresh augmentations; the same epoch gives the same samples (resumable training).
     """
@@ -161,6 +162,7 @@ class WaypointDataset(Dataset):
         self.num_episodes = n_eps
         # Per kept step, in memory: cloud, proprio, targets. Only the selected steps are kept.
         xyz, rgb, counts, ee_pos, ee_quat, grip, wp, click, mode, valid, kind = [], [], [], [], [], [], [], [], [], [], []
+        episode = []  # index of the episode each sample comes from (named in training errors)
         self.counts = {"episodes": n_eps, "waypoints": 0, "temporal_aug": 0, "dense_mode_only": 0, "terminate_mode_only": 0}
         for e in range(n_eps):
             ep = hd.load(e, fields=NEEDED_FIELDS)
@@ -193,6 +195,7 @@ class WaypointDataset(Dataset):
                 mode.append(int(m[t]))
                 valid.append(v)
                 kind.append(kd)
+                episode.append(e)
         if not xyz:
             raise DatasetError(self.path, f"no waypoint or mode samples at alpha={self.cfg.alpha}",
                                hint="the episodes have no waypoint segments; is this a dense-only dataset?")
@@ -203,6 +206,8 @@ class WaypointDataset(Dataset):
         self._mode = np.asarray(mode, np.int64)  # (S,)
         self._valid = np.asarray(valid, np.float32)  # (S,)
         self.kind = kind
+        self._episode = np.asarray(episode, np.int64)  # (S,)
+        self.episode_names = [hd.names[e] for e in range(n_eps)]
         # Soft salient labels on the stored clouds (before FPS), once.
         self._label = [soft_salient_target_np(x, z, self.cfg.radius) if v else np.zeros(len(x), np.float32)
                        for x, z, v in zip(xyz, self._click, valid)]
@@ -260,6 +265,7 @@ class WaypointDataset(Dataset):
             "mode": torch.tensor(int(self._mode[i])),
             "valid": torch.tensor(float(self._valid[i])),
             "click": torch.from_numpy(click),
+            "episode": torch.tensor(int(self._episode[i])),
         }
 
 
