@@ -435,3 +435,20 @@ def test_a_budget_can_select_a_sub_grid():
         ab.expand(abl, bad)
     with pytest.raises(ab.AblationError, match="budget 'demo' selects \\['vanilla'\\] on axis 'method'"):
         ab.expand(ablations.get("alpha_sweep"), abl.budget("demo"))
+
+
+def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
+    abl = ablations.get("temporal_aug")
+    teach = ab.expand(abl, abl.budget("teach"), tasks=["can"], seeds=1)
+    assert all(c.cfg.train.optim.steps is None and c.cfg.train.optim.epochs == 140 for c in teach)
+    steps = ab.expand(abl, abl.budget("teach_steps"), tasks=["can"], seeds=1)
+    assert all(c.cfg.train.optim.steps == 1000 for c in steps)
+    out = tmp_path / "out"
+    for i, c in enumerate(teach):
+        d = out / "cells" / c.name / "seed0"
+        io.write_json(d / "config.json", {"cell": c.cfg.to_dict(), "dataset": "x.h5"})
+        io.write_json(d / "eval.json", ab.normalise_eval({"episodes": [{"success": True}]},
+                                                         train_result={"steps": 300 + 100 * i}))
+        io.write_json(d / "done", {})
+    text = ab.protocol_text(abl, out, ab.collect(abl, out))
+    assert "Training: fixed 140 epochs per cell (the paper's protocol" in text and "300–800 steps per cell" in text

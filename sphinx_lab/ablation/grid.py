@@ -393,11 +393,18 @@ class Ablation:
 DEFAULT_BUDGETS: Dict[str, Budget] = {
     "smoke": Budget("smoke", preset="smoke", seeds=1, eval_episodes=2, max_demos=3, max_tasks=1,
                     est_gen_s_per_demo=8.0, est_train_s=15.0, est_eval_s_per_episode=5.0),
-    # teach: the paper's demo counts, one seed x 50 episodes, and the `teach` training preset as it
-    # is (1000 steps; the one that reaches 90 % on Can with SPHINX), at most 15 waypoint decisions per
-    # episode (the demos need 5-7). Measured: benchmarks/results/ablation_teach.json.
-    "teach": Budget("teach", preset="teach", seeds=1, eval_episodes=50, overrides={"eval.max_decisions": 15},
-                    est_gen_s_per_demo=2.5, est_train_s=550.0, est_eval_s_per_episode=1.0),
+    # teach: the paper's demo counts, one seed x 50 episodes, the `teach` model trained a fixed 140
+    # epochs as the paper trains fixed epochs (so an alpha = 0.2 cell gets more steps than an alpha = 0
+    # one); 140 epochs is the `teach` preset's 1000 steps on Can (143 epochs, 90 % with SPHINX,
+    # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. At most 15 waypoint decisions
+    # per episode (the demos need 5-7).
+    "teach": Budget("teach", preset="teach", seeds=1, eval_episodes=50,
+                    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
+                    est_gen_s_per_demo=2.5, est_train_s=1000.0, est_eval_s_per_episode=1.0),
+    # teach_steps: the same, steps-matched (every cell 1000 steps, whatever its sample count): the
+    # protocol of the teach table measured before (docs/ablations.md)
+    "teach_steps": Budget("teach_steps", preset="teach", seeds=1, eval_episodes=50, overrides={"eval.max_decisions": 15},
+                          est_gen_s_per_demo=2.5, est_train_s=550.0, est_eval_s_per_episode=1.0),
     "paper": Budget("paper", preset="paper", seeds=3, eval_episodes=100,
                     est_gen_s_per_demo=8.0, est_train_s=4 * 3600.0, est_eval_s_per_episode=3.0),
 }

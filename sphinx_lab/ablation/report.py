@@ -107,6 +107,23 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
     io.write_text(out / "summary.csv", buf.getvalue())
 
 
+def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
+    """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell."""
+    if not cfgs:
+        return ""
+    epochs = sorted({c.train.optim.epochs for c in cfgs if c.train.optim.steps is None})
+    steps = sorted({c.train.optim.steps for c in cfgs if c.train.optim.steps is not None})
+    ran = sorted(int(io.read_json(d / "eval.json").get("train_result", {}).get("steps", 0)) for d in done_dirs)
+    ran = [r for r in ran if r > 0]
+    parts = []
+    if epochs:
+        parts.append(f"fixed {', '.join(map(str, epochs))} epochs per cell (the paper's protocol: more samples, more steps)")
+    if steps:
+        parts.append(f"fixed {', '.join(map(str, steps))} optimizer steps per cell (steps-matched)")
+    got = f", {ran[0]}–{ran[-1]} steps per cell" if ran and ran[0] != ran[-1] else (f", {ran[0]} steps per cell" if ran else "")
+    return f"Training: {' and '.join(parts)}{got}."
+
+
 def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> str:
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine."""
     sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
@@ -145,9 +162,10 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     backends = sorted({c.backend for c in cfgs})
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
+    length_txt = training_length_text(cfgs, done_dirs)
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
-        f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. "
+        f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
         f"Seeds: {seed_txt}, one model trained per seed. "
         f"Evaluation: {', '.join(map(str, eps)) or '—'} episodes per seed, {', '.join(map(str, tot)) or '—'} per cell "
         f"in total; the evaluation initial states never overlap the demo seeds, and every cell with the same seed sees the same ones. "
