@@ -10,10 +10,10 @@ PY        := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 PYTEST_ARGS ?=
 
-.PHONY: setup system venv demo test test-fast lint format bench docs clean help
+.PHONY: setup system venv demo test test-fast lint format bench docs clean help lab notebooks-sync
 
 help:
-	@echo "make setup | demo | test | test-fast | lint | format | bench | docs | clean"
+	@echo "make setup | demo | test | test-fast | lint | format | bench | docs | lab | notebooks-sync | clean"
 
 setup: system venv
 
@@ -52,6 +52,25 @@ format: setup
 
 bench: setup
 	$(PY) benchmarks/bench_pointcloud.py
+
+# JupyterLab on notebooks/ with the [notebooks] extra (JupyterLab + jupytext). The repository's
+# .jupyter/jupyter_server_config.py turns jupytext on and makes .py files open as notebooks.
+# No browser is started without a display (Linux) or under CI: open the printed URL instead.
+LAB_ARGS ?=
+LAB_NO_BROWSER := $(if $(CI),1,$(if $(filter Darwin,$(shell uname -s)),,$(if $(DISPLAY)$(WAYLAND_DISPLAY),,1)))
+lab: setup $(VENV)/.stamp-notebooks
+	@echo "[lab] JupyterLab on notebooks/; open the http://...?token=... URL it prints below (Ctrl-C twice to stop)"
+	$(VENV)/bin/jupyter lab --config=.jupyter/jupyter_server_config.py \
+		$(if $(LAB_NO_BROWSER),--no-browser) $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
+
+$(VENV)/.stamp-notebooks: $(VENV)/.stamp-setup setup.cfg
+	@$(PY) -m pip install -q -e ".[dev,notebooks]"
+	@touch $@
+
+# Re-write every notebooks/NN_name.ipynb from its NN_name.py (no outputs), then check the pairs.
+# FORCE=1 also overwrites an .ipynb that was edited after its .py.
+notebooks-sync: venv
+	$(PY) scripts/check_notebooks.py --sync $(if $(FORCE),--force)
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -163,7 +163,7 @@ def test_seeded_sequence_of_episodes_is_deterministic():
                 seen.append(obs)
             return seen, starts
 
-        (seen1, starts1), (seen2, starts2) = run(), run()
+        (seen1, starts1), (seen2, _) = run(), run()
         assert len(starts1) == 4
         for a, b in zip(seen1, seen2):
             assert np.array_equal(a, b)

@@ -33,6 +33,7 @@ from sphinx_lab.sim import render_device
 
 _DEVICE = render_device.configure()  # must run before sapien / mani_skill are imported
 
+from gymnasium.utils import seeding  # noqa: E402
 import sapien  # noqa: E402
 import torch  # noqa: E402
 import transforms3d  # noqa: E402
@@ -204,6 +205,21 @@ class SphinxLabEnv(BaseEnv):
     Pass ``spec=`` (a :class:`TaskSpec`) or use a registered subclass (``SphinxLab-Can-v1`` ...).
     ``camera_size`` / ``wrist_size`` override the spec's camera resolutions. The episode's
     initial state is ``spec.initial_state(seed)`` for the seed given to ``reset``.
+
+    The Gym face (``docs/backends.md``, "The Gym face"):
+
+    * seeding follows gymnasium: ``reset(seed=s)`` seeds ``env.np_random`` and builds the scene of
+      seed ``s`` (``spec.initial_state(s)``, the very scene the sphinx-lab backend records for
+      ``s``); an unseeded ``reset()`` draws a fresh episode seed from ``env.np_random`` (seeded from
+      OS entropy until the first seeded reset), so it gives a new scene each time, and the
+      sequence ``reset(seed=s), reset(), reset(), ...`` is reproducible. The episode's seed is
+      ``env.unwrapped.episode_seed``;
+    * in a state observation mode (``"state"``, ``"state_dict"``, ``"state+rgb"`` ...) ``extra``
+      holds, besides ``tcp_pose``, the pose (position + wxyz quaternion, world frame) of every
+      movable body (``obj_pose/<body>``) and of every articulation's root
+      (``articulation_pose/<name>``), and every articulation's joint positions
+      (``articulation_qpos/<name>``): what the task's scene randomizes. Image modes leave this
+      privileged state out, as ManiSkill's own tasks do.
     """
 
     SUPPORTED_ROBOTS = ["panda_sphinx_light", "panda"]
@@ -221,6 +237,25 @@ class SphinxLabEnv(BaseEnv):
         self._wrist_size = wrist_size
         self._episode_init = None
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        # BaseEnv.__init__ resets with seed 2022; forget that RNG so that the unseeded resets of a
+        # new env draw from OS entropy (gymnasium's rule), as ManiSkill's own tasks vary
+        self._np_random, self._np_random_seed = None, None
+
+    def reset(self, seed=None, options=None):
+        """ManiSkill's reset with gymnasium's seeding (see the class docstring): a seeded reset
+        seeds ``self.np_random``; an unseeded one draws its episode seed from it, then resets as if
+        that seed was given (so the scene is ``spec.initial_state(drawn seed)``)."""
+        if seed is not None:
+            first = seed[0] if np.iterable(seed) else seed
+            self._np_random, self._np_random_seed = seeding.np_random(int(first))
+        elif not (options and "reset_to_env_states" in options):
+            seed = int(self.np_random.integers(2 ** 31))
+        return super().reset(seed=seed, options=options)
+
+    @property
+    def episode_seed(self) -> Optional[int]:
+        """The seed of the current episode (its scene is ``spec.initial_state(episode_seed)``)."""
+        return None if self._episode_seed is None else int(self._episode_seed[0])
 
     # -- configuration ---------------------------------------------------------------------
     @property
@@ -331,7 +366,16 @@ class SphinxLabEnv(BaseEnv):
         return {"success": torch.tensor([bool(self.task_spec.success(self.sim_state()))])}
 
     def _get_obs_extra(self, info: dict):
-        return dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+        obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+        if self.obs_mode_struct.use_state:  # privileged state, as ManiSkill's tasks do: the scene's poses
+            obs["obj_pose"] = {b.name: self.bodies[b.name].pose.raw_pose
+                               for b in self.scene_spec.bodies if b.kind != "static"}
+            if self.scene_spec.articulations:
+                obs["articulation_pose"] = {a.name: self.articulations[a.name].root.pose.raw_pose
+                                            for a in self.scene_spec.articulations}
+                obs["articulation_qpos"] = {a.name: self.articulations[a.name].get_qpos()
+                                            for a in self.scene_spec.articulations}
+        return obs
 
     def compute_dense_reward(self, obs, action, info):
         return info["success"].float()
