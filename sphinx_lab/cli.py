@@ -24,7 +24,7 @@ USAGE = """usage: sphinx-lab <command> [options]
 
 commands:
   doctor            print versions and the usable render device; exit 1 with the fix if none
-  inspect PATH      summarise a hybrid dataset (.h5)
+  inspect PATH      summarise a hybrid dataset (.h5), after a light validation (--validate: full)
   generate          record scripted hybrid demonstrations into a dataset
   train POLICY      train a registered policy (waypoint: SPHINX / Vanilla / Vanilla+AuxSP)
   eval              evaluate a trained policy in closed loop in simulation
@@ -112,17 +112,37 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+INSPECT_USAGE = """usage: sphinx-lab inspect PATH [--validate]
+
+Summarise a hybrid dataset: episodes, steps, steps per mode, waypoints per episode, demo success
+rate, size on disk. A light validation always runs first (attributes, shapes, dtypes, the small
+per-step arrays, segment bookkeeping, duplicate seeds); a bad file is an error (exit 2).
+  --validate  the full validation: also load and check every cloud and image of every episode
+  -h, --help  show this help"""
+
+
 def cmd_inspect(argv: List[str]) -> int:
-    if not argv or argv[0] in ("-h", "--help"):
-        print("usage: sphinx-lab inspect PATH [--validate]\n\nSummarise a hybrid dataset: episodes, steps, "
-              "steps per mode, waypoints per episode, demo success rate, size on disk.\n"
-              "  --validate  also load and check every episode")
+    if not argv or "-h" in argv or "--help" in argv:
+        print(INSPECT_USAGE)
         return 0 if argv else 2
+    from sphinx_lab.errors import ConfigError
+
+    paths = [a for a in argv if not a.startswith("-")]
+    flags = [a for a in argv if a.startswith("-")]
+    unknown = [a for a in flags if a != "--validate"]
+    if unknown:
+        raise ConfigError(f"sphinx-lab inspect: unknown option {unknown[0]!r}; the options are --validate, --help "
+                          "(usage: sphinx-lab inspect PATH [--validate])")
+    if len(paths) != 1:
+        raise ConfigError(f"sphinx-lab inspect takes one PATH, got {len(paths)} ({' '.join(paths) or 'none'}); "
+                          "usage: sphinx-lab inspect PATH [--validate]")
     from sphinx_lab.data.format import HybridDataset
 
-    ds = HybridDataset(argv[0])
-    if "--validate" in argv[1:]:
+    ds = HybridDataset(paths[0])
+    if "--validate" in flags:
         ds.validate()
+    else:
+        ds.check()
     print(format_summary(ds.summary()))
     return 0
 

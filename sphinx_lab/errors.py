@@ -14,7 +14,8 @@ wrong *and* what to do about it.
     ├── CheckpointError    a checkpoint is missing or was trained with another config
     ├── TrainingError      training cannot go on (a non-finite loss)
     ├── BackendError       a simulator backend cannot run (no render device, IK failure, ...)
-    └── LockError          a file or folder is in use by another process
+    ├── LockError          a file or folder is in use by another process
+    └── DiskFullError      a write hit a full disk or the file-size limit (ENOSPC / EFBIG)
 """
 from __future__ import annotations
 
@@ -67,3 +68,8 @@ class BackendError(SphinxLabError, RuntimeError):
 
 class LockError(SphinxLabError):
     """A file or folder is locked by another process (a second writer, a running sweep)."""
+
+
+class DiskFullError(SphinxLabError, OSError):
+    """A write hit a full disk (ENOSPC) or the file-size limit (EFBIG, ``ulimit -f``). What was
+    committed before is kept; free space (or raise the limit) and re-run to resume."""

@@ -11,12 +11,22 @@ depend on the number of workers.
 Resuming: run the same command again. Episodes already committed to ``--out`` are skipped, and
 failed attempts are remembered in a small side file ``<out>.attempts.json`` so they are not
 re-run either. An interrupted run loses at most the episodes in flight.
+
+One run per file: a run holds the exclusive lock ``<out>.writer.lock`` from start to end, and a
+second run on the same ``--out`` fails at once, naming the first one's pid. Every option and the
+``--out`` path are checked before anything is created, so a bad input leaves no file behind; a
+run that fails before its first attempt removes the files it created. A full disk (or
+``ulimit -f``) stops the run with one line; the committed episodes are kept and the same command
+resumes once there is room.
 """
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import math
 import os
+import tempfile
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -24,6 +34,7 @@ from typing import Any, Dict, Optional, Tuple
 
 from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig
+from sphinx_lab.errors import ConfigError, DiskFullError
 
 
 @dataclass
@@ -57,8 +68,82 @@ class GenerateConfig:
     progress: bool = True
     """Show a progress bar with the running success rate."""
 
+    def __post_init__(self):
+        if not _inside_tyro():  # the CLI: run() validates first (tyro would print its own box)
+            self.validate()
+
+    def validate(self) -> "GenerateConfig":
+        """Raise :class:`ConfigError` on the first bad value (a message naming the flag)."""
+        from sphinx_lab import tasks
+        from sphinx_lab.sim.base import backend_names
+
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ConfigError(msg)
+
+        def is_int(v) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        need(is_int(self.episodes) and self.episodes >= 1, f"--episodes must be an integer >= 1, got {self.episodes!r}")
+        need(is_int(self.workers) and self.workers >= 1, f"--workers must be an integer >= 1, got {self.workers!r}")
+        need(is_int(self.num_points) and self.num_points >= 1, f"--num-points must be an integer >= 1, got {self.num_points!r}")
+        need(is_int(self.wrist_size) and self.wrist_size >= 1, f"--wrist-size must be an integer >= 1, got {self.wrist_size!r}")
+        need(self.camera_size is None or (is_int(self.camera_size) and self.camera_size >= 1),
+             f"--camera-size must be an integer >= 1 (or left out), got {self.camera_size!r}")
+        need(is_int(self.seed) and self.seed >= 0, f"--seed must be an integer >= 0, got {self.seed!r}")
+        f = self.max_attempts_factor
+        need(isinstance(f, (int, float)) and math.isfinite(f) and f >= 1.0,
+             f"--max-attempts-factor must be a finite number >= 1, got {f!r}")
+        need(self.backend in backend_names(), f"unknown backend '{self.backend}'; known backends: {', '.join(backend_names())}")
+        need(self.task in tasks.names(), f"unknown task '{self.task}'; known tasks: {', '.join(tasks.names())}")
+        need(isinstance(self.out, str) and self.out.strip() != "", "--out must be a file path, e.g. data/{task}.h5")
+        return self
+
     def out_path(self) -> str:
         return self.out.replace("{task}", self.task)
+
+
+def _inside_tyro() -> bool:
+    """True while tyro's parser builds the config (``sphinx-lab generate``): tyro catches a
+    ``ValueError`` (a :class:`ConfigError` is one) raised in ``__post_init__`` and prints it as a
+    multi-line box; there :func:`run` validates instead, before it creates anything. (The same
+    helper as ``sphinx_lab.evaluate._inside_tyro``.)"""
+    import sys
+
+    f = sys._getframe(2)
+    while f is not None:
+        if str(f.f_globals.get("__name__", "")).split(".")[0] == "tyro":
+            return True
+        f = f.f_back
+    return False
+
+
+def check_out(out: str) -> None:
+    """Check that ``--out`` can be written, creating nothing: not a folder, not an existing file
+    of another kind, in a folder this process can create files in. Raises ConfigError."""
+    import h5py
+
+    if out.endswith(os.sep) or os.path.isdir(out):
+        raise ConfigError(f"--out {out} is a folder; give a file path such as {os.path.join(out, 'data.h5')}")
+    if os.path.lexists(out):
+        if not os.path.isfile(out):
+            raise ConfigError(f"--out {out} exists and is not a regular file; choose another path")
+        if not h5py.is_hdf5(out):
+            raise ConfigError(f"--out {out} exists and is not an HDF5 dataset; choose another path (it is left as it is)")
+        if not os.access(out, os.R_OK | os.W_OK):
+            raise ConfigError(f"--out {out} is not writable by this user; choose another path or fix its permissions")
+    folder = os.path.dirname(os.path.abspath(out))
+    probe = folder
+    while not os.path.isdir(probe):  # the nearest existing folder is where files get created
+        if os.path.lexists(probe):
+            raise ConfigError(f"--out {out}: {probe} exists and is not a folder; choose another path")
+        probe = os.path.dirname(probe)
+    try:  # os.access says yes to root on read-only file systems: really create (and remove) a file
+        fd, tmp = tempfile.mkstemp(prefix=".sphinx-lab-probe", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise ConfigError(f"--out {out}: cannot create files in {probe} ({e.strerror or e}); choose a writable path") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -104,10 +189,14 @@ def _load_attempts(out: str, spec_hash: str) -> Dict[int, Dict[str, Any]]:
     p = _attempts_path(out)
     if not os.path.exists(p) or not os.path.exists(out):
         return {}
-    d = io.read_json(p)
-    if d.get("task_spec_hash") != spec_hash:
+    try:
+        d = io.read_json(p)
+        if d.get("task_spec_hash") != spec_hash:
+            return {}
+        return {int(k): dict(v) for k, v in d.get("attempts", {}).items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        print(f"warning: ignoring the unreadable {p}; failed seeds are tried again")
         return {}
-    return {int(k): v for k, v in d.get("attempts", {}).items()}
 
 
 def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]]) -> None:
@@ -123,22 +212,34 @@ def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict
 def run(cfg: GenerateConfig) -> Dict[str, Any]:
     """Generate (or resume) the dataset described by ``cfg``; returns a summary dict."""
     from sphinx_lab import tasks
-    from tqdm import tqdm
+    from sphinx_lab.data.format import DatasetWriter, check_compatible, writer_lock_path
 
-    from sphinx_lab.data.format import DatasetWriter, HybridDataset
-    from sphinx_lab.sim.base import backend_names
-
-    if cfg.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
-    if cfg.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
-    if cfg.backend not in backend_names():
-        raise ValueError(f"unknown backend '{cfg.backend}'; known backends: {', '.join(backend_names())}")
+    cfg.validate()  # before anything is created (also a config edited after construction)
     spec = tasks.get(cfg.task)  # unknown task -> error listing the known ones
     out = cfg.out_path()
     spec_hash = spec.spec_hash()
+    check_out(out)
+    if os.path.exists(out):
+        check_compatible(out, spec.name, spec_hash)  # another task / spec: an error before anything is created
+    created = [p for p in (out, _attempts_path(out), writer_lock_path(out)) if not os.path.lexists(p)]
+    with DatasetWriter(out, task=spec.name, task_spec_hash=spec_hash, backend=cfg.backend, lock=True) as writer:
+        started = [False]
+        try:
+            return _run_locked(cfg, spec, spec_hash, out, writer, started)
+        except BaseException:
+            if not started[0]:  # the run never started: leave nothing behind that it created
+                for p in created:
+                    with contextlib.suppress(OSError):
+                        os.unlink(p)
+            raise
+
+
+def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, started) -> Dict[str, Any]:
+    from tqdm import tqdm
+
+    from sphinx_lab.data.format import HybridDataset
+
     attempts = _load_attempts(out, spec_hash)  # {} unless resuming an existing file
-    writer = DatasetWriter(out, task=spec.name, task_spec_hash=spec_hash, backend=cfg.backend)
     ds = HybridDataset(out)
     committed = {int(m["seed"]): bool(m["success"]) for m in ds.meta}
     # a seed marked committed in the side file but missing from the dataset is tried again
@@ -186,7 +287,14 @@ def run(cfg: GenerateConfig) -> Dict[str, Any]:
                 bar.update(1)
             n_success += int(info["success"])
         attempts[seed] = {"success": bool(info["success"]), "committed": stored, "error": info.get("error")}
-        _save_attempts(out, spec.name, spec_hash, attempts)
+        started[0] = True
+        try:
+            _save_attempts(out, spec.name, spec_hash, attempts)
+        except OSError as e:
+            if e.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+                raise
+            raise DiskFullError(f"{_attempts_path(out)}: {e.strerror}; the {n_stored} committed episode(s) are safe: "
+                                "free some space and re-run the same command to resume") from None
         postfix()
 
     postfix()

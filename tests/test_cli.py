@@ -55,8 +55,8 @@ def test_inspect_prints_summary(tmp_path, capsys):
     p = tmp_path / "d.h5"
     w = DatasetWriter(str(p), task="synthetic", task_spec_hash="h", backend="synthetic")
     rng = np.random.default_rng(0)
-    w.append(synthetic_episode(rng, seg_lens=(3, 4), dense_len=2))
-    w.append(synthetic_episode(rng, seg_lens=(2, 2, 2)))
+    w.append(synthetic_episode(rng, seg_lens=(3, 4), dense_len=2, seed=0))
+    w.append(synthetic_episode(rng, seg_lens=(2, 2, 2), seed=1))
     assert main(["inspect", str(p), "--validate"]) == 0
     out = capsys.readouterr().out
     assert "episodes     2" in out
@@ -80,8 +80,8 @@ def tiny_dataset(tmp_path_factory):
     p = tmp_path_factory.mktemp("cli") / "syn.h5"
     w = DatasetWriter(str(p), task="synthetic", task_spec_hash="h", backend="synthetic")
     rng = np.random.default_rng(1)
-    for _ in range(2):
-        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+    for i in range(2):
+        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3), seed=i))
     return str(p)
 
 

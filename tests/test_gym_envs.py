@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import Lazy
 
 from sphinx_lab import tasks
 from sphinx_lab.sim import render_device
@@ -37,22 +38,10 @@ def _make(env_id: str, **kw):
                                   render_backend=ms._DEVICE.render_backend, **kw))
 
 
-class _Lazy(dict):
-    """A dict that builds missing entries on first use (so ``-k drawer`` builds only the drawer)."""
-
-    def __init__(self, make):
-        super().__init__()
-        self.make = make
-
-    def __missing__(self, key):
-        self[key] = v = self.make(key)
-        return v
-
-
 @pytest.fixture(scope="module")
 def envs():
     """Task name -> its registered env, in obs mode ``state``, behind ManiSkill's CPUGymWrapper."""
-    out = _Lazy(lambda n: _make(ms.ENV_IDS[n]))
+    out = Lazy(lambda n: _make(ms.ENV_IDS[n]))
     yield out
     for e in out.values():
         e.close()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import Lazy
 
 from sphinx_lab import tasks
 from sphinx_lab.controller import ControllerConfig
@@ -41,21 +42,9 @@ def test_one_env_per_registered_task():
     assert ms.env_id("peg_insert") == "SphinxLab-PegInsert-v1"
 
 
-class _Lazy(dict):
-    """A dict that builds missing entries on first use (so ``-k drawer`` builds only the drawer)."""
-
-    def __init__(self, make):
-        super().__init__()
-        self.make = make
-
-    def __missing__(self, key):
-        self[key] = v = self.make(key)
-        return v
-
-
 @pytest.fixture(scope="module")
 def sims():
-    out = _Lazy(lambda n: make_backend("maniskill", tasks.get(n), SimConfig()))
+    out = Lazy(lambda n: make_backend("maniskill", tasks.get(n), SimConfig()))
     yield out
     for s in out.values():
         s.close()
@@ -64,7 +53,7 @@ def sims():
 @pytest.fixture(scope="module")
 def episodes(sims):
     """Recorded scripted demos, (task, seed) -> (episode, info), recorded on first use."""
-    return _Lazy(lambda key: record_episode(sims[key[0]], sims[key[0]].spec, key[1], ControllerConfig()))
+    return Lazy(lambda key: record_episode(sims[key[0]], sims[key[0]].spec, key[1], ControllerConfig()))
 
 
 def _same_state(a, b, atol=1e-6):

@@ -129,8 +129,8 @@ def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_an
     data = str(tmp_path / "grow.h5")
     w = DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic")
     rng = np.random.default_rng(3)
-    for _ in range(2):
-        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+    for i in range(2):
+        w.append(synthetic_episode(rng, num_points=128, seg_lens=(4, 3), seed=i))
     out = tmp_path / "run"
     kw = {"dataset": data, "progress": False, "threads": 1, "optim.steps": 6}
     assert run(preset("smoke", out=str(out), stop_after=3, **kw))["steps"] == 3
@@ -141,7 +141,7 @@ def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_an
     assert r["resumed_from"] == 3 and r["steps"] == 4
     shutil.copy(data, tmp_path / "before.h5")
     DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic").append(
-        synthetic_episode(rng, num_points=128, seg_lens=(4, 3)))
+        synthetic_episode(rng, num_points=128, seg_lens=(4, 3), seed=2))
     with pytest.raises(CheckpointError, match="trained on other data"):
         run(preset("smoke", out="run", **rel))
     # with data.max_episodes the run only ever sees the first 2 episodes: a grown file is the same data
