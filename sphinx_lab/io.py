@@ -16,7 +16,7 @@ from typing import Any, Callable, Iterator, Union
 
 import numpy as np
 
-from sphinx_lab.errors import LockError
+from sphinx_lab.errors import DiskFullError, LockError
 
 PathLike = Union[str, os.PathLike]
 
@@ -30,7 +30,8 @@ def tmp_path(path: PathLike) -> Path:
 @contextlib.contextmanager
 def atomic_path(path: PathLike) -> Iterator[Path]:
     """Yield a temp path to write ``path``'s content to; on success it replaces ``path``
-    atomically, on an error it is removed (nothing half-made is left behind)::
+    atomically, on an error it is removed (nothing half-made is left behind), and a full disk
+    (ENOSPC) or file-size limit (EFBIG) becomes one :class:`DiskFullError`::
 
         with atomic_path("ckpt.pt") as tmp:
             torch.save(obj, tmp)
@@ -41,9 +42,12 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, DiskFullError) and e.errno in (errno.ENOSPC, errno.EFBIG):
+            raise DiskFullError(f"{path}: {e.strerror} while writing it; the previous version (if any) is kept. "
+                                "Free some space (or raise `ulimit -f`) and re-run: the work resumes") from e
         raise
 
 

@@ -221,7 +221,9 @@ def test_a_full_disk_during_a_checkpoint_leaves_no_temp_file(syn_path, tmp_path,
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(_t, "save", full_disk)
-    with pytest.raises(OSError):
+    from sphinx_lab.errors import DiskFullError
+
+    with pytest.raises(DiskFullError, match="No space left on device while writing it; the previous version"):
         run(preset("smoke", dataset=syn_path, out=str(out), progress=False, threads=1, stop_after=4))
     monkeypatch.setattr(_t, "save", real_save)
     assert sorted(p.name for p in out.iterdir() if "tmp" in p.name) == []
