@@ -14,14 +14,16 @@ What to implement
       code make the probability *decrease* with distance, which is what ``r - d`` does.)
     * Normalise per cloud so that each row sums to 1 (the authors also divide by the maximum
       first; that does not change the normalised result).
-    * If a cloud has no point within r, give its nearest point probability 1 (a one-hot).
+    * If a cloud has no point within r, give its nearest point probability 1 (a one-hot). Decide
+      this per cloud (row): in one batch some clouds may have points within r and others none.
 
 Evaluation criterion
     ``python -m sphinx_lab.exercises check soft_salient_target`` passes: your map matches the
     library's labels (``sphinx_lab.data.waypoint_dataset.soft_salient_target_np``, the targets the
     policy is trained on) to 1e-5 on random clouds and on the edge
     cases (click on a point, a single point in range, points at the radius, several clouds in a
-    batch, no point in range). A hard one-hot target fails it.
+    batch, no point in range, a batch mixing clouds with and without points in range). A hard
+    one-hot target fails it.
 
 Expected time: 20 minutes.
 """
@@ -33,7 +35,7 @@ def soft_salient_target(xyz: torch.Tensor, click: torch.Tensor, radius: float = 
     # ------------------------------------ YOUR CODE HERE ------------------------------------
     # 1. distances d (B, N) from every point to its cloud's click
     # 2. weights max(radius - d, 0)
-    # 3. rows with no weight: one-hot on the nearest point
+    # 3. rows with no weight (decided per row): one-hot on the nearest point
     # 4. normalise each row to sum 1
     raise NotImplementedError("YOUR CODE HERE: implement the soft salient target")
     # -----------------------------------------------------------------------------------------

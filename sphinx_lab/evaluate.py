@@ -14,17 +14,25 @@ The cloud is rendered only at decision points, so a rollout pays one render per 
 per control step. An episode ends on success, on the terminate mode, at the task's step cap
 (``TaskSpec.max_steps`` control steps) or after ``max_decisions`` predictions.
 
-Outputs in ``--out`` (default ``<run>/eval_<backend>``): ``episodes/ep_<seed>.json`` per episode
-(written atomically; existing ones are reused, so an interrupted evaluation resumes) and
-``summary.json`` with the success rate and its 95 % Wilson interval. Optional: a GIF of the
-first episodes and a plot of the cloud with the predicted salient points and waypoints.
+Outputs in ``--out`` (default ``<run>/eval_<backend>``): ``eval_key.json`` (the config the
+results belong to, see :class:`EvalConfig`), ``episodes/ep_<seed>.json`` per episode (written
+atomically; records of the same config are reused, so an interrupted evaluation resumes) and
+``summary.json`` with the success rate and its 95 % Wilson interval. A re-run with another
+config writes to ``<out>/config_<key>/`` instead. Optional: a GIF of the first episodes and a
+plot of the cloud with the predicted salient points and waypoints.
 """
 from __future__ import annotations
 
+import contextlib
+import glob
+import hashlib
+import math
+import numbers
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, fields
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -32,15 +40,43 @@ import torch
 from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.data.format import MODE_DENSE, MODE_NAMES, MODE_TERMINATE
+from sphinx_lab.errors import CheckpointError, ConfigError, SphinxLabError
 from sphinx_lab.policies.waypoint import WaypointPolicy
 from sphinx_lab.spec import Pose, WaypointSegment
 from sphinx_lab.stats import wilson
 from sphinx_lab.train import load_checkpoint, policy_from_checkpoint
 
+KEY_FILE = "eval_key.json"
+"""The file in a results folder that names the eval config its episodes belong to."""
+
+NOT_IN_KEY = ("ckpt", "out", "episodes", "resume", "progress", "device", "threads", "gif", "plot")
+"""EvalConfig fields that do not change an episode's result, so they are not part of the key
+(``ckpt`` is replaced by the hash of the checkpoint's weights; ``gif`` is keyed per episode)."""
+
 
 @dataclass
 class EvalConfig:
-    """Closed-loop evaluation of a waypoint-policy checkpoint."""
+    """Closed-loop evaluation of a waypoint-policy checkpoint.
+
+    Every value is checked when the config is made (and again when :func:`run` starts): a bad one
+    raises :class:`sphinx_lab.errors.ConfigError`, which ``sphinx-lab eval`` prints as one
+    ``error:`` line (exit 2) before anything is written.
+
+    Reuse of earlier results: the per-episode records of a results folder are keyed by the *eval
+    key*, the hash of every field that can change a result (task, backend, seed_offset, speed,
+    max_steps, max_decisions, ema, policy_seed, num_points, after defaults are resolved) and of the
+    checkpoint's weights, policy config and recorded controller (not its path or file bytes). The
+    fields that cannot change a result are left out: ckpt's path, out, resume, progress, device,
+    threads, plot and the episode count itself (more episodes extend a folder, fewer reuse its
+    first ones). ``gif`` renders every control step, which draws from the backend's FPS stream, so
+    an episode recorded with a GIF is only reused by a run that records its GIF too.
+
+    When ``out`` already holds results of a *different* key (another task, speed, a retrained
+    checkpoint ...), nothing is reused or overwritten: the run starts fresh in the sub-folder
+    ``<out>/config_<first 12 hex digits of the key>/`` (printed on stderr), where a later run of
+    the same config resumes. Results written before eval keys existed count as a different key.
+    Evaluating a checkpoint on a task other than the one it was trained on prints a warning.
+    """
 
     ckpt: str = "runs/waypoint"
     """Run directory (holding ckpt.pt) or checkpoint file."""
@@ -69,7 +105,8 @@ class EvalConfig:
     plot: int = 0
     """Save a plot of the cloud, predicted salient points and waypoints for the first N episodes."""
     num_points: Optional[int] = None
-    """Points per captured cloud (default: the dataset's, recorded in the checkpoint)."""
+    """Points per captured cloud (default: the backend's SimConfig.num_points, 2048; the policy
+    farthest-point-samples its own number of points from it)."""
     resume: bool = True
     """Reuse per-episode results already in the output directory."""
     progress: bool = True
@@ -78,6 +115,64 @@ class EvalConfig:
     """Torch device of the policy."""
     threads: Optional[int] = None
     """torch intra-op threads for the policy (None: torch's default; 1 is fastest on a busy CPU)."""
+
+    def __post_init__(self):
+        if not _inside_tyro():  # the CLI: run() validates first, see _inside_tyro
+            self.validate()
+
+    def validate(self) -> "EvalConfig":
+        """Raise :class:`ConfigError` on the first bad value (a message naming the flag and the fix)."""
+        from sphinx_lab.sim.base import backend_names
+
+        def integer(name: str, lo: int, optional: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
+                flag = "--" + name.replace("_", "-")
+                raise ConfigError(f"{flag} must be an integer >= {lo}{' (or left unset)' if optional else ''}, got {v!r}")
+
+        if not isinstance(self.ckpt, (str, os.PathLike)) or not str(self.ckpt):
+            raise ConfigError("--ckpt must name a run directory or a ckpt.pt file")
+        integer("episodes", 1)
+        if self.backend not in backend_names():
+            raise ConfigError(f"unknown backend {self.backend!r}; known backends: {', '.join(backend_names())}")
+        if self.task is not None and (not isinstance(self.task, str) or not self.task):
+            raise ConfigError(f"--task must be a task name (or left unset for the checkpoint's), got {self.task!r}")
+        integer("seed_offset", 0)
+        if isinstance(self.speed, bool) or not isinstance(self.speed, numbers.Real) or not math.isfinite(self.speed) \
+                or self.speed <= 0:
+            raise ConfigError(f"--speed must be a finite number > 0 (1.0: the demonstrations' speed), got {self.speed!r}")
+        integer("max_steps", 1, optional=True)
+        integer("max_decisions", 1)
+        integer("policy_seed", 0)
+        integer("gif", 0)
+        integer("plot", 0)
+        integer("num_points", 1, optional=True)
+        integer("threads", 1, optional=True)
+        if self.out is not None and (not isinstance(self.out, (str, os.PathLike)) or not str(self.out)):
+            raise ConfigError("--out must name a folder (or be left unset for <run dir>/eval_<backend>)")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError, ValueError):
+            raise ConfigError(f"--device {self.device!r} is not a torch device; use cpu, cuda or cuda:<index>") from None
+        return self
+
+
+def _inside_tyro() -> bool:
+    """True while tyro's parser builds the config (``sphinx-lab eval``).
+
+    tyro catches a ``ValueError`` (a :class:`ConfigError` is one) raised by a config class's
+    ``__post_init__`` and prints it as its own multi-line box, not the kit's one ``error:`` line.
+    There the checks wait for :func:`run`, which calls :meth:`EvalConfig.validate` before it
+    reads or writes anything; everywhere else (the API, ``dataclasses.replace``, the ablation
+    grid) they run at construction."""
+    f = sys._getframe(2)
+    while f is not None:
+        if str(f.f_globals.get("__name__", "")).split(".")[0] == "tyro":
+            return True
+        f = f.f_back
+    return False
 
 
 def controller_config(recorded: dict, speed: float) -> ControllerConfig:
@@ -194,29 +289,213 @@ def _save_gif(frames: List[np.ndarray], path: str, fps: int = 20) -> None:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(2000 / fps), loop=0)
 
 
+def _load(cfg: EvalConfig) -> dict:
+    """The checkpoint dict; every way it can be unreadable is a :class:`CheckpointError`."""
+    path = os.path.join(cfg.ckpt, "ckpt.pt") if os.path.isdir(cfg.ckpt) else str(cfg.ckpt)
+    with contextlib.suppress(OSError):
+        with open(path, "rb") as f:
+            is_hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
+        if is_hdf5:
+            raise CheckpointError(f"{path} is an HDF5 dataset, not a checkpoint; train on it with `sphinx-lab train "
+                                  f"waypoint --dataset {path} --out <dir>` and pass --ckpt <dir>")
+    try:
+        ckpt = load_checkpoint(cfg.ckpt)
+    except SphinxLabError:
+        raise
+    except Exception as e:  # load_checkpoint wraps torch's errors; this is a second net
+        raise CheckpointError(f"cannot read the checkpoint {cfg.ckpt} ({type(e).__name__}: {str(e)[:120]}); "
+                              "pass a run directory or ckpt.pt written by `sphinx-lab train`") from None
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("policy_config"), dict) \
+            or not isinstance(ckpt.get("ema" if cfg.ema else "model"), dict):
+        raise CheckpointError(f"{cfg.ckpt} is not a sphinx-lab waypoint checkpoint (no policy config or "
+                              f"{'EMA' if cfg.ema else 'model'} weights); pass a run directory or ckpt.pt written by "
+                              "`sphinx-lab train`")
+    return ckpt
+
+
+def _policy(ckpt: dict, cfg: EvalConfig) -> WaypointPolicy:
+    part = "ema" if cfg.ema else "model"
+    for k, t in ckpt[part].items():
+        if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise CheckpointError(f"{cfg.ckpt}: the {part} weights hold NaN or Inf (tensor {k}); the run diverged. "
+                                  "Validate its dataset (`sphinx-lab inspect --validate`) and train again")
+    try:
+        policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
+    except Exception as e:  # a foreign or edited policy config, missing or mis-shaped weights
+        msg = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:200] or type(e).__name__
+        raise CheckpointError(f"{cfg.ckpt}: its policy cannot be rebuilt ({type(e).__name__}: {msg}); "
+                              "pass a checkpoint written by `sphinx-lab train` with this version of sphinx-lab") from None
+    if cfg.device != "cpu":
+        try:
+            policy = policy.to(cfg.device)
+        except (RuntimeError, AssertionError, ValueError) as e:
+            raise ConfigError(f"--device {cfg.device} is not usable here ({str(e).strip().splitlines()[0][:120]}); "
+                              "use --device cpu") from None
+    return policy
+
+
+def checkpoint_hash(ckpt: dict) -> str:
+    """sha256 of a checkpoint's weights (model and EMA), policy config and recorded controller:
+    what decides its behaviour, not its path, step counter or file bytes."""
+    h = hashlib.sha256()
+    h.update(io.dumps({"policy_config": ckpt.get("policy_config"), "controller": ckpt.get("controller")}).encode())
+    for part in ("model", "ema"):
+        sd = ckpt.get(part) or {}
+        h.update(f"[{part}]".encode())
+        for k in sorted(sd):
+            t = sd[k]
+            if torch.is_tensor(t):
+                t = t.detach().cpu().contiguous().reshape(-1)
+                h.update(f"{k}|{t.dtype}|{tuple(sd[k].shape)}|".encode())
+                h.update(t.view(torch.uint8).numpy().tobytes())
+            else:
+                h.update(f"{k}|{t!r}|".encode())
+    return h.hexdigest()
+
+
+def eval_key(cfg: EvalConfig, ckpt_sha256: str, task: str, max_steps: int, num_points: int) -> Dict[str, Any]:
+    """The fields an episode's result depends on (defaults resolved) and their hash, ``hash``."""
+    conf = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name not in NOT_IN_KEY}
+    conf.update(task=task, max_steps=int(max_steps), num_points=int(num_points), speed=float(cfg.speed))
+    conf["ckpt_sha256"] = ckpt_sha256
+    return {"config": conf, "hash": hashlib.sha256(io.dumps(conf).encode()).hexdigest()}
+
+
+def _key_diff(old: Optional[dict], new: dict) -> str:
+    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
+        return "results of an unknown config (written before eval keys)"
+    a, b = old["config"], new["config"]
+    parts = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            parts.append("the checkpoint's weights" if k == "ckpt_sha256" else f"{k} {a.get(k)!r} -> {b.get(k)!r}")
+    return "another config (" + ", ".join(parts or ["its key"]) + ")"
+
+
+def _read_key(folder: str) -> Tuple[bool, Optional[dict]]:
+    path = os.path.join(folder, KEY_FILE)
+    if not os.path.exists(path):
+        return False, None
+    try:
+        return True, io.read_json(path)
+    except (OSError, ValueError):
+        return True, None
+
+
+def _has_results(folder: str) -> bool:
+    return bool(glob.glob(os.path.join(folder, "episodes", "ep_*.json"))) or os.path.exists(os.path.join(folder, "summary.json"))
+
+
+def results_dir(base: str, key: Dict[str, Any]) -> str:
+    """The folder for the results of ``key``: ``base`` when it is new, empty or holds the same key,
+    else ``base/config_<hash[:12]>`` (a stderr note says why). Creates and claims nothing."""
+    has_key, old = _read_key(base)
+    if has_key and isinstance(old, dict) and old.get("hash") == key["hash"]:
+        return base
+    if not has_key and not _has_results(base):
+        return base
+    sub = os.path.join(base, f"config_{key['hash'][:12]}")
+    has_sub, sub_old = _read_key(sub)
+    if (has_sub and not (isinstance(sub_old, dict) and sub_old.get("hash") == key["hash"])) \
+            or (not has_sub and _has_results(sub)):
+        raise ConfigError(f"{sub} holds results of {_key_diff(sub_old, key)}; pass another --out")
+    print(f"note: {base} holds {_key_diff(old, key)}; these results go to {sub}", file=sys.stderr)
+    return sub
+
+
+def _prepare_out(out: str) -> List[str]:
+    """Create ``out/episodes`` and check that it is writable; returns the folders it created
+    (deepest last). A folder that cannot be made or written is a :class:`ConfigError`."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ConfigError(f"--out {out} is a file, not a folder; pass a folder")
+    created: List[str] = []
+    d = os.path.abspath(os.path.join(out, "episodes"))
+    todo = []
+    while not os.path.exists(d):
+        todo.append(d)
+        parent = os.path.dirname(d)
+        if parent == d:
+            break
+        d = parent
+    try:
+        for d in reversed(todo):
+            os.mkdir(d)
+            created.append(d)
+        probe = os.path.join(out, "episodes", f".write_probe{os.getpid()}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.unlink(probe)
+    except OSError as e:
+        _remove_created(created)
+        raise ConfigError(f"cannot write the results to --out {out} ({e.strerror or e}); pass a writable folder") from None
+    return created
+
+
+def _remove_created(created: List[str], files: Tuple[str, ...] = ()) -> None:
+    """Undo a run that wrote no episode: remove ``files``, then the (empty) folders it created."""
+    for f in files:
+        with contextlib.suppress(OSError):
+            os.unlink(f)
+    for d in reversed(created):
+        with contextlib.suppress(OSError):
+            os.rmdir(d)  # only an empty folder goes
+
+
+def _episode_key(key_hash: str, with_gif: bool) -> str:
+    return key_hash + ("+gif" if with_gif else "")
+
+
+def _reusable(path: str, seed: int, ep_key: str) -> Optional[dict]:
+    """The record at ``path`` if it belongs to this episode and key, else None."""
+    if not os.path.exists(path):
+        return None
+    try:
+        rec = io.read_json(path)
+    except (OSError, ValueError):
+        return None
+    if isinstance(rec, dict) and rec.get("eval_key") == ep_key and rec.get("seed") == seed:
+        return rec
+    return None
+
+
 def run(cfg: EvalConfig) -> dict:
-    """Evaluate ``cfg.episodes`` episodes (resuming finished ones); returns the summary dict."""
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    ckpt = load_checkpoint(cfg.ckpt)
-    run_dir = cfg.ckpt if os.path.isdir(cfg.ckpt) else os.path.dirname(os.path.abspath(cfg.ckpt))
-    out = cfg.out or os.path.join(run_dir, f"eval_{cfg.backend}")
-    ep_dir = os.path.join(out, "episodes")
-    os.makedirs(ep_dir, exist_ok=True)
+    """Evaluate ``cfg.episodes`` episodes (resuming finished ones of the same eval key, see
+    :class:`EvalConfig`); returns the summary dict."""
+    cfg.validate()
+    ckpt = _load(cfg)
     task_name = cfg.task or ckpt.get("task")
     if not task_name:
-        raise ValueError("the checkpoint does not record its task; pass --task")
+        raise CheckpointError(f"the checkpoint {cfg.ckpt} does not record its task; pass --task")
 
     from sphinx_lab import tasks
-    from sphinx_lab.sim.base import SimConfig, make_backend
+    from sphinx_lab.sim.base import SimConfig
 
-    spec = tasks.get(task_name)
-    policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device=cfg.device)
+    spec = tasks.get(task_name)  # an unknown name: UnknownTaskError (a ConfigError)
+    trained_on = ckpt.get("task")
+    if trained_on and trained_on != task_name:
+        print(f"warning: the checkpoint {cfg.ckpt} was trained on task '{trained_on}' and is evaluated on "
+              f"'{task_name}': these results measure transfer to another task", file=sys.stderr)
+    policy = _policy(ckpt, cfg)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
     ctl_cfg = controller_config(ckpt.get("controller", {}), cfg.speed)
     max_steps = int(cfg.max_steps or spec.max_steps)
-    sim_kw = {}
-    if cfg.num_points:
-        sim_kw["num_points"] = int(cfg.num_points)
+    num_points = int(cfg.num_points or SimConfig().num_points)
+    ckpt_sha = checkpoint_hash(ckpt)
+    key = eval_key(cfg, ckpt_sha, task_name, max_steps, num_points)
+
+    run_dir = cfg.ckpt if os.path.isdir(cfg.ckpt) else os.path.dirname(os.path.abspath(cfg.ckpt))
+    base = str(cfg.out or os.path.join(run_dir, f"eval_{cfg.backend}"))
+    if os.path.exists(base) and not os.path.isdir(base):
+        raise ConfigError(f"--out {base} is a file, not a folder; pass a folder")
+    out = results_dir(base, key)
+    ep_dir = os.path.join(out, "episodes")
+    created = _prepare_out(out)
+    key_path = os.path.join(out, KEY_FILE)
+    wrote_key = not os.path.exists(key_path)
+    if wrote_key:
+        io.write_json(key_path, {**key, "ckpt": str(cfg.ckpt), "trained_task": trained_on})
+
     sim = None
     results: List[dict] = []
     t0 = time.time()
@@ -228,15 +507,13 @@ def run(cfg: EvalConfig) -> dict:
         for i in bar:
             seed = cfg.seed_offset + i
             path = os.path.join(ep_dir, f"ep_{seed:07d}.json")
-            if cfg.resume and os.path.exists(path):
-                results.append(io.read_json(path))
+            ep_key = _episode_key(key["hash"], i < cfg.gif)
+            rec = _reusable(path, seed, ep_key) if cfg.resume else None
+            if rec is not None:
+                results.append(rec)
                 continue
             if sim is None:
-                if cfg.backend == "maniskill":
-                    from sphinx_lab.sim import render_device
-
-                    render_device.configure()
-                sim = make_backend(cfg.backend, spec, SimConfig(**sim_kw))
+                sim = _make_sim(cfg.backend, spec, SimConfig(num_points=num_points))
             rng = np.random.default_rng([cfg.policy_seed, seed])
             frames = [] if i < cfg.gif else None
             rec = rollout(sim, policy, ctl_cfg, seed, max_steps, cfg.max_decisions, rng, frames, keep_obs=i < cfg.plot)
@@ -248,27 +525,33 @@ def run(cfg: EvalConfig) -> dict:
                 demo = np.array([sg.pose.pa for sg in segs if isinstance(sg, WaypointSegment)]) if segs else None
                 plot_prediction(first["obs"], first["pred"], os.path.join(out, f"prediction_{seed:07d}.png"), demo)
             rec["episode"] = i
+            rec["eval_key"] = ep_key
             io.write_json(path, rec, indent=1)
             results.append(rec)
             n_new += 1
             bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.2f}")
+    except BaseException:
+        if not results:  # a run that never got going leaves nothing behind
+            _remove_created(created, (key_path,) if wrote_key else ())
+        raise
     finally:
         if sim is not None:
             sim.close()
     wall = time.time() - t0
-    n = len(results)
+    n = len(results)  # >= 1: validate() requires episodes >= 1
     k = int(sum(bool(r["success"]) for r in results))
     lo, hi = wilson(k, n)
     reasons: Dict[str, int] = {}
     for r in results:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
     summary = {
-        "ckpt": cfg.ckpt, "task": task_name, "backend": cfg.backend, "method": ckpt["policy_config"]["method"],
-        "episodes": n, "successes": k, "success_rate": k / n if n else float("nan"), "wilson95": [lo, hi],
-        "reasons": reasons, "mean_steps": float(np.mean([r["steps"] for r in results])) if n else None,
-        "mean_decisions": float(np.mean([r["decisions"] for r in results])) if n else None,
+        "ckpt": cfg.ckpt, "task": task_name, "trained_task": trained_on, "backend": cfg.backend,
+        "method": ckpt["policy_config"].get("method"), "episodes": n, "successes": k, "success_rate": k / n,
+        "wilson95": [lo, hi], "reasons": reasons, "mean_steps": float(np.mean([r["steps"] for r in results])),
+        "mean_decisions": float(np.mean([r["decisions"] for r in results])),
         "new_episodes": n_new, "wall_s": wall, "wall_s_per_new_episode": wall / n_new if n_new else None,
         "seed_offset": cfg.seed_offset, "speed": cfg.speed, "ema": cfg.ema, "code_version": ckpt.get("code_version"),
+        "eval_key": key["hash"], "ckpt_sha256": ckpt_sha, "results_dir": out,
         "config": asdict(cfg),
     }
     io.write_json(os.path.join(out, "summary.json"), summary)
@@ -277,10 +560,22 @@ def run(cfg: EvalConfig) -> dict:
     return summary
 
 
-def main(argv=None) -> None:
-    import tyro
+def _make_sim(backend: str, spec, sim_cfg):
+    """The simulator for the episodes (a seam for tests)."""
+    from sphinx_lab.sim.base import make_backend
 
-    run(tyro.cli(EvalConfig, args=argv))
+    if backend == "maniskill":
+        from sphinx_lab.sim import render_device
+
+        render_device.configure()
+    return make_backend(backend, spec, sim_cfg)
+
+
+def main(argv=None) -> None:
+    """``python -m sphinx_lab.evaluate ...``: the same as ``sphinx-lab eval ...`` (one error line, exit 2)."""
+    from sphinx_lab.cli import main as cli_main
+
+    sys.exit(cli_main(["eval", *(sys.argv[1:] if argv is None else list(argv))]))
 
 
 if __name__ == "__main__":

@@ -96,3 +96,11 @@ def test_eval_run_writes_results_and_resumes(tmp_path, backend):
     assert (out / "prediction_0100000.png").exists() and (out / "summary.json").exists()
     again = run(cfg)  # resumes: nothing new to run
     assert again["new_episodes"] == 0 and again["episodes"] == 1
+    if backend == "pybullet":  # issue 15 item 4: another config never reuses these results
+        import dataclasses
+
+        fast = run(dataclasses.replace(cfg, speed=2.0, plot=0))
+        assert fast["new_episodes"] == 1 and fast["results_dir"] != again["results_dir"]
+        sq = run(dataclasses.replace(cfg, task="square", plot=0))
+        assert sq["new_episodes"] == 1 and sq["task"] == "square" and sq["trained_task"] == "can"
+        assert json.load(open(out / "episodes" / "ep_0100000.json")) == rec  # the Can record is untouched

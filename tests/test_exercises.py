@@ -213,11 +213,36 @@ def _wrong_batch_normalised(xyz, click, radius):
     return w / w.sum()
 
 
-@pytest.mark.parametrize("wrong", [_wrong_hard_one_hot, _wrong_literal_eq1, _wrong_unnormalised, _wrong_batch_normalised])
-def test_soft_salient_catches_wrong(wrong):
+def _wrong_batch_fallback(xyz, click, radius):
+    """Decides the nearest-point fallback for the whole batch, not per row: an empty row in a
+    batch with a non-empty one stays all zero and normalises to 0 / 0 = NaN (issue 15, item 11)."""
+    import torch
+
+    d = torch.linalg.norm(xyz - click[:, None], dim=-1)
+    w = (radius - d).clamp_min(0.0)
+    if w.sum() <= 0:
+        w = torch.nn.functional.one_hot(d.argmin(-1), xyz.shape[1]).to(w.dtype)
+    return w / w.sum(-1, keepdim=True)
+
+
+SOFT_WRONG = [_wrong_hard_one_hot, _wrong_literal_eq1, _wrong_unnormalised, _wrong_batch_normalised, _wrong_batch_fallback]
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("wrong", SOFT_WRONG)
+def test_soft_salient_catches_wrong(wrong, seed):
+    """Every wrong solution is caught whatever the seed (the edge cases do not depend on it)."""
     _need_reference("soft_salient_target")
     with pytest.raises(ExerciseCheckError):
-        check("soft_salient_target", wrong, verbose=False)
+        check("soft_salient_target", wrong, seed=seed, verbose=False)
+
+
+def test_soft_salient_batch_fallback_is_named():
+    """The per-row fallback mistake fails on the mixed-batch case, with a hint that says per row."""
+    _need_reference("soft_salient_target")
+    with pytest.raises(ExerciseCheckError) as ei:
+        check("soft_salient_target", _wrong_batch_fallback, verbose=False)
+    assert ei.value.case.startswith("mixed batch") and "PER CLOUD" in str(ei.value)
 
 
 def test_soft_salient_solution_by_hand():
@@ -259,11 +284,52 @@ def _wrong_detached(pred_offset, xyz, waypoint_pos, target):
     return torch.as_tensor(((err * mask).sum(-1) / mask.sum(-1)).mean().item())
 
 
-@pytest.mark.parametrize("wrong", [_wrong_weighted_by_target, _wrong_sign, _wrong_unmasked, _wrong_detached])
-def test_offset_loss_catches_wrong(wrong):
+def _wrong_nan_on_empty_mask(pred_offset, xyz, waypoint_pos, target):
+    """Divides by the number of salient points unclamped: NaN for a cloud with none (issue 15, item 11)."""
+    mask = (target > 0).float()
+    err = ((xyz - waypoint_pos[:, None] - pred_offset) ** 2).sum(-1)
+    return ((err * mask).sum(-1) / mask.sum(-1)).mean()
+
+
+def _wrong_threshold_mask(pred_offset, xyz, waypoint_pos, target):
+    """Masks ``p > 1e-3`` instead of ``p > 0``: drops salient points with tiny labels (issue 15, item 11)."""
+    mask = (target > 1e-3).float()
+    err = ((xyz - waypoint_pos[:, None] - pred_offset) ** 2).sum(-1)
+    return ((err * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)).mean()
+
+
+OFFSET_WRONG = [_wrong_weighted_by_target, _wrong_sign, _wrong_unmasked, _wrong_detached, _wrong_nan_on_empty_mask,
+                _wrong_threshold_mask]
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("wrong", OFFSET_WRONG)
+def test_offset_loss_catches_wrong(wrong, seed):
+    """Every wrong solution is caught whatever the seed (the edge cases do not depend on it)."""
     _need_reference("offset_loss")
     with pytest.raises(ExerciseCheckError):
-        check("offset_loss", wrong, verbose=False)
+        check("offset_loss", wrong, seed=seed, verbose=False)
+
+
+@pytest.mark.parametrize("name", ["soft_salient_target", "offset_loss"])
+@pytest.mark.parametrize("seed", range(5))
+def test_solution_passes_every_seed(name, seed):
+    _need_reference(name)
+    assert check(name, load(name, solution=True), seed=seed, verbose=False) >= 10
+
+
+def test_offset_loss_solution_empty_mask_is_zero_with_finite_grad():
+    import torch
+
+    f = load("offset_loss", solution=True)
+    xyz = torch.tensor([[[0.0, 0, 0], [0.1, 0, 0]], [[0.0, 0, 0], [0.1, 0, 0]]])
+    wp = torch.tensor([[0.0, 0, 0.2], [0.0, 0, 0.2]])
+    target = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    pred = torch.zeros(2, 2, 3, requires_grad=True)
+    loss = f(pred, xyz, wp, target)
+    assert abs(loss.item() - 0.04 / 2) < 1e-7  # the empty cloud adds 0 and counts in the batch mean
+    loss.backward()
+    assert torch.isfinite(pred.grad).all() and float(pred.grad[0].abs().sum()) == 0.0
 
 
 def test_offset_loss_solution_by_hand():

@@ -51,6 +51,23 @@ def test_offset_loss_soft_and_paper_mask():
         losses.offset_loss(*args, weighting="bogus")
 
 
+@pytest.mark.parametrize("weighting", ["soft", "mask"])
+def test_offset_loss_empty_mask_and_tiny_weights(weighting):
+    """Issue 15, item 11: an empty mask gives 0 (finite, zero gradient), and tiny positive labels
+    are divided exactly (the old clamp of the weight sum to 1e-12 shrank a 1e-13 row's loss 10x)."""
+    xyz = torch.zeros(3, 2, 3, dtype=torch.float64)
+    wp = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 2.0]], dtype=torch.float64)
+    tgt = torch.tensor([[0.0, 0.0], [1e-13, 0.0], [0.5, 0.5]], dtype=torch.float64)
+    pred = torch.zeros(3, 2, 3, dtype=torch.float64, requires_grad=True)
+    loss = losses.offset_loss(pred, xyz, wp, tgt, weighting=weighting)
+    assert float(loss) == pytest.approx((0.0 + 1.0 + 4.0) / 3, rel=1e-9)
+    loss.backward()
+    assert torch.isfinite(pred.grad).all() and float(pred.grad[0].abs().sum()) == 0.0
+    only_empty = losses.offset_loss(torch.zeros(1, 2, 3), torch.zeros(1, 2, 3), torch.ones(1, 3), torch.zeros(1, 2),
+                                    weighting=weighting)
+    assert float(only_empty) == 0.0
+
+
 def test_rotation_position_gripper_mode():
     g = np.random.default_rng(4)
     a, b = g.normal(size=(5, 3)), g.normal(size=(5, 3))

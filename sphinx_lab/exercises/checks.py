@@ -42,7 +42,6 @@ from sphinx_lab.exercises.core import (  # noqa: F401 (re-exported: the check ma
     run_check,
 )
 
-
 # ----------------------------------------------------------------------------------------------
 # Helpers for building cases
 # ----------------------------------------------------------------------------------------------
@@ -212,6 +211,14 @@ def _soft_salient_cases(rng: np.random.Generator) -> List[Case]:
              hint="when no point lies within r (a click off the sampled cloud), fall back to a one-hot target "
                   "on the NEAREST point, so the sample still has a salient label"),
         Case("duplicated points", _fixed_torch(xyz=np.repeat(base[:, :3], 2, axis=1), click=base[:, 1].copy(), radius=0.05)),
+        Case("mixed batch: one cloud with no point inside the radius, one with", _fixed_torch(
+            xyz=np.concatenate([base, base], 0), click=np.array([[0.6, 0.6, 0.6], [0.0, 0.0, 0.0]]), radius=0.05),
+            hint="decide the nearest-point fallback PER CLOUD (row), e.g. with torch.where on a (B,) mask; "
+                 "a test on the whole batch (`if w.sum() == 0`) leaves the empty row as 0 / 0 = NaN"),
+        Case("mixed batch: empty rows first and last", _fixed_torch(
+            xyz=np.concatenate([base, base, base[:, ::-1]], 0),
+            click=np.array([[0.6, 0.6, 0.6], [0.005, 0.0, 0.0], [-0.5, 0.2, 0.1]]), radius=0.05),
+            hint="every cloud gets its own fallback: only the rows with no point within r become one-hot"),
     ]
     return cases
 
@@ -263,7 +270,8 @@ def _offset_cases(rng: np.random.Generator) -> List[Case]:
     cases += [
         Case("perfect prediction: loss 0", _fixed_torch(pred_offset=xyz - wp[:, None], xyz=xyz, waypoint_pos=wp, target=tgt),
              hint="offset target = point - waypoint (the waypoint is read out as point - offset)"),
-        Case("zero prediction, two salient points", _fixed_torch(pred_offset=np.zeros_like(xyz), xyz=xyz, waypoint_pos=wp, target=tgt),
+        Case("zero prediction, two salient points", _fixed_torch(pred_offset=np.zeros_like(xyz), xyz=xyz, waypoint_pos=wp,
+                                                                  target=tgt),
              hint="eq. 3 averages the masked errors with EQUAL weight 1/#(p_i > 0); it does not weight them by p_i"),
         Case("errors on non-salient points are ignored", _fixed_torch(
             pred_offset=(xyz - wp[:, None]) + np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, 0.0, 0.0]]]),
@@ -272,9 +280,25 @@ def _offset_cases(rng: np.random.Generator) -> List[Case]:
         Case("one salient point", _fixed_torch(pred_offset=np.full_like(xyz, 0.05), xyz=xyz, waypoint_pos=wp,
                                                 target=np.array([[0.0, 0.0, 1.0, 0.0]]))),
         Case("batch with different numbers of salient points", _fixed_torch(
-            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 2], 0), waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
+            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 2], 0),
+            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
             target=np.array([[0.25, 0.25, 0.25, 0.25], [0.0, 1.0, 0.0, 0.0]])),
             hint="average within each cloud first (over its own salient points), then over the batch"),
+        Case("a cloud with no salient point (empty mask): loss 0", _fixed_torch(
+            pred_offset=np.full_like(xyz, 0.3), xyz=xyz, waypoint_pos=wp, target=np.zeros((1, 4))),
+            hint="with no point whose target is > 0 the cloud contributes 0, not 0 / 0 = NaN: divide by "
+                 "the count clamped to at least 1 (e.g. mask.sum(-1).clamp(min=1))"),
+        Case("batch with one empty-mask cloud", _fixed_torch(
+            pred_offset=np.full((2, 4, 3), 0.1), xyz=np.concatenate([xyz, xyz * 2], 0),
+            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
+            target=np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.6, 0.4, 0.0]])),
+            hint="an empty cloud contributes 0 and still counts in the batch mean; the other cloud's loss is "
+                 "averaged over its own salient points. No NaN, and no NaN gradient."),
+        Case("tiny but positive labels count as salient", _fixed_torch(
+            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 3], 0),
+            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.2, 0.0, 0.0]]),
+            target=np.array([[0.9989, 1e-3, 1e-4, 0.0], [2e-7, 0.0, 0.5, 0.4999998]])),
+            hint="the mask is target > 0 exactly: a label of 1e-4 or 1e-7 is salient (no threshold like > 1e-3)"),
     ]
     return cases
 

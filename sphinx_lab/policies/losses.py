@@ -60,6 +60,10 @@ def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torc
     * ``weighting="mask"`` (the paper's eq. 3 as written): the plain mean of ``e_i`` over the
       points with ``p_i > 0``, ``sum_i 1{p_i>0} e_i / sum_i 1{p_i>0}``.
 
+    A cloud with no weight at all (``p`` all zero: an empty mask) contributes 0 to the batch
+    mean, with a zero gradient, never NaN; it still counts in the mean over the batch (use
+    ``valid`` to leave a sample out). Positive weights, however small, divide exactly.
+
     Args:
         pred_offset: (B, N, 3) predicted offsets.
         xyz: (B, N, 3) point positions.
@@ -76,7 +80,9 @@ def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torc
         w = (target > 0).to(err.dtype)
     else:
         raise ValueError(f"offset weighting must be 'soft' or 'mask', got {weighting!r}")
-    per_sample = (w * err).sum(dim=-1) / w.sum(dim=-1).clamp(min=1e-12)  # (B,)
+    wsum = w.sum(dim=-1)  # (B,)
+    # exact division wherever some weight is > 0 (however small); a cloud with no salient point gives 0, not 0/0
+    per_sample = (w * err).sum(dim=-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))  # (B,)
     return _masked_mean(per_sample, valid)
 
 
