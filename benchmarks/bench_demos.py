@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_demos.py                      # everything (~30 min on 2 cores)
     .venv/bin/python benchmarks/bench_demos.py --tasks square --seeds 20 --no-generation
+    .venv/bin/python benchmarks/bench_demos.py --tasks can can_wide square square_wide \
+        --backends pybullet maniskill --no-generation --out benchmarks/results/demos_faithful.json
 
 1. *Sweep*: for every task, run ``--seeds`` scripted episodes (seeds 0..N-1) on the chosen
    backend through the recorder and count successes (acceptance: >= 95 % each). Rendering is
@@ -10,8 +12,10 @@
 2. *Generation*: time ``sphinx-lab generate --task square --episodes 50 --workers 2`` into a
    temporary file and report wall time and file size (acceptance: <= 10 min, <= 1 GB).
 
-Results go to ``benchmarks/results/demos.json`` (written atomically after every task, and an
-interrupted sweep resumes from it: tasks already finished with the same settings are skipped).
+Results go to ``benchmarks/results/demos.json`` under ``sweep["<task>:<backend>"]`` (written
+atomically after every task, and an interrupted sweep resumes from it: tasks already finished with
+the same settings are skipped). ``benchmarks/results/demos_faithful.json`` holds the sweep of the
+Robomimic-faithful ``can`` / ``square`` and their ``_wide`` variants on both backends.
 The machine's load average is recorded beside every timing, because other processes share the CPU.
 """
 from __future__ import annotations
@@ -35,8 +39,8 @@ class BenchConfig:
     """Tasks to sweep."""
     seeds: int = 100
     """Seeds per task in the success sweep (0 .. seeds-1)."""
-    backend: str = "maniskill"
-    """Simulator backend."""
+    backends: List[str] = field(default_factory=lambda: ["maniskill"])
+    """Simulator backends to sweep each task on (the generation timing uses the first)."""
     generation: bool = True
     """Also time the Square x 50 generation run."""
     gen_task: str = "square"
@@ -56,15 +60,18 @@ class BenchConfig:
 
 
 def task_fingerprint(task: str) -> str:
-    """Hash of the task's source files and spec, so a changed demonstrator is swept again."""
+    """Hash of the task's source files (its module and the modules of its base classes), and spec,
+    so a changed demonstrator is swept again."""
     import hashlib
     import importlib
     import inspect
 
     from sphinx_lab import tasks as registry
 
-    mod = importlib.import_module(f"sphinx_lab.tasks.{task}")
-    src = inspect.getsource(mod) + inspect.getsource(importlib.import_module("sphinx_lab.tasks._common"))
+    mod = importlib.import_module(registry.registered_tasks()[task].__module__)
+    mods = [mod] + [importlib.import_module(c.__module__) for c in registry.registered_tasks()[task].__mro__[1:]
+                    if c.__module__.startswith("sphinx_lab.tasks.")]
+    src = "".join(inspect.getsource(m) for m in mods) + inspect.getsource(importlib.import_module("sphinx_lab.tasks._common"))
     return hashlib.sha256((src + registry.get(task).spec_hash()).encode()).hexdigest()[:16]
 
 
@@ -135,19 +142,21 @@ def main(cfg: BenchConfig) -> Dict:
         data = io.read_json(cfg.out)
     data.setdefault("sweep", {})
     if cfg.sweep:
-        for task in cfg.tasks:
-            prev = data["sweep"].get(task)
-            fp = task_fingerprint(task)
-            if prev and prev.get("seeds") == cfg.seeds and prev.get("backend") == cfg.backend and prev.get("fingerprint") == fp:
-                print(f"{task}: already swept ({prev['successes']}/{prev['seeds']}), skipping")
-                continue
-            data["sweep"][task] = sweep_task(task, cfg.seeds, cfg.backend, cfg.observe)
-            data["sweep"][task]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-            data["sweep"][task]["fingerprint"] = fp
-            io.write_json(cfg.out, data, indent=1)
-            print(json.dumps(data["sweep"][task]))
+        for backend in cfg.backends:
+            for task in cfg.tasks:
+                key = f"{task}:{backend}"
+                prev = data["sweep"].get(key)
+                fp = task_fingerprint(task)
+                if prev and prev.get("seeds") == cfg.seeds and prev.get("fingerprint") == fp:
+                    print(f"{key}: already swept ({prev['successes']}/{prev['seeds']}), skipping")
+                    continue
+                data["sweep"][key] = sweep_task(task, cfg.seeds, backend, cfg.observe)
+                data["sweep"][key]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+                data["sweep"][key]["fingerprint"] = fp
+                io.write_json(cfg.out, data, indent=1)
+                print(json.dumps(data["sweep"][key]), flush=True)
     if cfg.generation:
-        data["generation"] = time_generation(cfg.gen_task, cfg.gen_episodes, cfg.gen_workers, cfg.backend)
+        data["generation"] = time_generation(cfg.gen_task, cfg.gen_episodes, cfg.gen_workers, cfg.backends[0])
         data["generation"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
         io.write_json(cfg.out, data, indent=1)
         print(json.dumps(data["generation"]))

@@ -26,8 +26,12 @@ class SphinxLabError(Exception):
     """Base class of every user-facing sphinx-lab error (its message says what to do)."""
 
 
-class ConfigError(SphinxLabError, ValueError):
-    """A bad option value or an unknown name (task, preset, ablation, budget, backend)."""
+class ConfigError(SphinxLabError):
+    """A bad option value or an unknown name (task, preset, ablation, budget, backend).
+
+    Deliberately not a ``ValueError``: tyro turns a ``ValueError`` raised while it builds a config
+    into its own multi-line box, while a ``ConfigError`` reaches the command line's one-line
+    ``error:`` and exit status 2, whether the config is parsed or built in code."""
 
 
 class ConfigKeyError(ConfigError, AttributeError):

@@ -117,8 +117,7 @@ class EvalConfig:
     """torch intra-op threads for the policy (None: torch's default; 1 is fastest on a busy CPU)."""
 
     def __post_init__(self):
-        if not _inside_tyro():  # the CLI: run() validates first, see _inside_tyro
-            self.validate()
+        self.validate()
 
     def validate(self) -> "EvalConfig":
         """Raise :class:`ConfigError` on the first bad value (a message naming the flag and the fix)."""
@@ -157,22 +156,6 @@ class EvalConfig:
         except (RuntimeError, TypeError, ValueError):
             raise ConfigError(f"--device {self.device!r} is not a torch device; use cpu, cuda or cuda:<index>") from None
         return self
-
-
-def _inside_tyro() -> bool:
-    """True while tyro's parser builds the config (``sphinx-lab eval``).
-
-    tyro catches a ``ValueError`` (a :class:`ConfigError` is one) raised by a config class's
-    ``__post_init__`` and prints it as its own multi-line box, not the kit's one ``error:`` line.
-    There the checks wait for :func:`run`, which calls :meth:`EvalConfig.validate` before it
-    reads or writes anything; everywhere else (the API, ``dataclasses.replace``, the ablation
-    grid) they run at construction."""
-    f = sys._getframe(2)
-    while f is not None:
-        if str(f.f_globals.get("__name__", "")).split(".")[0] == "tyro":
-            return True
-        f = f.f_back
-    return False
 
 
 def controller_config(recorded: dict, speed: float) -> ControllerConfig:

@@ -69,8 +69,7 @@ class GenerateConfig:
     """Show a progress bar with the running success rate."""
 
     def __post_init__(self):
-        if not _inside_tyro():  # the CLI: run() validates first (tyro would print its own box)
-            self.validate()
+        self.validate()
 
     def validate(self) -> "GenerateConfig":
         """Raise :class:`ConfigError` on the first bad value (a message naming the flag)."""
@@ -101,21 +100,6 @@ class GenerateConfig:
 
     def out_path(self) -> str:
         return self.out.replace("{task}", self.task)
-
-
-def _inside_tyro() -> bool:
-    """True while tyro's parser builds the config (``sphinx-lab generate``): tyro catches a
-    ``ValueError`` (a :class:`ConfigError` is one) raised in ``__post_init__`` and prints it as a
-    multi-line box; there :func:`run` validates instead, before it creates anything. (The same
-    helper as ``sphinx_lab.evaluate._inside_tyro``.)"""
-    import sys
-
-    f = sys._getframe(2)
-    while f is not None:
-        if str(f.f_globals.get("__name__", "")).split(".")[0] == "tyro":
-            return True
-        f = f.f_back
-    return False
 
 
 def check_out(out: str) -> None:

@@ -33,6 +33,12 @@ CAB_YAW = (-0.3, 0.3)
 """Range of the cabinet's yaw (radians); yaw 0 faces the robot."""
 CAB_LIFT = (0.06, 0.14)
 """Range of the height of the cabinet's bottom above the table ("raised ~10 cm")."""
+CROP_MIN = (-0.30, -0.30, 0.004)
+"""The drawer's crop box, lower corner: the pulled drawer and the hand's path."""
+CROP_MAX = (0.20, 0.30, 0.31)
+"""Upper corner: the handle (x <= 0.19, z <= 0.27 at any cabinet pose) and the front panel's top
+(z <= 0.30, the release click) stay inside; the cabinet's far half and the arm above the hand are
+cut away."""
 
 
 def _front_x() -> float:
@@ -128,7 +134,8 @@ class Task(TaskSpec):
         )
         # the cabinet faces -x, so the cameras sit on the robot's side of the workspace
         cams = C.cameras(eye=(-0.2, 0.6, 0.62), target=(0.1, 0.0, 0.12))
-        return Scene(bodies=(C.table_body(),), articulations=(cab,), cameras=cams, crop_min=C.CROP_MIN, crop_max=C.CROP_MAX)
+        # the crop (docs/tasks.md): the cabinet's back half and top beyond the handle's reach are cut away
+        return Scene(bodies=(C.table_body(),), articulations=(cab,), cameras=cams, crop_min=CROP_MIN, crop_max=CROP_MAX)
 
     def sample_initial_state(self, rng: np.random.Generator) -> InitialState:
         p = (C.uniform(rng, *CAB_X), C.uniform(rng, *CAB_Y), C.uniform(rng, *CAB_LIFT) + CAB_HALF[2])

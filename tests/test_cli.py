@@ -113,3 +113,18 @@ def test_train_usage_errors_exit_2(tiny_dataset, tmp_path, capsys):
     assert main(base + ["--policy.method", "vanilla"]) == 2
     err = capsys.readouterr().err
     assert "different config" in err and "policy.method" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["train", "waypoint", "smoke", "--policy.method", "bogus"], "unknown method 'bogus'"),
+    (["train", "waypoint", "smoke", "--policy.n-head", "3"], "must be divisible by n_head"),
+    (["eval", "--episodes", "0"], "--episodes must be an integer >= 1"),
+    (["generate", "--episodes", "0", "--backend", "pybullet"], "episodes"),
+])
+def test_bad_config_values_are_one_error_line_even_through_tyro(args, msg, tmp_path):
+    """A ConfigError raised while tyro builds a (nested) config reaches the one-line error path."""
+    r = cli(*args, "--out", str(tmp_path / "o")) if args[0] != "train" else cli(*args)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and msg in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()

@@ -9,6 +9,7 @@ import pytest
 from helpers import Lazy
 
 from sphinx_lab import tasks
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.controller import ControllerConfig
 from sphinx_lab.data.format import STEP_FIELDS, DatasetWriter, HybridDataset
 from sphinx_lab.geometry import tool_euler
@@ -267,5 +268,5 @@ def test_generate_keeps_successes_and_resumes_without_redoing(tmp_path):
     # asking for what is already there runs nothing
     s3 = run(GenerateConfig(task="can", episodes=3, seed=10, out=out, progress=False))
     assert s3["stored"] == 3 and s3["attempts"] == 3
-    with pytest.raises(KeyError, match="known tasks"):
+    with pytest.raises(ConfigError, match="known tasks"):
         run(GenerateConfig(task="nope", out=str(tmp_path / "x.h5"), progress=False))

@@ -94,7 +94,7 @@ def toy(tmp_path_factory):
 
 
 def test_the_registry_lists_and_builds_the_new_task(toy):
-    assert tasks.names() == sorted(["can", "drawer", "square", TOY])
+    assert tasks.names() == sorted(["can", "can_wide", "drawer", "square", "square_wide", TOY])
     spec = tasks.get(TOY)
     assert type(spec) is toy.Task and spec.name == TOY
     assert tasks.get(TOY) is not spec  # a fresh instance each time

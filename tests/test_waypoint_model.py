@@ -146,11 +146,13 @@ def test_predict_encodes_with_the_processor(monkeypatch):
 
 
 def test_bad_config_errors():
-    with pytest.raises(ValueError, match="unknown method"):
+    from sphinx_lab.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown method"):
         WaypointPolicyConfig(method="bogus")
-    with pytest.raises(ValueError, match="divisible"):
+    with pytest.raises(ConfigError, match="divisible"):
         WaypointPolicyConfig(n_embd=30, n_head=4)
-    with pytest.raises(ValueError, match="selection"):
+    with pytest.raises(ConfigError, match="selection"):
         WaypointPolicyConfig(selection="median")
     m = WaypointPolicy(WaypointPolicyConfig(**TINY))
     obs = _obs()
