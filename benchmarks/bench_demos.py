@@ -111,7 +111,7 @@ def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Di
 
 
 def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dict:
-    from sphinx_lab.data.format import HybridDataset
+    from sphinx_lab.data.reader import HybridDataset
     from sphinx_lab.generate import GenerateConfig, run
 
     with tempfile.TemporaryDirectory() as d:

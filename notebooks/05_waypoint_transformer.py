@@ -50,7 +50,7 @@ import torch
 
 from sphinx_lab import tasks
 from sphinx_lab import geometry as G
-from sphinx_lab.data.format import HybridDataset
+from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate, soft_salient_target_np
 from sphinx_lab.policies import losses, processor
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters

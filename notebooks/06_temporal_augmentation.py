@@ -45,7 +45,7 @@ import torch
 
 from sphinx_lab import tasks
 from sphinx_lab import geometry as G
-from sphinx_lab.data.format import HybridDataset
+from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import temporal_aug_indices as reference_temporal_aug_indices
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.generate import GenerateConfig

@@ -136,7 +136,7 @@ def cmd_inspect(argv: List[str]) -> int:
     if len(paths) != 1:
         raise ConfigError(f"sphinx-lab inspect takes one PATH, got {len(paths)} ({' '.join(paths) or 'none'}); "
                           "usage: sphinx-lab inspect PATH [--validate]")
-    from sphinx_lab.data.format import HybridDataset
+    from sphinx_lab.data.reader import HybridDataset
 
     ds = HybridDataset(paths[0])
     if "--validate" in flags:

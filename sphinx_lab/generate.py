@@ -196,7 +196,7 @@ def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict
 def run(cfg: GenerateConfig) -> Dict[str, Any]:
     """Generate (or resume) the dataset described by ``cfg``; returns a summary dict."""
     from sphinx_lab import tasks
-    from sphinx_lab.data.format import DatasetWriter, check_compatible, writer_lock_path
+    from sphinx_lab.data.writer import DatasetWriter, check_compatible, writer_lock_path
 
     cfg.validate()  # before anything is created (also a config edited after construction)
     spec = tasks.get(cfg.task)  # unknown task -> error listing the known ones
@@ -221,7 +221,7 @@ def run(cfg: GenerateConfig) -> Dict[str, Any]:
 def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, started) -> Dict[str, Any]:
     from tqdm import tqdm
 
-    from sphinx_lab.data.format import HybridDataset
+    from sphinx_lab.data.reader import HybridDataset
 
     attempts = _load_attempts(out, spec_hash)  # {} unless resuming an existing file
     ds = HybridDataset(out)

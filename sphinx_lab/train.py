@@ -37,7 +37,7 @@ import torch
 
 from sphinx_lab import io
 from sphinx_lab.config import flatten, from_dict, override, to_dict
-from sphinx_lab.data.format import HybridDataset
+from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
 from sphinx_lab.errors import CheckpointError, ConfigError, TrainingError
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sphinx_lab.cli import main
-from sphinx_lab.data.format import DatasetWriter
+from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
 
 

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from sphinx_lab.cli import main
-from sphinx_lab.data.format import DatasetError, DatasetWriter, HybridDataset
+from sphinx_lab.data.format import DatasetError
+from sphinx_lab.data.reader import HybridDataset
+from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
 
 

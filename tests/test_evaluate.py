@@ -71,7 +71,7 @@ def test_closed_loop_with_scripted_waypoints_succeeds_pybullet():
 def test_eval_run_writes_results_and_resumes(tmp_path, backend):
     """Record one real Can demo, train the smoke preset on it, evaluate 1 short episode."""
     tasks, make_backend = _backend_ok(backend)
-    from sphinx_lab.data.format import DatasetWriter
+    from sphinx_lab.data.writer import DatasetWriter
     from sphinx_lab.recorder import record_episode
     from sphinx_lab.sim.base import SimConfig
     from sphinx_lab.train import preset

@@ -9,8 +9,11 @@ import h5py
 import numpy as np
 import pytest
 
-from sphinx_lab.data.format import (SCHEMA_VERSION, STEP_FIELDS, DatasetError, DatasetWriter, HybridDataset,
-                                    validate_episode_arrays)
+from sphinx_lab.data.format import SCHEMA_VERSION, STEP_FIELDS, DatasetError, validate_episode_arrays
+
+from sphinx_lab.data.reader import HybridDataset
+
+from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
 
 
@@ -145,7 +148,7 @@ def test_wrong_shape_rejected(rng):
 
 WRITER = r"""
 import sys, numpy as np
-from sphinx_lab.data.format import DatasetWriter
+from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
 w = DatasetWriter(sys.argv[1], task="synthetic", task_spec_hash="h1", backend="synthetic")
 rng = np.random.default_rng(0)

@@ -12,7 +12,8 @@ import pytest
 
 from sphinx_lab import generate, tasks
 from sphinx_lab.cli import main
-from sphinx_lab.data.format import DatasetWriter, HybridDataset, writer_lock_path
+from sphinx_lab.data.reader import HybridDataset
+from sphinx_lab.data.writer import DatasetWriter, writer_lock_path
 from sphinx_lab.data.synthetic import synthetic_episode
 from sphinx_lab.errors import BackendError, ConfigError, LockError
 
@@ -44,7 +45,7 @@ def _wait_line(proc, text, timeout=120):
 HOLDER = textwrap.dedent("""
     import sys, time
     from sphinx_lab import tasks
-    from sphinx_lab.data.format import DatasetWriter
+    from sphinx_lab.data.writer import DatasetWriter
     spec = tasks.get("can")
     w = DatasetWriter(sys.argv[1], task="can", task_spec_hash=spec.spec_hash(), backend="pybullet", lock=True)
     print("ready", flush=True)
@@ -141,7 +142,7 @@ def test_reader_waits_while_a_writer_holds_the_file(tmp_path):
 
 FILLER = textwrap.dedent("""
     import sys
-    import sphinx_lab.data.format as F
+    import sphinx_lab.data.writer as F
     from sphinx_lab.data.synthetic import synthetic_episode
     from sphinx_lab.errors import SphinxLabError
     if sys.argv[2] == "no-precheck":  # as if the estimate were wrong: HDF5 itself hits EFBIG

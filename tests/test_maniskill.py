@@ -11,7 +11,9 @@ from helpers import Lazy
 from sphinx_lab import tasks
 from sphinx_lab.errors import ConfigError
 from sphinx_lab.controller import ControllerConfig
-from sphinx_lab.data.format import STEP_FIELDS, DatasetWriter, HybridDataset
+from sphinx_lab.data.format import STEP_FIELDS
+from sphinx_lab.data.reader import HybridDataset
+from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.geometry import tool_euler
 from sphinx_lab.spec import Pose, WaypointSegment
 

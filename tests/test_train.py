@@ -123,7 +123,7 @@ def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_an
 
     import numpy as np
 
-    from sphinx_lab.data.format import DatasetWriter
+    from sphinx_lab.data.writer import DatasetWriter
     from sphinx_lab.data.synthetic import synthetic_episode
 
     data = str(tmp_path / "grow.h5")

@@ -27,7 +27,8 @@ from typing import Dict, Optional, Sequence, Union
 import numpy as np
 
 from sphinx_lab import geometry
-from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetWriter, Episode
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, Episode
+from sphinx_lab.data.writer import DatasetWriter
 
 
 def synthetic_episode(rng: Union[int, np.random.Generator] = 0, num_points: int = 512, seg_len: int = 10, settle: int = 3,

@@ -36,7 +36,8 @@ from torch.utils.data import Dataset
 
 from sphinx_lab import geometry
 from sphinx_lab.errors import ConfigError
-from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError, HybridDataset
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError
+from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.policies import processor
 
 
