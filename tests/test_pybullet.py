@@ -190,7 +190,7 @@ def test_cloud_points_lie_on_known_surfaces(sim):
 def test_pixel_corner_offset_is_the_right_one(size):
     """TinyRenderer's sampling grid (u + 0, v + 1) puts the block's top face on its plane to
     0.01 mm for any image size; the pixel-centre grid misses by millimetres."""
-    from sphinx_lab.sim.pybullet import backproject_tiny
+    from sphinx_lab.sim.pybullet_support import backproject_tiny
 
     s = make(SimConfig(num_points=256, camera_size=None))
     try:
@@ -378,7 +378,7 @@ def test_bad_input_errors():
 def test_fast_cloud_path_matches_reference(sim):
     """capture_cloud (hit pixels only, out-of-view links skipped) gives exactly the cloud of the
     straightforward path: every link rendered, full back-projection, geometry.fuse_and_crop."""
-    from sphinx_lab.sim.pybullet import backproject_tiny
+    from sphinx_lab.sim.pybullet_support import backproject_tiny
 
     sim.reset(6)
     drive(sim, top_down([0.0, 0.05, 0.1]), 0.5, 10)  # move the arm into the workspace
@@ -398,7 +398,7 @@ def test_fast_cloud_path_matches_reference(sim):
 
 def test_compound_mass_properties():
     """Mass, centre of mass and inertia of a compound body against a hand computation."""
-    from sphinx_lab.sim.pybullet import compound_mass_props
+    from sphinx_lab.sim.pybullet_support import compound_mass_props
 
     a = Box((0.1, 0.05, 0.02), Pose((0.1, 0.0, 0.0)))  # volume 8 * 1e-4 = 8e-4
     b = Box((0.05, 0.05, 0.02), Pose((-0.05, 0.0, 0.0)))  # volume 4e-4
