@@ -8,6 +8,7 @@
 
 Run one with ``python -m ablations.run <name>`` (see ``docs/ablations.md``).
 """
+
 from __future__ import annotations
 
 import importlib

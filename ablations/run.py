@@ -11,6 +11,7 @@ Re-running the same command skips finished cells, so an interrupted sweep resume
 cell folders only; ``--report-only`` rebuilds it without running anything.
 Exit status: 0 all cells finished, 1 some cells failed, 2 a usage error (message, no traceback).
 """
+
 from __future__ import annotations
 
 import os
@@ -74,8 +75,9 @@ def _main(args: RunArgs) -> int:
         print("ablations:\n" + ablations.listing())
         return 0
     if not args.name:
-        raise ab.AblationError("name an ablation to run, e.g. `python -m ablations.run temporal_aug`; "
-                               "known ablations:\n" + ablations.listing())
+        raise ab.AblationError(
+            "name an ablation to run, e.g. `python -m ablations.run temporal_aug`; known ablations:\n" + ablations.listing()
+        )
     abl = ablations.get(args.name)
     out = resolve_out(args)
     if args.report_only:
@@ -93,8 +95,10 @@ def _main(args: RunArgs) -> int:
         return 0
     res = ab.run_sweep(plan, workers=workers, progress=args.progress)
     rep = ab.write_report(abl, out)
-    print(f"\n[ablation] ran {len(res['ran'])} cell(s), skipped {res['skipped']} finished, "
-          f"failed {len(res['failed'])}, wall {res['wall_s']:.0f} s")
+    print(
+        f"\n[ablation] ran {len(res['ran'])} cell(s), skipped {res['skipped']} finished, "
+        f"failed {len(res['failed'])}, wall {res['wall_s']:.0f} s"
+    )
     for k, v in res["failed"].items():
         print(f"  FAILED {k}: {v} (see {os.path.join(out, 'cells', k, 'error.txt')})")
     print(open(rep["report"]).read())

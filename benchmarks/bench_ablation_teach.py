@@ -9,6 +9,7 @@ ordering checks, and the machine. The target (issue 6) is <= 30 min on 2 CPU cor
 evaluation episodes per cell. ``--resume`` continues an interrupted benchmark instead of starting
 from scratch (its wall time then covers all invocations).
 """
+
 from __future__ import annotations
 
 import json
@@ -52,17 +53,33 @@ def _ts(s: str) -> float:
 
 def main(cfg: BenchConfig) -> dict:
     sys.path.insert(0, str(ROOT))
-    from sphinx_lab import ablation as ab
     import ablations
+    from sphinx_lab import ablation as ab
 
     work = ROOT / cfg.work
     out, data = work / "out", work / "datasets"
     if work.exists() and not cfg.resume and not cfg.collect_only:
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "teach", "--tasks", "can,square",
-           "--workers", str(cfg.workers), "--backend", cfg.backend, "--out", str(out), "--datasets", str(data),
-           "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ablations.run",
+        "temporal_aug",
+        "--budget",
+        "teach",
+        "--tasks",
+        "can,square",
+        "--workers",
+        str(cfg.workers),
+        "--backend",
+        cfg.backend,
+        "--out",
+        str(out),
+        "--datasets",
+        str(data),
+        "--no-progress",
+    ]
     load_before = os.getloadavg()
     t0 = time.time()
     rc = None
@@ -75,16 +92,29 @@ def main(cfg: BenchConfig) -> dict:
     if cfg.collect_only:  # a run in progress has not written its session yet: time it from the log
         marks = [ab.read_json(p) for p in data.glob("*.done.json")]
         started = min((_ts(m["finished"]) - m["gen_s"] for m in marks), default=time.time())
-        sweep["sessions"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-                                  "wall_s": time.time() - started, "in_progress_or_killed": True})
+        sweep["sessions"].append(
+            {
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+                "wall_s": time.time() - started,
+                "in_progress_or_killed": True,
+            }
+        )
     results = ab.collect(abl, out)
     gens = [ab.read_json(p) for p in data.glob("*.done.json")]
     cells = []
     for p in sorted(out.glob("cells/*/seed*/eval.json")):
         e = ab.read_json(p)
-        cells.append({"cell": p.parent.parent.name, "seed": int(p.parent.name[4:]), "success_rate": e["success_rate"],
-                      "episodes": e["num_episodes"], "train_s": e["timing"]["train_s"], "eval_s": e["timing"]["eval_s"],
-                      "finished": ab.read_json(p.parent / "done")["finished"]})
+        cells.append(
+            {
+                "cell": p.parent.parent.name,
+                "seed": int(p.parent.name[4:]),
+                "success_rate": e["success_rate"],
+                "episodes": e["num_episodes"],
+                "train_s": e["timing"]["train_s"],
+                "eval_s": e["timing"]["eval_s"],
+                "finished": ab.read_json(p.parent / "done")["finished"],
+            }
+        )
     sessions = sweep["sessions"]
     start = _ts(sessions[0]["started"])
     gen_end = max((_ts(g["finished"]) for g in gens), default=start)
@@ -96,16 +126,22 @@ def main(cfg: BenchConfig) -> dict:
         "wall_s": sum(s["wall_s"] for s in sessions),
         "wall_s_this_invocation": wall_this,
         "target_s": cfg.target_s,
-        "meets_target": (all(r.status == "done" for r in results.values())
-                         and sum(s["wall_s"] for s in sessions) <= cfg.target_s),
-        "work_s": {"generation": sum(g["gen_s"] for g in gens), "training": sum(c["train_s"] for c in cells),
-                   "evaluation": sum(c["eval_s"] for c in cells)},
+        "meets_target": (
+            all(r.status == "done" for r in results.values()) and sum(s["wall_s"] for s in sessions) <= cfg.target_s
+        ),
+        "work_s": {
+            "generation": sum(g["gen_s"] for g in gens),
+            "training": sum(c["train_s"] for c in cells),
+            "evaluation": sum(c["eval_s"] for c in cells),
+        },
         "generation_wall_span_s": gen_end - start,
         "datasets": [{"path": Path(g["path"]).name, "demos": g["request"]["demos"], "gen_s": g["gen_s"]} for g in gens],
         "workers": cfg.workers,
         "budget": sweep.get("budget"),
-        "table": {n: {"mean": r.mean, "std": r.std, "seeds": len(r.rates), "episodes": r.episodes, "paper": r.paper}
-                  for n, r in results.items()},
+        "table": {
+            n: {"mean": r.mean, "std": r.std, "seeds": len(r.rates), "episodes": r.episodes, "paper": r.paper}
+            for n, r in results.items()
+        },
         "checks": ab.check_results(abl, results),
         "cells": cells,
         "machine": ab.machine_info(),

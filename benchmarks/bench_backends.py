@@ -19,6 +19,7 @@ Measures and writes to ``benchmarks/results/backends.json``:
 The sweep saves each finished seed (atomically) to ``benchmarks/results/backends_sweep.partial.json``;
 ``--resume`` continues from it after an interruption.
 """
+
 from __future__ import annotations
 
 import json
@@ -116,45 +117,62 @@ def time_backends(backends: List[str], task: str, steps: int, num_points: int) -
     out = {}
     for b, r in rec.items():
         med = lambda x: float(1e3 * np.median(x))
-        out[b] = {"physics_ms": med(r["phys_wall"]), "capture_ms": med(r["cap_wall"]),
-                  "step_ms": med(np.add(r["phys_wall"], r["cap_wall"])),
-                  "physics_cpu_ms": med(r["phys_cpu"]), "capture_cpu_ms": med(r["cap_cpu"]),
-                  "step_cpu_ms": med(np.add(r["phys_cpu"], r["cap_cpu"])), "make_s": float(make_s[b])}
+        out[b] = {
+            "physics_ms": med(r["phys_wall"]),
+            "capture_ms": med(r["cap_wall"]),
+            "step_ms": med(np.add(r["phys_wall"], r["cap_wall"])),
+            "physics_cpu_ms": med(r["phys_cpu"]),
+            "capture_cpu_ms": med(r["cap_cpu"]),
+            "step_cpu_ms": med(np.add(r["phys_cpu"], r["cap_cpu"])),
+            "make_s": float(make_s[b]),
+        }
     return out
 
 
 def parity(task: str, seeds: int, chamfer_seeds: int) -> Dict[str, float]:
     """Largest initial-state differences between ManiSkill and PyBullet, and cloud Chamfer distances."""
-    from sphinx_lab import tasks
     from sphinx_lab import geometry as G
+    from sphinx_lab import tasks
     from sphinx_lab.sim.base import SimConfig, make_backend
 
     spec = tasks.get(task)
     cfg = SimConfig(num_points=65536)  # more than any cloud has: FPS then keeps every point
     ms = make_backend("maniskill", spec, cfg)
     pb = make_backend("pybullet", spec, cfg)
-    out = {"max_object_pos_mm": 0.0, "max_object_rot_rad": 0.0, "max_articulation_pos_mm": 0.0,
-           "max_ee_pos_mm": 0.0, "max_ee_rot_rad": 0.0, "chamfer_mm": [], "points": []}
+    out = {
+        "max_object_pos_mm": 0.0,
+        "max_object_rot_rad": 0.0,
+        "max_articulation_pos_mm": 0.0,
+        "max_ee_pos_mm": 0.0,
+        "max_ee_rot_rad": 0.0,
+        "chamfer_mm": [],
+        "points": [],
+    }
     try:
         for seed in range(seeds):
             a, b = ms.reset(seed), pb.reset(seed)
             if sorted(a.object_poses) != sorted(b.object_poses):
-                raise AssertionError(f"{task}: the backends report different bodies: {sorted(a.object_poses)} vs "
-                                     f"{sorted(b.object_poses)}")
+                raise AssertionError(
+                    f"{task}: the backends report different bodies: {sorted(a.object_poses)} vs {sorted(b.object_poses)}"
+                )
             for k in a.object_poses:
-                out["max_object_pos_mm"] = max(out["max_object_pos_mm"],
-                                               1e3 * float(np.linalg.norm(a.object_poses[k].pa - b.object_poses[k].pa)))
-                out["max_object_rot_rad"] = max(out["max_object_rot_rad"],
-                                                float(G.quat_angle(a.object_poses[k].qa, b.object_poses[k].qa)))
+                out["max_object_pos_mm"] = max(
+                    out["max_object_pos_mm"], 1e3 * float(np.linalg.norm(a.object_poses[k].pa - b.object_poses[k].pa))
+                )
+                out["max_object_rot_rad"] = max(
+                    out["max_object_rot_rad"], float(G.quat_angle(a.object_poses[k].qa, b.object_poses[k].qa))
+                )
             for k in a.articulation_poses:
-                out["max_articulation_pos_mm"] = max(out["max_articulation_pos_mm"], 1e3 * float(
-                    np.linalg.norm(a.articulation_poses[k].pa - b.articulation_poses[k].pa)))
+                out["max_articulation_pos_mm"] = max(
+                    out["max_articulation_pos_mm"],
+                    1e3 * float(np.linalg.norm(a.articulation_poses[k].pa - b.articulation_poses[k].pa)),
+                )
             out["max_ee_pos_mm"] = max(out["max_ee_pos_mm"], 1e3 * float(np.linalg.norm(a.ee_pose.pa - b.ee_pose.pa)))
             out["max_ee_rot_rad"] = max(out["max_ee_rot_rad"], float(G.quat_angle(a.ee_pose.qa, b.ee_pose.qa)))
             if seed < chamfer_seeds:
                 oa, ob = ms.capture(), pb.capture()
-                xa = oa.points_xyz[:oa.points_count]  # the full cropped clouds
-                xb = ob.points_xyz[:ob.points_count]
+                xa = oa.points_xyz[: oa.points_count]  # the full cropped clouds
+                xb = ob.points_xyz[: ob.points_count]
                 out["chamfer_mm"].append(1e3 * G.chamfer_distance(xa, xb))
                 out["points"].append([int(oa.points_count), int(ob.points_count)])
     finally:
@@ -181,12 +199,18 @@ def demo_parity(task: str, seeds: int) -> Dict[str, object]:
             sim.close()
     ms, pb = runs["maniskill"], runs["pybullet"]
     dk = [abs(a["k"] - b["k"]) for x, y in zip(ms, pb) for a, b in zip(x["segments"], y["segments"])]
-    return {"seeds": seeds, "maniskill_success": float(np.mean([r["success"] for r in ms])),
-            "pybullet_success": float(np.mean([r["success"] for r in pb])),
-            "both_agree": float(np.mean([a["success"] == b["success"] for a, b in zip(ms, pb)])),
-            "mean_abs_k_diff": float(np.mean(dk)) if dk else None, "max_abs_k_diff": int(max(dk)) if dk else None,
-            "mean_steps": {"maniskill": float(np.mean([r["num_steps"] for r in ms])),
-                           "pybullet": float(np.mean([r["num_steps"] for r in pb]))}}
+    return {
+        "seeds": seeds,
+        "maniskill_success": float(np.mean([r["success"] for r in ms])),
+        "pybullet_success": float(np.mean([r["success"] for r in pb])),
+        "both_agree": float(np.mean([a["success"] == b["success"] for a, b in zip(ms, pb)])),
+        "mean_abs_k_diff": float(np.mean(dk)) if dk else None,
+        "max_abs_k_diff": int(max(dk)) if dk else None,
+        "mean_steps": {
+            "maniskill": float(np.mean([r["num_steps"] for r in ms])),
+            "pybullet": float(np.mean([r["num_steps"] for r in pb])),
+        },
+    }
 
 
 def sweep(task: str, seeds: int, partial: Dict[str, Dict], save) -> Dict[str, object]:
@@ -214,18 +238,25 @@ def sweep(task: str, seeds: int, partial: Dict[str, Dict], save) -> Dict[str, ob
         sim.close()
     res = [done[str(s)] for s in range(seeds)]
     fails = {str(s): r["error"] or "task not solved" for s, r in zip(range(seeds), res) if not r["success"]}
-    return {"seeds": seeds, "spec_hash": spec.spec_hash(), "successes": int(sum(r["success"] for r in res)),
-            "success_rate": float(np.mean([r["success"] for r in res])),
-            "mean_steps": float(np.mean([r["steps"] for r in res])), "failures": fails}
+    return {
+        "seeds": seeds,
+        "spec_hash": spec.spec_hash(),
+        "successes": int(sum(r["success"] for r in res)),
+        "success_rate": float(np.mean([r["success"] for r in res])),
+        "mean_steps": float(np.mean([r["steps"] for r in res])),
+        "failures": fails,
+    }
 
 
 def main(cfg: BenchConfig) -> dict:
     sys.path.insert(0, str(ROOT))
     out_path = ROOT / cfg.result
     partial_path = out_path.with_name("backends_sweep.partial.json")
-    result: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-                    "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-                    "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    result: dict = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     ms_ok = not cfg.skip_maniskill
     if ms_ok:
         try:

@@ -18,6 +18,7 @@ the same settings are skipped). ``benchmarks/results/demos_faithful.json`` holds
 Robomimic-faithful ``can`` / ``square`` and their ``_wide`` variants on both backends.
 The machine's load average is recorded beside every timing, because other processes share the CPU.
 """
+
 from __future__ import annotations
 
 import json
@@ -69,8 +70,11 @@ def task_fingerprint(task: str) -> str:
     from sphinx_lab import tasks as registry
 
     mod = importlib.import_module(registry.registered_tasks()[task].__module__)
-    mods = [mod] + [importlib.import_module(c.__module__) for c in registry.registered_tasks()[task].__mro__[1:]
-                    if c.__module__.startswith("sphinx_lab.tasks.")]
+    mods = [mod] + [
+        importlib.import_module(c.__module__)
+        for c in registry.registered_tasks()[task].__mro__[1:]
+        if c.__module__.startswith("sphinx_lab.tasks.")
+    ]
     src = "".join(inspect.getsource(m) for m in mods) + inspect.getsource(importlib.import_module("sphinx_lab.tasks._common"))
     return hashlib.sha256((src + registry.get(task).spec_hash()).encode()).hexdigest()[:16]
 
@@ -104,9 +108,17 @@ def sweep_task(task: str, seeds: int, backend: str, observe: bool = False) -> Di
     finally:
         sim.close()
     return {
-        "task": task, "backend": backend, "seeds": seeds, "successes": ok, "success_rate": ok / seeds,
-        "failures": fails, "mean_steps": float(sum(steps) / len(steps)), "max_steps": int(max(steps)),
-        "mean_episode_s": float(sum(times) / len(times)), "load_avg_end": os.getloadavg()[0], "observed": observe,
+        "task": task,
+        "backend": backend,
+        "seeds": seeds,
+        "successes": ok,
+        "success_rate": ok / seeds,
+        "failures": fails,
+        "mean_steps": float(sum(steps) / len(steps)),
+        "max_steps": int(max(steps)),
+        "mean_episode_s": float(sum(times) / len(times)),
+        "load_avg_end": os.getloadavg()[0],
+        "observed": observe,
     }
 
 
@@ -127,12 +139,22 @@ def time_generation(task: str, episodes: int, workers: int, backend: str) -> Dic
         cpu = sum((b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime) for a, b in zip(cpu0, cpu1))
         s = HybridDataset(out).summary()
         return {
-            "task": task, "episodes": episodes, "workers": workers, "wall_s": round(wall, 1),
-            "size_mb": round(os.path.getsize(out) / 2**20, 1), "attempts": summary["attempts"],
-            "success_rate": summary["success_rate"], "steps": s["steps"], "waypoints_per_episode": s["waypoints_per_episode"],
-            "load_avg_start": load0, "load_avg_end": os.getloadavg()[0], "cpus": os.cpu_count(),
-            "cpu_s": round(cpu, 1), "idle_machine_estimate_s": round(cpu / min(workers, os.cpu_count() or 1), 1),
-            "meets_10min": wall <= 600, "meets_1GB": os.path.getsize(out) <= 2**30,
+            "task": task,
+            "episodes": episodes,
+            "workers": workers,
+            "wall_s": round(wall, 1),
+            "size_mb": round(os.path.getsize(out) / 2**20, 1),
+            "attempts": summary["attempts"],
+            "success_rate": summary["success_rate"],
+            "steps": s["steps"],
+            "waypoints_per_episode": s["waypoints_per_episode"],
+            "load_avg_start": load0,
+            "load_avg_end": os.getloadavg()[0],
+            "cpus": os.cpu_count(),
+            "cpu_s": round(cpu, 1),
+            "idle_machine_estimate_s": round(cpu / min(workers, os.cpu_count() or 1), 1),
+            "meets_10min": wall <= 600,
+            "meets_1GB": os.path.getsize(out) <= 2**30,
         }
 
 

@@ -4,6 +4,7 @@
 
 Writes ``benchmarks/results/pointcloud.json``.
 """
+
 from __future__ import annotations
 
 import argparse

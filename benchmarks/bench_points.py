@@ -19,6 +19,7 @@ and the same on both backends. The parts:
 Results go to ``benchmarks/results/points.json`` under ``[label][task]`` (other labels in the file
 are kept), with the crop box, the cameras and the settings they were measured with.
 """
+
 from __future__ import annotations
 
 import os
@@ -56,6 +57,7 @@ class PointsConfig:
 # ----------------------------------------------------------------------------------------------
 # distances to the spec's primitives (all vectorised over points (M, 3))
 # ----------------------------------------------------------------------------------------------
+
 
 def _local(points: np.ndarray, pose) -> np.ndarray:
     T = pose.matrix()
@@ -194,15 +196,25 @@ def measure_task(task: str, cfg: PointsConfig) -> Dict:
     scene = spec.scene()
     present = {p for p, _, _ in part_shapes(spec, spec_state(spec))} | {"gripper", "other"}
     return {
-        "task": task, "backend": cfg.backend, "episodes": cfg.episodes, "demo_successes": ok,
-        "steps": len(counts["other"]), "num_points": cfg.num_points, "stored": cfg.stored, "tol": cfg.tol,
+        "task": task,
+        "backend": cfg.backend,
+        "episodes": cfg.episodes,
+        "demo_successes": ok,
+        "steps": len(counts["other"]),
+        "num_points": cfg.num_points,
+        "stored": cfg.stored,
+        "tol": cfg.tol,
         "mean_points_per_step": {p: round(float(np.mean(v)), 2) for p, v in counts.items() if p in present},
         "fraction_of_stored_cloud": {p: round(float(np.mean(v)), 4) for p, v in full.items() if p in present},
         "mean_cropped_cloud_size": round(float(np.mean(raw)), 1),
-        "crop_min": list(scene.crop_min), "crop_max": list(scene.crop_max),
-        "cameras": [{"name": c.name, "eye": list(c.eye), "target": list(c.target), "size": [c.width, c.height],
-                     "fov_y_deg": c.fov_y_deg} for c in scene.external_cameras()],
-        "wall_s": round(time.time() - t0, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "crop_min": list(scene.crop_min),
+        "crop_max": list(scene.crop_max),
+        "cameras": [
+            {"name": c.name, "eye": list(c.eye), "target": list(c.target), "size": [c.width, c.height], "fov_y_deg": c.fov_y_deg}
+            for c in scene.external_cameras()
+        ],
+        "wall_s": round(time.time() - t0, 1),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
 
 
@@ -211,8 +223,13 @@ def spec_state(spec):
     from sphinx_lab.spec import Pose, SimState
 
     init = spec.initial_state(0)
-    return SimState(object_poses=init.object_poses, joint_positions=init.joint_positions,
-                    articulation_poses=init.articulation_poses, ee_pose=Pose(), gripper=1.0)
+    return SimState(
+        object_poses=init.object_poses,
+        joint_positions=init.joint_positions,
+        articulation_poses=init.articulation_poses,
+        ee_pose=Pose(),
+        gripper=1.0,
+    )
 
 
 def main(cfg: PointsConfig) -> Dict:

@@ -19,6 +19,7 @@ instead of taking the machine down; it is then retried with smaller batches.
 
 Results go to ``benchmarks/results/train.json`` (atomically).
 """
+
 from __future__ import annotations
 
 import json
@@ -87,15 +88,15 @@ def bare_loop(tcfg: TrainConfig, batch, steps: int, warmup: int) -> float:
 def full_loop(tcfg: TrainConfig, steps: int, warmup: int) -> float:
     """Seconds per step of ``train.run`` (its own timer, excluding dataset loading), warm-up steps excluded."""
     with tempfile.TemporaryDirectory() as d:
-        run(replace(tcfg, out=d, progress=False, log_every=1, ckpt_every=10**9,
-                    optim=replace(tcfg.optim, steps=warmup + steps)))
+        run(replace(tcfg, out=d, progress=False, log_every=1, ckpt_every=10**9, optim=replace(tcfg.optim, steps=warmup + steps)))
         lines = [json.loads(x) for x in open(os.path.join(d, "log.jsonl"))]
     el = [x["elapsed_s"] for x in lines]  # cumulative wall time after each step
     return float((el[-1] - el[warmup - 1]) / steps) if warmup > 0 else float(el[-1] / steps)
 
 
-def measure_preset(name: str, data: str, steps: int, warmup: int, repeats: int, batch_size: int = 64,
-                   threads: Optional[int] = None) -> dict:
+def measure_preset(
+    name: str, data: str, steps: int, warmup: int, repeats: int, batch_size: int = 64, threads: Optional[int] = None
+) -> dict:
     tcfg = preset(name, dataset=data, threads=threads, progress=False, **{"optim.batch_size": batch_size})
     if threads:
         torch.set_num_threads(threads)
@@ -112,11 +113,25 @@ def measure_preset(name: str, data: str, steps: int, warmup: int, repeats: int, 
         collate([ds[i % len(ds)] for i in range(batch_size)])
     data_s = (time.perf_counter() - t) / 3
     pc = tcfg.policy
-    return {"preset": name, "batch_size": batch_size, "n_layer": pc.n_layer, "n_embd": pc.n_embd, "n_head": pc.n_head,
-            "num_points": pc.num_points, "attn_dropout": pc.attn_dropout,
-            "parameters": count_parameters(WaypointPolicy(pc)), "bare_s_per_step": b, "full_s_per_step": f,
-            "bare_samples_per_s": batch_size / b, "full_samples_per_s": batch_size / f, "overhead": f / b,
-            "data_pipeline_s_per_batch": data_s, "bare_runs": bare, "full_runs": full, "status": "ok"}
+    return {
+        "preset": name,
+        "batch_size": batch_size,
+        "n_layer": pc.n_layer,
+        "n_embd": pc.n_embd,
+        "n_head": pc.n_head,
+        "num_points": pc.num_points,
+        "attn_dropout": pc.attn_dropout,
+        "parameters": count_parameters(WaypointPolicy(pc)),
+        "bare_s_per_step": b,
+        "full_s_per_step": f,
+        "bare_samples_per_s": batch_size / b,
+        "full_samples_per_s": batch_size / f,
+        "overhead": f / b,
+        "data_pipeline_s_per_batch": data_s,
+        "bare_runs": bare,
+        "full_runs": full,
+        "status": "ok",
+    }
 
 
 def _paper_child(q, data, steps, batch_size, mem_gb, threads):
@@ -142,7 +157,11 @@ def measure_paper(data: str, cfg: BenchConfig) -> list:
             p.terminate()
             res = {"preset": "paper", "batch_size": bs, "status": "timeout"}
         else:
-            res = q.get() if not q.empty() else {"preset": "paper", "batch_size": bs, "status": f"died (exit code {p.exitcode}, likely out of memory)"}
+            res = (
+                q.get()
+                if not q.empty()
+                else {"preset": "paper", "batch_size": bs, "status": f"died (exit code {p.exitcode}, likely out of memory)"}
+            )
         res["mem_cap_gb"] = cfg.paper_mem_gb
         print(json.dumps(res), flush=True)
         out.append(res)
@@ -157,9 +176,17 @@ def main(cfg: BenchConfig) -> dict:
     if data is None:
         tmp = tempfile.TemporaryDirectory()
         data = write_synthetic_dataset(os.path.join(tmp.name, "syn.h5"), episodes=8, num_points=2048)
-    res = {"host": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "torch": torch.__version__, "threads": cfg.threads or torch.get_num_threads(),
-                    "load_avg_start": os.getloadavg()}, "data": cfg.data or "synthetic (8 episodes, 2048 points)", "results": []}
+    res = {
+        "host": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "torch": torch.__version__,
+            "threads": cfg.threads or torch.get_num_threads(),
+            "load_avg_start": os.getloadavg(),
+        },
+        "data": cfg.data or "synthetic (8 episodes, 2048 points)",
+        "results": [],
+    }
     r = measure_preset("teach", data, cfg.steps, cfg.warmup, cfg.repeats, threads=cfg.threads)
     print(json.dumps(r), flush=True)
     res["results"].append(r)

@@ -25,6 +25,7 @@ Evaluation criterion
 
 Expected time: 20 minutes.
 """
+
 import numpy as np
 
 from sphinx_lab.geometry import quat_angle, quat_slerp  # noqa: F401  (you will need these)

@@ -35,11 +35,11 @@ Evaluation criterion
 
 Expected time: 20 minutes.
 """
+
 import torch
 
 
-def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor,
-                target: torch.Tensor) -> torch.Tensor:
+def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Masked offset loss (paper eq. 3); returns a scalar tensor."""
     # ------------------------------------ YOUR CODE HERE ------------------------------------
     # 1. offset target (B, N, 3) = xyz - waypoint_pos

@@ -27,6 +27,7 @@ Evaluation criterion
 
 Expected time: 20 minutes.
 """
+
 import torch
 
 

@@ -27,6 +27,7 @@ Evaluation criterion
 
 Expected time: 15 minutes.
 """
+
 import numpy as np
 
 

@@ -20,6 +20,7 @@ Evaluation criterion
 
 Expected time: 10 minutes.
 """
+
 import torch
 
 

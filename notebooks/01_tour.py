@@ -46,8 +46,8 @@ BUDGET = os.environ.get("SPHINX_LAB_NB_BUDGET", "teach")  # "smoke" shrinks ever
 if BUDGET not in ("smoke", "teach"):
     raise ValueError(f"SPHINX_LAB_NB_BUDGET must be 'smoke' or 'teach', got {BUDGET!r}")
 
-import numpy as np
 import matplotlib.pyplot as plt
+import numpy as np
 
 import sphinx_lab
 from sphinx_lab.data.format import STEP_FIELDS
@@ -74,14 +74,16 @@ print("ManiSkill render device:", dev.kind, "-", dev.detail)
 #   a grid of configurations and write a report next to the paper's numbers.
 
 # %%
-stages = [("task spec\ntasks/can.py", "scene · randomisation\nsuccess · solve()"),
-          ("backend\nsim/maniskill | pybullet", "reset · apply · capture"),
-          ("recorder +\ncontroller C", "(o_t, a_t, m_t, w_t', z_t')"),
-          ("hybrid dataset\ndata/<task>.h5", "HDF5, one group\nper episode"),
-          ("waypoint dataset", "temporal aug. · soft\nsalient labels · FPS"),
-          ("policy + training\ntrain.py", "SPHINX / Vanilla\nAdam · EMA"),
-          ("evaluation\nclosed loop", "success rate"),
-          ("ablation report\nablations/", "table vs the paper")]
+stages = [
+    ("task spec\ntasks/can.py", "scene · randomisation\nsuccess · solve()"),
+    ("backend\nsim/maniskill | pybullet", "reset · apply · capture"),
+    ("recorder +\ncontroller C", "(o_t, a_t, m_t, w_t', z_t')"),
+    ("hybrid dataset\ndata/<task>.h5", "HDF5, one group\nper episode"),
+    ("waypoint dataset", "temporal aug. · soft\nsalient labels · FPS"),
+    ("policy + training\ntrain.py", "SPHINX / Vanilla\nAdam · EMA"),
+    ("evaluation\nclosed loop", "success rate"),
+    ("ablation report\nablations/", "table vs the paper"),
+]
 fig, ax = plt.subplots(figsize=(13, 3.2))
 for i, (title, sub) in enumerate(stages):
     x = i * 1.6
@@ -110,8 +112,10 @@ for name in tasks.names():
     spec = tasks.get(name)
     doc = (type(spec).__doc__ or "").strip().splitlines()
     scene = spec.scene()
-    print(f"{name:<8} max {spec.max_steps} steps · bodies: {[b.name for b in scene.bodies]}"
-          f" · articulations: {[a.name for a in scene.articulations]} · cameras: {[c.name for c in scene.cameras]}")
+    print(
+        f"{name:<8} max {spec.max_steps} steps · bodies: {[b.name for b in scene.bodies]}"
+        f" · articulations: {[a.name for a in scene.articulations]} · cameras: {[c.name for c in scene.cameras]}"
+    )
 print()
 print(type(tasks.get("can")).__doc__)
 
@@ -145,19 +149,25 @@ for w in waypoints:
     k = 0
     while not np.allclose(p, w):
         p, _ = linear_step(p, q_id, w, q_id, delta=0.01, max_rot=0.1)
-        path.append(p.copy()); modes.append(0); k += 1
+        path.append(p.copy())
+        modes.append(0)
+        k += 1
     ks.append(k)
 rng = np.random.default_rng(0)
 for _ in range(8):  # a dense segment: small hand-made corrections
     p = p + np.array([0.004, -0.003, 0.0]) + rng.normal(scale=0.001, size=3) * [1, 1, 0]
-    path.append(p.copy()); modes.append(1)
+    path.append(p.copy())
+    modes.append(1)
 path = np.array(path)
 modes = np.array(modes)
 fig, ax = plt.subplots(figsize=(5, 4))
 for m, c, lab in [(0, "tab:blue", "waypoint-mode steps"), (1, "tab:orange", "dense steps")]:
     ax.plot(path[modes == m, 0], path[modes == m, 1], ".", color=c, label=lab)
 ax.plot(*np.array(waypoints)[:, :2].T, "k*", ms=14, label="waypoints")
-ax.set_aspect("equal"); ax.legend(); ax.set_xlabel("x (m)"); ax.set_ylabel("y (m)")
+ax.set_aspect("equal")
+ax.legend()
+ax.set_xlabel("x (m)")
+ax.set_ylabel("y (m)")
 ax.set_title(f"k per waypoint: {ks}")
 plt.show()
 print("steps per waypoint k:", ks, "= ceil(distance / 1 cm)")

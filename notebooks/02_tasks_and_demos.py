@@ -43,8 +43,8 @@ render_device.configure()  # before anything imports sapien (ManiSkill's rendere
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sphinx_lab import tasks
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.sim.base import SimConfig, make_backend
 from sphinx_lab.spec import DenseSegment, WaypointSegment
@@ -63,6 +63,7 @@ print(type(spec).__doc__)
 # the views are fused, cropped to the workspace box (which also crops the table away) and
 # farthest-point-sampled to a fixed `N` points.
 
+
 # %%
 def camera_images(sim):
     """{camera name: rgb (H, W, 3) uint8} of the external cameras, on either backend."""
@@ -78,11 +79,17 @@ obs = pb.capture()
 images = camera_images(pb)
 fig, axs = plt.subplots(1, len(images) + 1, figsize=(4 * (len(images) + 1), 3.6))
 for ax, (name, rgb) in zip(axs, images.items()):
-    ax.imshow(rgb); ax.set_title(f"PyBullet · {name}"); ax.axis("off")
-axs[-1].imshow(obs.wrist_rgb); axs[-1].set_title("PyBullet · wrist"); axs[-1].axis("off")
+    ax.imshow(rgb)
+    ax.set_title(f"PyBullet · {name}")
+    ax.axis("off")
+axs[-1].imshow(obs.wrist_rgb)
+axs[-1].set_title("PyBullet · wrist")
+axs[-1].axis("off")
 plt.show()
-print(f"cloud: {obs.points_count} points after crop, FPS to {len(obs.points_xyz)}; "
-      f"x {obs.points_xyz[:, 0].min():.2f}..{obs.points_xyz[:, 0].max():.2f} m, z >= {obs.points_xyz[:, 2].min():.3f} m")
+print(
+    f"cloud: {obs.points_count} points after crop, FPS to {len(obs.points_xyz)}; "
+    f"x {obs.points_xyz[:, 0].min():.2f}..{obs.points_xyz[:, 0].max():.2f} m, z >= {obs.points_xyz[:, 2].min():.3f} m"
+)
 
 # %% [markdown]
 # ## The demonstrator's plan in the cloud
@@ -97,8 +104,10 @@ segments = spec.solve(state, spec.demo_rng(SEED))
 wps = [s for s in segments if isinstance(s, WaypointSegment)]
 for s in segments:
     if isinstance(s, WaypointSegment):
-        print(f"{s.name:<14} pos {np.round(s.pose.pa, 3)}  gripper {'open' if s.gripper > 0.5 else 'closed'}"
-              f"  salient {np.round(s.salient, 3)}")
+        print(
+            f"{s.name:<14} pos {np.round(s.pose.pa, 3)}  gripper {'open' if s.gripper > 0.5 else 'closed'}"
+            f"  salient {np.round(s.salient, 3)}"
+        )
     else:
         print(f"{s.name:<14} dense segment (closed loop, up to {s.max_steps} steps)")
 
@@ -116,14 +125,20 @@ def plot_plan(ax, obs, wps, title):
         sp = np.asarray(s.salient)
         ax.scatter(*sp, color="magenta", s=90, marker="*")
         ax.plot(*np.stack([p, sp]).T, "k--", lw=0.7)
-    ax.set_xlabel("x"); ax.set_ylabel("y"); ax.set_zlabel("z")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
     ax.set_title(title)
     ax.view_init(elev=35, azim=-150)
 
 
 fig = plt.figure(figsize=(7, 6))
-plot_plan(fig.add_subplot(projection="3d"), obs, wps,
-          f"{TASK}, seed {SEED}: waypoints (green open, red closed) and salient points (magenta)")
+plot_plan(
+    fig.add_subplot(projection="3d"),
+    obs,
+    wps,
+    f"{TASK}, seed {SEED}: waypoints (green open, red closed) and salient points (magenta)",
+)
 plt.show()
 
 # %% [markdown]
@@ -133,6 +148,7 @@ plt.show()
 # move the commanded pose at most 1 cm (and 0.1 rad) per step, hold until the arm has reached the
 # waypoint, then change the gripper and wait for the fingers to settle. This loop is what the
 # recorder (`sphinx_lab.recorder`) runs, plus writing every step to the dataset.
+
 
 # %%
 def run_demo(sim, spec, seed):
@@ -147,7 +163,10 @@ def run_demo(sim, spec, seed):
                 cmd = seg.act(state)
                 if cmd is None:
                     break
-                sim.apply(*cmd); state = sim.get_state(); path.append(state.ee_pose.pa); last_cmd, grip = cmd
+                sim.apply(*cmd)
+                state = sim.get_state()
+                path.append(state.ee_pose.pa)
+                last_cmd, grip = cmd
             ks.append(k)
             continue
         ctl.start(last_cmd, seg.pose, seg.gripper, grip)
@@ -187,8 +206,12 @@ ms_images = camera_images(ms)
 print(f"ManiSkill env + first capture: {time.time() - t0:.1f} s")
 fig, axs = plt.subplots(1, len(ms_images) + 1, figsize=(4 * (len(ms_images) + 1), 3.6))
 for ax, (name, rgb) in zip(axs, ms_images.items()):
-    ax.imshow(rgb); ax.set_title(f"ManiSkill · {name}"); ax.axis("off")
-axs[-1].imshow(ms_obs.wrist_rgb); axs[-1].set_title("ManiSkill · wrist"); axs[-1].axis("off")
+    ax.imshow(rgb)
+    ax.set_title(f"ManiSkill · {name}")
+    ax.axis("off")
+axs[-1].imshow(ms_obs.wrist_rgb)
+axs[-1].set_title("ManiSkill · wrist")
+axs[-1].axis("off")
 plt.show()
 for name in state.object_poses:
     d = np.linalg.norm(ms_state.object_poses[name].pa - pb.spec.initial_state(SEED).object_poses[name].pa)

@@ -35,12 +35,12 @@ print("budget:", BUDGET)
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sphinx_lab import tasks
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.controller import ControllerConfig, steps_for
+from sphinx_lab.data.format import MODE_NAMES
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend
-from sphinx_lab.data.format import MODE_NAMES
 
 TASK, SEED = "can", 0
 spec = tasks.get(TASK)
@@ -73,15 +73,19 @@ for t0 in starts:
         ax.axvline(t0, color="k", lw=0.6)
     if seg_id[t0] < len(info["segments"]):
         axs[0].text(t0 + 0.5, 0.5, info["segments"][seg_id[t0]]["name"], fontsize=8, va="center", color="w")
-axs[0].set_yticks([]); axs[0].set_title("mode per step: " + ", ".join(f"{MODE_NAMES[m]} ({c[4:]})" for m, c in colors.items()))
+axs[0].set_yticks([])
+axs[0].set_title("mode per step: " + ", ".join(f"{MODE_NAMES[m]} ({c[4:]})" for m, c in colors.items()))
 pos_err = np.linalg.norm(s["waypoint"][:, :3] - s["ee_pos"], axis=1)  # measured TCP -> this step's waypoint
 cmd_err = np.linalg.norm(s["waypoint"][:, :3] - s["action"][:, :3], axis=1)  # commanded target -> waypoint
 axs[1].plot(pos_err * 100, label="measured TCP to waypoint")
 axs[1].plot(cmd_err * 100, "--", label="commanded target to waypoint")
-axs[1].set_ylabel("cm"); axs[1].legend()
+axs[1].set_ylabel("cm")
+axs[1].legend()
 axs[2].plot(s["gripper"], label="measured gripper opening")
 axs[2].step(np.arange(T), s["action"][:, 7], where="post", label="gripper command")
-axs[2].set_ylabel("open = 1"); axs[2].set_xlabel("step t"); axs[2].legend()
+axs[2].set_ylabel("open = 1")
+axs[2].set_xlabel("step t")
+axs[2].legend()
 plt.show()
 
 # %% [markdown]
@@ -130,7 +134,8 @@ assert all(r[3] >= 0 for r in rows), "k must be at least the interpolation + gri
 # %%
 fig, axs = plt.subplots(1, len(starts), figsize=(2.6 * len(starts), 2.8))
 for ax, t0 in zip(np.atleast_1d(axs), starts):
-    ax.imshow(s["wrist_rgb"][t0]); ax.axis("off")
+    ax.imshow(s["wrist_rgb"][t0])
+    ax.axis("off")
     ax.set_title(f"t'={t0} {MODE_NAMES[int(mode[t0])]}", fontsize=8)
 plt.show()
 
@@ -180,7 +185,9 @@ fig, ax = plt.subplots(figsize=(10, 3))
 ax.plot(s["action"][:, 0], label="recorded command x")
 ax.plot(replay[:, 0], "k.", ms=3, label="replayed with linear_step")
 ax.plot(s["ee_pos"][:, 0], label="measured TCP x", alpha=0.7)
-ax.set_xlabel("step t"); ax.set_ylabel("x (m)"); ax.legend()
+ax.set_xlabel("step t")
+ax.set_ylabel("x (m)")
+ax.legend()
 plt.show()
 
 # %% [markdown]

@@ -37,8 +37,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from sphinx_lab import tasks
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend
 
@@ -107,7 +107,8 @@ ax = fig.add_subplot(1, 2, 1, projection="3d")
 ax.scatter(*xyz[~on].T, c=rgb[~on], s=2, alpha=0.4, depthshade=False)
 sc = ax.scatter(*xyz[on].T, c=p[on], cmap="Reds", s=12, depthshade=False)
 ax.scatter(*click, color="magenta", marker="*", s=150)
-ax.view_init(elev=35, azim=-150); ax.set_title(f"soft map, r = 5 cm: {on.sum()} points with p > 0")
+ax.view_init(elev=35, azim=-150)
+ax.set_title(f"soft map, r = 5 cm: {on.sum()} points with p > 0")
 fig.colorbar(sc, ax=ax, shrink=0.6, label="p_i")
 ax2 = fig.add_subplot(1, 2, 2)
 near = np.linalg.norm(xyz[:, :2] - click[:2], axis=1) < 0.09
@@ -115,7 +116,8 @@ ax2.scatter(*xyz[near & ~on, :2].T, c="lightgrey", s=10)
 ax2.scatter(*xyz[near & on, :2].T, c=p[near & on], cmap="Reds", s=25)
 ax2.plot(*click[:2], "m*", ms=15)
 ax2.add_patch(plt.Circle(click[:2], 0.05, fill=False, ls="--"))
-ax2.set_aspect("equal"); ax2.set_title("top view around the click (dashed: r)")
+ax2.set_aspect("equal")
+ax2.set_title("top view around the click (dashed: r)")
 plt.show()
 
 # %% [markdown]
@@ -132,12 +134,14 @@ stats = []
 for ax, r in zip(axs, radii):
     pr = soft_map(xyz, click, r)
     onr = pr > 0
-    stats.append((r, int(onr.sum()), float(1 / np.sum(pr ** 2)), float(pr.max())))
+    stats.append((r, int(onr.sum()), float(1 / np.sum(pr**2)), float(pr.max())))
     ax.scatter(*xyz[~onr, :2].T, c="lightgrey", s=3)
     ax.scatter(*xyz[onr, :2].T, c=pr[onr], cmap="Reds", s=6)
     ax.plot(*click[:2], "m*", ms=10)
-    ax.set_aspect("equal"); ax.set_xticks([]); ax.set_yticks([])
-    ax.set_title(f"r = {r * 100:g} cm\n{onr.sum()} pts, eff. {1 / np.sum(pr ** 2):.1f}", fontsize=9)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f"r = {r * 100:g} cm\n{onr.sum()} pts, eff. {1 / np.sum(pr**2):.1f}", fontsize=9)
 plt.show()
 print(f"{'r (cm)':>7} {'p>0':>5} {'effective':>9} {'max p':>7}")
 for r, k, eff, mx in stats:
@@ -157,17 +161,22 @@ rng = np.random.default_rng(0)
 n_trials = 20 if BUDGET == "smoke" else 100
 tv_soft, tv_hard = [], []
 p0 = soft_map(xyz, click, 0.05)
-h0 = np.zeros(len(xyz)); h0[i_near] = 1
+h0 = np.zeros(len(xyz))
+h0[i_near] = 1
 for _ in range(n_trials):
     c2 = click + rng.normal(scale=0.003, size=3).astype(np.float32)
     tv_soft.append(0.5 * np.abs(soft_map(xyz, c2, 0.05) - p0).sum())
-    h = np.zeros(len(xyz)); h[G.nearest_index(xyz, c2)[0]] = 1
+    h = np.zeros(len(xyz))
+    h[G.nearest_index(xyz, c2)[0]] = 1
     tv_hard.append(0.5 * np.abs(h - h0).sum())
-print(f"3 mm click jitter, {n_trials} trials: mean TV distance soft (r=5 cm) {np.mean(tv_soft):.3f}, "
-      f"hard one-hot {np.mean(tv_hard):.3f}")
+print(
+    f"3 mm click jitter, {n_trials} trials: mean TV distance soft (r=5 cm) {np.mean(tv_soft):.3f}, "
+    f"hard one-hot {np.mean(tv_hard):.3f}"
+)
 fig, ax = plt.subplots(figsize=(5, 3))
 ax.hist([tv_soft, tv_hard], bins=10, range=(0, 1), label=["soft, r = 5 cm", "hard one-hot"])
-ax.set_xlabel("TV distance to the un-jittered target"); ax.legend()
+ax.set_xlabel("TV distance to the un-jittered target")
+ax.legend()
 plt.show()
 
 # %% [markdown]
@@ -185,7 +194,10 @@ for ax, name, t0 in zip(axs, names, starts):
     ax.scatter(*X[pm == 0, :2].T, c="lightgrey", s=2)
     ax.scatter(*X[pm > 0, :2].T, c=pm[pm > 0], cmap="Reds", s=6)
     ax.plot(*c[:2], "m*", ms=10)
-    ax.set_aspect("equal"); ax.set_xticks([]); ax.set_yticks([]); ax.set_title(f"{name} (t'={t0})", fontsize=9)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f"{name} (t'={t0})", fontsize=9)
 plt.show()
 
 # %% [markdown]

@@ -48,15 +48,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from sphinx_lab import tasks
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate, soft_salient_target_np
+from sphinx_lab.generate import GenerateConfig
+from sphinx_lab.generate import run as generate
 from sphinx_lab.policies import losses, processor
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
 from sphinx_lab.recorder import record_episode
-from sphinx_lab.generate import GenerateConfig
-from sphinx_lab.generate import run as generate
 from sphinx_lab.sim.base import SimConfig, make_backend
 
 TASK = "can"
@@ -71,13 +71,17 @@ spec = tasks.get(TASK)
 # Python side of `sphinx-lab generate`). It is resumable: run the cell again and only missing
 # demos are recorded. Notebooks 05 and 06 share the file.
 
+
 # %%
 def make_dataset(demos: int) -> Path:
     """The notebooks' shared dataset: ``demos`` successful scripted demos of seeds 0, 1, ...
     recorded with PyBullet by the kit's generator (resumable: existing episodes are kept)."""
     path = OUT / "data" / f"{TASK}_pybullet_{demos}demos.h5"
-    generate(GenerateConfig(task=TASK, backend="pybullet", episodes=demos, seed=0, out=str(path),
-                            num_points=STORED_POINTS, progress=False))
+    generate(
+        GenerateConfig(
+            task=TASK, backend="pybullet", episodes=demos, seed=0, out=str(path), num_points=STORED_POINTS, progress=False
+        )
+    )
     return path
 
 
@@ -170,16 +174,26 @@ from sphinx_lab.train import run as train_run
 
 STEPS = 30 if BUDGET == "smoke" else 200
 # a preset (a TrainConfig instance) with some fields overridden by their dotted names
-tcfg = preset("smoke" if BUDGET == "smoke" else "teach", dataset=str(DATA), out=str(OUT / "runs" / f"nb05_{BUDGET}"),
-              seed=0, log_every=5, ckpt_every=100, progress=False,
-              **{"policy.method": "sphinx", "data.alpha": 0.2, "optim.steps": STEPS, "optim.batch_size": 32})
+tcfg = preset(
+    "smoke" if BUDGET == "smoke" else "teach",
+    dataset=str(DATA),
+    out=str(OUT / "runs" / f"nb05_{BUDGET}"),
+    seed=0,
+    log_every=5,
+    ckpt_every=100,
+    progress=False,
+    **{"policy.method": "sphinx", "data.alpha": 0.2, "optim.steps": STEPS, "optim.batch_size": 32},
+)
 res = train_run(tcfg)
 print(f"{res['steps']} steps, {res['epochs']:.1f} epochs, {res['parameters']:,} parameters, {res['wall_s']:.0f} s")
 log = [json.loads(line) for line in open(Path(tcfg.out) / "log.jsonl")]
 fig, ax = plt.subplots(figsize=(8, 3.5))
 for term in ("salient", "offset", "rotation", "gripper", "mode"):
     ax.plot([r["step"] for r in log], [r[term] for r in log], label=term)
-ax.set_yscale("log"); ax.set_xlabel("step"); ax.set_ylabel("loss"); ax.legend(ncol=5, fontsize=8)
+ax.set_yscale("log")
+ax.set_xlabel("step")
+ax.set_ylabel("loss")
+ax.legend(ncol=5, fontsize=8)
 ax.set_title("training losses (per term)")
 plt.show()
 assert log[-1]["loss"] < log[0]["loss"], "the training loss should fall"
@@ -207,8 +221,11 @@ for j, name in enumerate(names):
     xyz_all = s["points_xyz"][t].astype(np.float32)
     idx = G.fps(xyz_all, NUM_POINTS, rng=rng)  # (N,)
     # the same observation encoder the dataset and `predict` use
-    inp = processor.to_model_inputs(processor.encode_observation(
-        s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx))
+    inp = processor.to_model_inputs(
+        processor.encode_observation(
+            s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx
+        )
+    )
     xyz, rgb, prop = inp["xyz"], inp["rgb"], inp["proprio"]  # (1, N, 3), (1, N, 3), (1, 7)
     with torch.no_grad():
         out = policy(xyz, rgb, prop)
@@ -218,17 +235,25 @@ for j, name in enumerate(names):
     err = float(np.linalg.norm(wp_pred - s["waypoint"][t, :3]))
     errors.append(err)
     X = xyz[0].numpy()
-    for ax, val, thr, title in ((axs[0, j], label, 0.0, f"{name}: label"),
-                                (axs[1, j], prob, 2.0 / NUM_POINTS, f"predicted · err {err * 100:.1f} cm")):
+    for ax, val, thr, title in (
+        (axs[0, j], label, 0.0, f"{name}: label"),
+        (axs[1, j], prob, 2.0 / NUM_POINTS, f"predicted · err {err * 100:.1f} cm"),
+    ):
         hot = val > thr  # labelled points; predicted: more than twice the uniform probability
         ax.scatter(X[~hot, 0], X[~hot, 1], c="lightgrey", s=6)
         ax.scatter(X[hot, 0], X[hot, 1], c=val[hot], cmap="Reds", s=12, vmin=0, vmax=max(val.max(), 1e-9))
         ax.plot(*s["salient"][t, :2], "m*", ms=10)
         ax.plot(*s["waypoint"][t, :2], "kx", ms=8)
         ax.plot(*wp_pred[:2], "b+", ms=10)
-        ax.set_aspect("equal"); ax.set_xticks([]); ax.set_yticks([]); ax.set_title(title, fontsize=9)
-fig.suptitle("top view; red: label p > 0 (top) / predicted p > 2/N (bottom); magenta star: click, "
-             "black x: demo waypoint, blue +: top-3 read-out", fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(title, fontsize=9)
+fig.suptitle(
+    "top view; red: label p > 0 (top) / predicted p > 2/N (bottom); magenta star: click, "
+    "black x: demo waypoint, blue +: top-3 read-out",
+    fontsize=10,
+)
 plt.show()
 print("waypoint position error per waypoint (cm):", np.round(np.array(errors) * 100, 1).tolist())
 

@@ -43,13 +43,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from sphinx_lab import tasks
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import temporal_aug_indices as reference_temporal_aug_indices
-from sphinx_lab.recorder import record_episode
 from sphinx_lab.generate import GenerateConfig
 from sphinx_lab.generate import run as generate
+from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim.base import SimConfig, make_backend
 
 TASK = "can"
@@ -62,8 +62,11 @@ def make_dataset(demos: int) -> Path:
     """The notebooks' shared dataset: ``demos`` successful scripted demos of seeds 0, 1, ...
     recorded with PyBullet by the kit's generator (resumable: existing episodes are kept)."""
     path = OUT / "data" / f"{TASK}_pybullet_{demos}demos.h5"
-    generate(GenerateConfig(task=TASK, backend="pybullet", episodes=demos, seed=0, out=str(path),
-                            num_points=STORED_POINTS, progress=False))
+    generate(
+        GenerateConfig(
+            task=TASK, backend="pybullet", episodes=demos, seed=0, out=str(path), num_points=STORED_POINTS, progress=False
+        )
+    )
     return path
 
 
@@ -92,19 +95,27 @@ print("using", "your function" if passed and not USE_SOLUTIONS else ("the soluti
 
 # %%
 alphas = np.round(np.linspace(0, 1, 21), 2)
-counts = np.array([sum(len(ta_indices(e["mode"], e["segment_start"], e["segment_len"], float(a))) for e in episodes)
-                   for a in alphas])
+counts = np.array(
+    [sum(len(ta_indices(e["mode"], e["segment_start"], e["segment_len"], float(a))) for e in episodes) for a in alphas]
+)
 n_wp = counts[0]  # alpha = 0: one sample per waypoint
 fig, ax = plt.subplots(figsize=(6, 3.5))
 ax.plot(alphas, counts, "o-")
 ax.axvline(0.2, color="k", ls="--", lw=0.8)
-ax.set_xlabel("α"); ax.set_ylabel("waypoint samples"); ax.set_title(f"{TASK}: {len(episodes)} demos, {n_wp} waypoints")
+ax.set_xlabel("α")
+ax.set_ylabel("waypoint samples")
+ax.set_title(f"{TASK}: {len(episodes)} demos, {n_wp} waypoints")
 plt.show()
 i02 = int(np.flatnonzero(alphas == 0.2)[0])
 first = [(e["segment_start"] == np.arange(e.num_steps)) & (e["mode"] == 0) for e in episodes]  # the t' steps
 ks = np.concatenate([e["segment_len"][f] for e, f in zip(episodes, first)])  # k of every waypoint segment
-print(f"alpha 0: {n_wp} samples; alpha 0.2: {counts[i02]} (x{counts[i02] / n_wp:.1f}); alpha 1: {counts[-1]} (x{counts[-1] / n_wp:.1f})")
-print(f"mean k per waypoint {ks.mean():.1f} steps -> about 1 + 0.2 k = {1 + 0.2 * ks.mean():.1f} samples per waypoint at alpha 0.2")
+print(
+    f"alpha 0: {n_wp} samples; alpha 0.2: {counts[i02]} (x{counts[i02] / n_wp:.1f}); "
+    f"alpha 1: {counts[-1]} (x{counts[-1] / n_wp:.1f})"
+)
+print(
+    f"mean k per waypoint {ks.mean():.1f} steps -> about 1 + 0.2 k = {1 + 0.2 * ks.mean():.1f} samples per waypoint at alpha 0.2"
+)
 print("paper, Square: 300 waypoints -> ~1800 samples (x6), i.e. segments of ~25 steps at their controller")
 assert counts[0] == len(ks) and np.all(np.diff(counts) >= 0), "alpha 0 keeps one sample per waypoint; more alpha, more samples"
 
@@ -132,16 +143,21 @@ for e in episodes:
         for tt in range(a, b):
             d = float(np.linalg.norm(e["ee_pos"][tt] - e["ee_pos"][b]))
             same_grip = abs(float(e["gripper"][tt]) - float(e["gripper"][b])) < 0.1
-            taus.append((tt - a) / k); dnext.append(d); amb.append(d < 0.01 and same_grip)
+            taus.append((tt - a) / k)
+            dnext.append(d)
+            amb.append(d < 0.01 and same_grip)
 taus, dnext, amb = np.array(taus), np.array(dnext), np.array(amb)
 frac = [amb[taus <= a + 1e-9].mean() for a in alphas]
 fig, axs = plt.subplots(1, 2, figsize=(12, 3.8))
 axs[0].scatter(taus, dnext * 100, s=4, c=np.where(amb, "tab:red", "tab:blue"))
-axs[0].set_xlabel("τ = (t − t') / k"); axs[0].set_ylabel("TCP to next segment's start (cm)")
+axs[0].set_xlabel("τ = (t − t') / k")
+axs[0].set_ylabel("TCP to next segment's start (cm)")
 axs[0].set_title("red: looks like the next segment's first step")
 axs[1].plot(alphas, np.array(frac) * 100, "o-")
 axs[1].axvline(0.2, color="k", ls="--", lw=0.8)
-axs[1].set_xlabel("α"); axs[1].set_ylabel("% of kept samples"); axs[1].set_title("ambiguous samples among those TA keeps")
+axs[1].set_xlabel("α")
+axs[1].set_ylabel("% of kept samples")
+axs[1].set_title("ambiguous samples among those TA keeps")
 plt.show()
 print(f"ambiguous share at alpha 0.2: {frac[i02] * 100:.1f} %, at alpha 1: {frac[-1] * 100:.1f} %")
 
@@ -154,8 +170,8 @@ print(f"ambiguous share at alpha 0.2: {frac[i02] * 100:.1f} %, at alpha 1: {frac
 # rate needs many evaluation episodes: that is notebook 07's ablation runner.)
 
 # %%
-from sphinx_lab.policies.waypoint import topk_readout
 from sphinx_lab.policies import processor
+from sphinx_lab.policies.waypoint import topk_readout
 from sphinx_lab.train import load_checkpoint, policy_from_checkpoint, preset
 from sphinx_lab.train import run as train_run
 
@@ -174,8 +190,11 @@ def heldout_error(policy, eps, rng):
         s = ep.steps
         for t in np.flatnonzero((s["segment_start"] == np.arange(ep.num_steps)) & (s["mode"] == 0)):
             idx = G.fps(s["points_xyz"][t].astype(np.float32), NUM_POINTS, rng=rng)
-            inp = processor.to_model_inputs(processor.encode_observation(   # the dataset's and predict's encoder
-                s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx))
+            inp = processor.to_model_inputs(
+                processor.encode_observation(  # the dataset's and predict's encoder
+                    s["points_xyz"][t], s["points_rgb"][t], s["ee_pos"][t], s["ee_quat"][t], s["gripper"][t], idx
+                )
+            )
             xyz, rgb, prop = inp["xyz"], inp["rgb"], inp["proprio"]  # (1, N, 3), (1, N, 3), (1, 7)
             with torch.no_grad():
                 out = policy(xyz, rgb, prop)
@@ -186,23 +205,40 @@ def heldout_error(policy, eps, rng):
 
 results = {}
 for a in RUN_ALPHAS:
-    cfg = preset("smoke" if BUDGET == "smoke" else "teach", dataset=str(DATA), out=str(OUT / "runs" / f"nb06_{BUDGET}_alpha{a}"),
-                 seed=0, log_every=5, ckpt_every=100, progress=False,
-                 **{"policy.method": "sphinx", "data.alpha": a, "optim.steps": STEPS, "optim.batch_size": 32})
+    cfg = preset(
+        "smoke" if BUDGET == "smoke" else "teach",
+        dataset=str(DATA),
+        out=str(OUT / "runs" / f"nb06_{BUDGET}_alpha{a}"),
+        seed=0,
+        log_every=5,
+        ckpt_every=100,
+        progress=False,
+        **{"policy.method": "sphinx", "data.alpha": a, "optim.steps": STEPS, "optim.batch_size": 32},
+    )
     res = train_run(cfg)
     pol = policy_from_checkpoint(load_checkpoint(res["ckpt"]), ema=True)
     log = [json.loads(line) for line in open(Path(cfg.out) / "log.jsonl")]
-    results[a] = dict(samples=res["dataset"]["waypoint_samples"], epochs=res["epochs"], log=log,
-                      err=heldout_error(pol, test, np.random.default_rng(0)))
-    print(f"alpha {a}: {results[a]['samples']} samples, {res['epochs']:.1f} epochs in {STEPS} steps, "
-          f"held-out waypoint error {results[a]['err'] * 100:.1f} cm")
+    results[a] = dict(
+        samples=res["dataset"]["waypoint_samples"],
+        epochs=res["epochs"],
+        log=log,
+        err=heldout_error(pol, test, np.random.default_rng(0)),
+    )
+    print(
+        f"alpha {a}: {results[a]['samples']} samples, {res['epochs']:.1f} epochs in {STEPS} steps, "
+        f"held-out waypoint error {results[a]['err'] * 100:.1f} cm"
+    )
 
 fig, axs = plt.subplots(1, 2, figsize=(12, 3.5))
 for a, r in results.items():
     axs[0].plot([x["step"] for x in r["log"]], [x["loss"] for x in r["log"]], label=f"α = {a}")
-axs[0].set_yscale("log"); axs[0].set_xlabel("step"); axs[0].set_ylabel("training loss"); axs[0].legend()
+axs[0].set_yscale("log")
+axs[0].set_xlabel("step")
+axs[0].set_ylabel("training loss")
+axs[0].legend()
 axs[1].bar([str(a) for a in results], [r["err"] * 100 for r in results.values()])
-axs[1].set_xlabel("α"); axs[1].set_ylabel("held-out waypoint error (cm)")
+axs[1].set_xlabel("α")
+axs[1].set_ylabel("held-out waypoint error (cm)")
 plt.show()
 
 # %% [markdown]

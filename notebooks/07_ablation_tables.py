@@ -60,8 +60,19 @@ for key, v in ABLATION.paper.items():
 # first task only, 3 demos, the `smoke` training preset, 1 seed and 2 evaluation episodes.
 
 # %%
-cmd = [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "smoke",
-       "--out", str(ABL_OUT), "--datasets", str(DATASETS), "--no-progress"]
+cmd = [
+    sys.executable,
+    "-m",
+    "ablations.run",
+    "temporal_aug",
+    "--budget",
+    "smoke",
+    "--out",
+    str(ABL_OUT),
+    "--datasets",
+    str(DATASETS),
+    "--no-progress",
+]
 r = subprocess.run(cmd + ["--dry-run"], capture_output=True, text=True)
 print(r.stdout[-3000:])
 if r.returncode != 0:
@@ -108,8 +119,10 @@ rows = list(csv.DictReader(open(ABL_OUT / "summary.csv")))
 rows = [r for r in rows if r["mean_pct"] != ""]
 print(f"{'cell':<26} {'ours %':>7} {'Wilson 95 %':>14} {'episodes':>9} {'paper %':>8}")
 for r in rows:
-    print(f"{r['cell']:<26} {float(r['mean_pct']):>7.1f} {r['wilson_lo_pct']:>6}–{r['wilson_hi_pct']:<6} "
-          f"{r['episodes']:>9} {r['paper_pct'] or 'n/a':>8}")
+    print(
+        f"{r['cell']:<26} {float(r['mean_pct']):>7.1f} {r['wilson_lo_pct']:>6}–{r['wilson_hi_pct']:<6} "
+        f"{r['episodes']:>9} {r['paper_pct'] or 'n/a':>8}"
+    )
 fig, ax = plt.subplots(figsize=(8, 3.5))
 x = np.arange(len(rows))
 ours = np.array([float(r["mean_pct"]) for r in rows])
@@ -118,8 +131,11 @@ hi = np.array([float(r["wilson_hi_pct"]) for r in rows])
 ax.errorbar(x, ours, yerr=[ours - lo, hi - ours], fmt="o", capsize=4, label="ours (Wilson 95 %)")
 paper = [float(r["paper_pct"]) if r["paper_pct"] else np.nan for r in rows]
 ax.plot(x, paper, "kD", label="paper")
-ax.set_xticks(x); ax.set_xticklabels([r["cell"] for r in rows], rotation=30, ha="right", fontsize=8)
-ax.set_ylabel("success %"); ax.set_ylim(-5, 105); ax.legend()
+ax.set_xticks(x)
+ax.set_xticklabels([r["cell"] for r in rows], rotation=30, ha="right", fontsize=8)
+ax.set_ylabel("success %")
+ax.set_ylim(-5, 105)
+ax.legend()
 plt.show()
 
 # %% [markdown]
@@ -129,14 +145,18 @@ plt.show()
 # tell two success rates `p1`, `p2` apart with a two-sided test at 5 % and 80 % power, each arm
 # needs about `n = (z_0.975 + z_0.8)² (p1(1−p1) + p2(1−p2)) / (p1 − p2)²` episodes.
 
+
 # %%
 def episodes_needed(p1: float, p2: float, z_a: float = 1.959964, z_b: float = 0.841621) -> int:
     """Episodes per arm to distinguish success rates p1 and p2 (normal approximation)."""
     return int(np.ceil((z_a + z_b) ** 2 * (p1 * (1 - p1) + p2 * (1 - p2)) / (p1 - p2) ** 2))
 
 
-for (a, b), label in [((0.775, 0.935), "Can, SPHINX w/o vs w/ TA"), ((0.755, 0.865), "Square, SPHINX w/o vs w/ TA"),
-                      ((0.70, 0.78), "Can, Vanilla+AuxSP w/o vs w/ TA")]:
+for (a, b), label in [
+    ((0.775, 0.935), "Can, SPHINX w/o vs w/ TA"),
+    ((0.755, 0.865), "Square, SPHINX w/o vs w/ TA"),
+    ((0.70, 0.78), "Can, Vanilla+AuxSP w/o vs w/ TA"),
+]:
     print(f"{label:<34} {a:.1%} vs {b:.1%}: ~{episodes_needed(a, b)} episodes per arm")
 smoke_eps = int(rows[0]["episodes"]) if rows else 0
 print(f"\nthis smoke run: {smoke_eps} episodes per cell")

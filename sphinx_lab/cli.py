@@ -13,6 +13,7 @@ with their docstrings. Known user errors (a bad dataset, an unknown task, a miss
 (any :class:`sphinx_lab.errors.SphinxLabError`) print one clear message, no traceback, and exit with
 status 2.
 """
+
 from __future__ import annotations
 
 import sys
@@ -38,8 +39,15 @@ def _versions() -> Dict[str, str]:
     from importlib import metadata
 
     out = {"python": platform.python_version()}
-    for label, pkg in (("sphinx-lab", "sphinx-lab"), ("torch", "torch"), ("mani_skill", "mani-skill"),
-                       ("sapien", "sapien"), ("pybullet", "pybullet"), ("numpy", "numpy"), ("h5py", "h5py")):
+    for label, pkg in (
+        ("sphinx-lab", "sphinx-lab"),
+        ("torch", "torch"),
+        ("mani_skill", "mani-skill"),
+        ("sapien", "sapien"),
+        ("pybullet", "pybullet"),
+        ("numpy", "numpy"),
+        ("h5py", "h5py"),
+    ):
         try:
             out[label] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -70,8 +78,10 @@ def _probe_sapien(timeout: float = 120.0) -> Tuple[bool, str]:
 def cmd_doctor(argv: List[str]) -> int:
     """Print versions and the render device; exit 1 with the exact fix if ManiSkill cannot render."""
     if argv and argv[0] in ("-h", "--help"):
-        print("usage: sphinx-lab doctor [--no-probe]\n\nPrint package versions and which render device "
-              "ManiSkill/SAPIEN can use (GPU Vulkan, CPU lavapipe, or none).\n  --no-probe  skip creating a SAPIEN renderer")
+        print(
+            "usage: sphinx-lab doctor [--no-probe]\n\nPrint package versions and which render device "
+            "ManiSkill/SAPIEN can use (GPU Vulkan, CPU lavapipe, or none).\n  --no-probe  skip creating a SAPIEN renderer"
+        )
         return 0
     from sphinx_lab.sim import render_device
 
@@ -131,11 +141,15 @@ def cmd_inspect(argv: List[str]) -> int:
     flags = [a for a in argv if a.startswith("-")]
     unknown = [a for a in flags if a != "--validate"]
     if unknown:
-        raise ConfigError(f"sphinx-lab inspect: unknown option {unknown[0]!r}; the options are --validate, --help "
-                          "(usage: sphinx-lab inspect PATH [--validate])")
+        raise ConfigError(
+            f"sphinx-lab inspect: unknown option {unknown[0]!r}; the options are --validate, --help "
+            "(usage: sphinx-lab inspect PATH [--validate])"
+        )
     if len(paths) != 1:
-        raise ConfigError(f"sphinx-lab inspect takes one PATH, got {len(paths)} ({' '.join(paths) or 'none'}); "
-                          "usage: sphinx-lab inspect PATH [--validate]")
+        raise ConfigError(
+            f"sphinx-lab inspect takes one PATH, got {len(paths)} ({' '.join(paths) or 'none'}); "
+            "usage: sphinx-lab inspect PATH [--validate]"
+        )
     from sphinx_lab.data.reader import HybridDataset
 
     ds = HybridDataset(paths[0])
@@ -166,10 +180,14 @@ def cmd_train(argv: List[str]) -> int:
     from sphinx_lab import io, registry
 
     if not argv or argv[0] in ("-h", "--help"):
-        lines = [f"  {n:10s} {registry.get_policy(n).description}; presets: {', '.join(registry.get_policy(n).presets)}"
-                 for n in registry.names()]
-        print("usage: sphinx-lab train <policy> [PRESET] [options]   (see `sphinx-lab train <policy> --help`)\n\n"
-              "policies:\n" + "\n".join(lines))
+        lines = [
+            f"  {n:10s} {registry.get_policy(n).description}; presets: {', '.join(registry.get_policy(n).presets)}"
+            for n in registry.names()
+        ]
+        print(
+            "usage: sphinx-lab train <policy> [PRESET] [options]   (see `sphinx-lab train <policy> --help`)\n\n"
+            "policies:\n" + "\n".join(lines)
+        )
         return 0 if argv else 2
     entry = registry.get_policy(argv[0])
     cfg = entry.cli(argv[1:])

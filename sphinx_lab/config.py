@@ -16,6 +16,7 @@ dotted path. This module is the one place that reads, sets and checks such paths
 :func:`check_path` validates a path against a config *class* without an instance, so ablation
 modifiers are checked when they are defined, long before a sweep runs.
 """
+
 from __future__ import annotations
 
 import copy
@@ -61,7 +62,7 @@ def check_path(cls: type, path: str) -> Tuple[type, str]:
         if i < len(parts) - 1:
             sub = _dataclass_of(_hints(cur)[part])
             if sub is None:
-                raise ConfigKeyError(f"'{'.'.join(parts[:i + 1])}' of {cls.__name__} is not a nested config (in '{path}')")
+                raise ConfigKeyError(f"'{'.'.join(parts[: i + 1])}' of {cls.__name__} is not a nested config (in '{path}')")
             cur = sub
     return cur, parts[-1]
 

@@ -17,6 +17,7 @@ Usage::
         sim.apply(*cmd)               # cmd = (ee target Pose, gripper)
     ctl.k, ctl.reached
 """
+
 from __future__ import annotations
 
 import math
@@ -135,8 +136,9 @@ class WaypointController:
                 if self._i < self._n:
                     self._i += 1
                     c = self.cfg
-                    self._cp, self._cq = linear_step(self._cp, self._cq, self.target.pa, self.target.qa,
-                                                     c.delta * c.speed, c.max_rot * c.speed)
+                    self._cp, self._cq = linear_step(
+                        self._cp, self._cq, self.target.pa, self.target.qa, c.delta * c.speed, c.max_rot * c.speed
+                    )
                     return Pose.from_arrays(self._cp, self._cq), self._grip_cmd
                 return self.target, self._grip_cmd
         # gripper phase: hold the pose, command the new gripper, wait for the fingers to settle

@@ -17,6 +17,7 @@ wrong *and* what to do about it.
     ├── LockError          a file or folder is in use by another process
     └── DiskFullError      a write hit a full disk or the file-size limit (ENOSPC / EFBIG)
 """
+
 from __future__ import annotations
 
 from typing import Optional

@@ -21,6 +21,7 @@ atomically; records of the same config are reused, so an interrupted evaluation 
 config writes to ``<out>/config_<key>/`` instead. Optional: a GIF of the first episodes and a
 plot of the cloud with the predicted salient points and waypoints.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -139,8 +140,12 @@ class EvalConfig:
         if self.task is not None and (not isinstance(self.task, str) or not self.task):
             raise ConfigError(f"--task must be a task name (or left unset for the checkpoint's), got {self.task!r}")
         integer("seed_offset", 0)
-        if isinstance(self.speed, bool) or not isinstance(self.speed, numbers.Real) or not math.isfinite(self.speed) \
-                or self.speed <= 0:
+        if (
+            isinstance(self.speed, bool)
+            or not isinstance(self.speed, numbers.Real)
+            or not math.isfinite(self.speed)
+            or self.speed <= 0
+        ):
             raise ConfigError(f"--speed must be a finite number > 0 (1.0: the demonstrations' speed), got {self.speed!r}")
         integer("max_steps", 1, optional=True)
         integer("max_decisions", 1)
@@ -166,8 +171,17 @@ def controller_config(recorded: dict, speed: float) -> ControllerConfig:
     return cfg
 
 
-def rollout(sim, policy: WaypointPolicy, ctl_cfg: ControllerConfig, seed: int, max_steps: int, max_decisions: int,
-            rng: np.random.Generator, frames: Optional[list] = None, keep_obs: bool = False) -> Dict[str, object]:
+def rollout(
+    sim,
+    policy: WaypointPolicy,
+    ctl_cfg: ControllerConfig,
+    seed: int,
+    max_steps: int,
+    max_decisions: int,
+    rng: np.random.Generator,
+    frames: Optional[list] = None,
+    keep_obs: bool = False,
+) -> Dict[str, object]:
     """One closed-loop episode; returns a JSON-able record (success, steps, decisions, reason, waypoints).
 
     ``frames``: if a list, an RGB frame (the wrist image) is appended every control step.
@@ -195,8 +209,16 @@ def rollout(sim, policy: WaypointPolicy, ctl_cfg: ControllerConfig, seed: int, m
         t_policy += time.time() - tp
         if keep_obs and first is None:
             first = {"obs": obs, "pred": pred, "state": state}
-        decisions.append({"step": steps, "mode": MODE_NAMES[pred["mode"]], "pos": pred["pos"], "euler": pred["euler"],
-                          "gripper": pred["gripper"], "mode_probs": pred["mode_probs"]})
+        decisions.append(
+            {
+                "step": steps,
+                "mode": MODE_NAMES[pred["mode"]],
+                "pos": pred["pos"],
+                "euler": pred["euler"],
+                "gripper": pred["gripper"],
+                "mode_probs": pred["mode_probs"],
+            }
+        )
         if pred["mode"] == MODE_TERMINATE:
             reason = "terminate"
             break
@@ -226,9 +248,19 @@ def rollout(sim, policy: WaypointPolicy, ctl_cfg: ControllerConfig, seed: int, m
         if success:
             reason = "success"
             break
-    rec = {"seed": int(seed), "success": bool(success), "steps": steps, "decisions": len(decisions), "renders": renders,
-           "reason": reason, "ik_failures": ik_fail, "wall_s": time.time() - t0, "render_s": t_render, "policy_s": t_policy,
-           "waypoints": decisions}
+    rec = {
+        "seed": int(seed),
+        "success": bool(success),
+        "steps": steps,
+        "decisions": len(decisions),
+        "renders": renders,
+        "reason": reason,
+        "ik_failures": ik_fail,
+        "wall_s": time.time() - t0,
+        "render_s": t_render,
+        "policy_s": t_policy,
+        "waypoints": decisions,
+    }
     if keep_obs:
         rec["_first"] = first
     return rec
@@ -279,20 +311,29 @@ def _load(cfg: EvalConfig) -> dict:
         with open(path, "rb") as f:
             is_hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
         if is_hdf5:
-            raise CheckpointError(f"{path} is an HDF5 dataset, not a checkpoint; train on it with `sphinx-lab train "
-                                  f"waypoint --dataset {path} --out <dir>` and pass --ckpt <dir>")
+            raise CheckpointError(
+                f"{path} is an HDF5 dataset, not a checkpoint; train on it with `sphinx-lab train "
+                f"waypoint --dataset {path} --out <dir>` and pass --ckpt <dir>"
+            )
     try:
         ckpt = load_checkpoint(cfg.ckpt)
     except SphinxLabError:
         raise
     except Exception as e:  # load_checkpoint wraps torch's errors; this is a second net
-        raise CheckpointError(f"cannot read the checkpoint {cfg.ckpt} ({type(e).__name__}: {str(e)[:120]}); "
-                              "pass a run directory or ckpt.pt written by `sphinx-lab train`") from None
-    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("policy_config"), dict) \
-            or not isinstance(ckpt.get("ema" if cfg.ema else "model"), dict):
-        raise CheckpointError(f"{cfg.ckpt} is not a sphinx-lab waypoint checkpoint (no policy config or "
-                              f"{'EMA' if cfg.ema else 'model'} weights); pass a run directory or ckpt.pt written by "
-                              "`sphinx-lab train`")
+        raise CheckpointError(
+            f"cannot read the checkpoint {cfg.ckpt} ({type(e).__name__}: {str(e)[:120]}); "
+            "pass a run directory or ckpt.pt written by `sphinx-lab train`"
+        ) from None
+    if (
+        not isinstance(ckpt, dict)
+        or not isinstance(ckpt.get("policy_config"), dict)
+        or not isinstance(ckpt.get("ema" if cfg.ema else "model"), dict)
+    ):
+        raise CheckpointError(
+            f"{cfg.ckpt} is not a sphinx-lab waypoint checkpoint (no policy config or "
+            f"{'EMA' if cfg.ema else 'model'} weights); pass a run directory or ckpt.pt written by "
+            "`sphinx-lab train`"
+        )
     return ckpt
 
 
@@ -300,20 +341,25 @@ def _policy(ckpt: dict, cfg: EvalConfig) -> WaypointPolicy:
     part = "ema" if cfg.ema else "model"
     for k, t in ckpt[part].items():
         if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            raise CheckpointError(f"{cfg.ckpt}: the {part} weights hold NaN or Inf (tensor {k}); the run diverged. "
-                                  "Validate its dataset (`sphinx-lab inspect --validate`) and train again")
+            raise CheckpointError(
+                f"{cfg.ckpt}: the {part} weights hold NaN or Inf (tensor {k}); the run diverged. "
+                "Validate its dataset (`sphinx-lab inspect --validate`) and train again"
+            )
     try:
         policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
     except Exception as e:  # a foreign or edited policy config, missing or mis-shaped weights
         msg = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:200] or type(e).__name__
-        raise CheckpointError(f"{cfg.ckpt}: its policy cannot be rebuilt ({type(e).__name__}: {msg}); "
-                              "pass a checkpoint written by `sphinx-lab train` with this version of sphinx-lab") from None
+        raise CheckpointError(
+            f"{cfg.ckpt}: its policy cannot be rebuilt ({type(e).__name__}: {msg}); "
+            "pass a checkpoint written by `sphinx-lab train` with this version of sphinx-lab"
+        ) from None
     if cfg.device != "cpu":
         try:
             policy = policy.to(cfg.device)
         except (RuntimeError, AssertionError, ValueError) as e:
-            raise ConfigError(f"--device {cfg.device} is not usable here ({str(e).strip().splitlines()[0][:120]}); "
-                              "use --device cpu") from None
+            raise ConfigError(
+                f"--device {cfg.device} is not usable here ({str(e).strip().splitlines()[0][:120]}); use --device cpu"
+            ) from None
     return policy
 
 
@@ -379,8 +425,9 @@ def results_dir(base: str, key: Dict[str, Any]) -> str:
         return base
     sub = os.path.join(base, f"config_{key['hash'][:12]}")
     has_sub, sub_old = _read_key(sub)
-    if (has_sub and not (isinstance(sub_old, dict) and sub_old.get("hash") == key["hash"])) \
-            or (not has_sub and _has_results(sub)):
+    if (has_sub and not (isinstance(sub_old, dict) and sub_old.get("hash") == key["hash"])) or (
+        not has_sub and _has_results(sub)
+    ):
         raise ConfigError(f"{sub} holds results of {_key_diff(sub_old, key)}; pass another --out")
     print(f"note: {base} holds {_key_diff(old, key)}; these results go to {sub}", file=sys.stderr)
     return sub
@@ -456,8 +503,11 @@ def run(cfg: EvalConfig) -> dict:
     spec = tasks.get(task_name)  # an unknown name: UnknownTaskError (a ConfigError)
     trained_on = ckpt.get("task")
     if trained_on and trained_on != task_name:
-        print(f"warning: the checkpoint {cfg.ckpt} was trained on task '{trained_on}' and is evaluated on "
-              f"'{task_name}': these results measure transfer to another task", file=sys.stderr)
+        print(
+            f"warning: the checkpoint {cfg.ckpt} was trained on task '{trained_on}' and is evaluated on "
+            f"'{task_name}': these results measure transfer to another task",
+            file=sys.stderr,
+        )
     policy = _policy(ckpt, cfg)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
@@ -528,18 +578,35 @@ def run(cfg: EvalConfig) -> dict:
     for r in results:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
     summary = {
-        "ckpt": cfg.ckpt, "task": task_name, "trained_task": trained_on, "backend": cfg.backend,
-        "method": ckpt["policy_config"].get("method"), "episodes": n, "successes": k, "success_rate": k / n,
-        "wilson95": [lo, hi], "reasons": reasons, "mean_steps": float(np.mean([r["steps"] for r in results])),
+        "ckpt": cfg.ckpt,
+        "task": task_name,
+        "trained_task": trained_on,
+        "backend": cfg.backend,
+        "method": ckpt["policy_config"].get("method"),
+        "episodes": n,
+        "successes": k,
+        "success_rate": k / n,
+        "wilson95": [lo, hi],
+        "reasons": reasons,
+        "mean_steps": float(np.mean([r["steps"] for r in results])),
         "mean_decisions": float(np.mean([r["decisions"] for r in results])),
-        "new_episodes": n_new, "wall_s": wall, "wall_s_per_new_episode": wall / n_new if n_new else None,
-        "seed_offset": cfg.seed_offset, "speed": cfg.speed, "ema": cfg.ema, "code_version": ckpt.get("code_version"),
-        "eval_key": key["hash"], "ckpt_sha256": ckpt_sha, "results_dir": out,
+        "new_episodes": n_new,
+        "wall_s": wall,
+        "wall_s_per_new_episode": wall / n_new if n_new else None,
+        "seed_offset": cfg.seed_offset,
+        "speed": cfg.speed,
+        "ema": cfg.ema,
+        "code_version": ckpt.get("code_version"),
+        "eval_key": key["hash"],
+        "ckpt_sha256": ckpt_sha,
+        "results_dir": out,
         "config": asdict(cfg),
     }
     io.write_json(os.path.join(out, "summary.json"), summary)
-    print(f"{task_name} / {summary['method']} / {cfg.backend}: success {k}/{n} = {summary['success_rate']:.1%} "
-          f"(95% Wilson CI {lo:.1%}-{hi:.1%}), {wall:.0f} s")
+    print(
+        f"{task_name} / {summary['method']} / {cfg.backend}: success {k}/{n} = {summary['success_rate']:.1%} "
+        f"(95% Wilson CI {lo:.1%}-{hi:.1%}), {wall:.0f} s"
+    )
     return summary
 
 

@@ -19,6 +19,7 @@ run that fails before its first attempt removes the files it created. A full dis
 ``ulimit -f``) stops the run with one line; the committed episodes are kept and the same command
 resumes once there is room.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -87,12 +88,16 @@ class GenerateConfig:
         need(is_int(self.workers) and self.workers >= 1, f"--workers must be an integer >= 1, got {self.workers!r}")
         need(is_int(self.num_points) and self.num_points >= 1, f"--num-points must be an integer >= 1, got {self.num_points!r}")
         need(is_int(self.wrist_size) and self.wrist_size >= 1, f"--wrist-size must be an integer >= 1, got {self.wrist_size!r}")
-        need(self.camera_size is None or (is_int(self.camera_size) and self.camera_size >= 1),
-             f"--camera-size must be an integer >= 1 (or left out), got {self.camera_size!r}")
+        need(
+            self.camera_size is None or (is_int(self.camera_size) and self.camera_size >= 1),
+            f"--camera-size must be an integer >= 1 (or left out), got {self.camera_size!r}",
+        )
         need(is_int(self.seed) and self.seed >= 0, f"--seed must be an integer >= 0, got {self.seed!r}")
         f = self.max_attempts_factor
-        need(isinstance(f, (int, float)) and math.isfinite(f) and f >= 1.0,
-             f"--max-attempts-factor must be a finite number >= 1, got {f!r}")
+        need(
+            isinstance(f, (int, float)) and math.isfinite(f) and f >= 1.0,
+            f"--max-attempts-factor must be a finite number >= 1, got {f!r}",
+        )
         need(self.backend in backend_names(), f"unknown backend '{self.backend}'; known backends: {', '.join(backend_names())}")
         need(self.task in tasks.names(), f"unknown task '{self.task}'; known tasks: {', '.join(tasks.names())}")
         need(isinstance(self.out, str) and self.out.strip() != "", "--out must be a file path, e.g. data/{task}.h5")
@@ -184,8 +189,10 @@ def _load_attempts(out: str, spec_hash: str) -> Dict[int, Dict[str, Any]]:
 
 
 def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]]) -> None:
-    io.write_json(_attempts_path(out), {"task": task, "task_spec_hash": spec_hash,
-                                        "attempts": {str(k): v for k, v in sorted(attempts.items())}})
+    io.write_json(
+        _attempts_path(out),
+        {"task": task, "task_spec_hash": spec_hash, "attempts": {str(k): v for k, v in sorted(attempts.items())}},
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,8 +259,13 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
     sim_cfg = dict(num_points=cfg.num_points, wrist_size=cfg.wrist_size, camera_size=cfg.camera_size)
     ctl = asdict(cfg.controller)
     t0 = time.time()
-    bar = tqdm(total=target, initial=min(target, n_stored if cfg.keep_failures else n_success), desc=f"generate {spec.name}",
-               disable=not cfg.progress, unit="demo")
+    bar = tqdm(
+        total=target,
+        initial=min(target, n_stored if cfg.keep_failures else n_success),
+        desc=f"generate {spec.name}",
+        disable=not cfg.progress,
+        unit="demo",
+    )
 
     def postfix():
         tried = [v for s, v in attempts.items() if s >= cfg.seed]
@@ -277,8 +289,10 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         except OSError as e:
             if e.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
                 raise
-            raise DiskFullError(f"{_attempts_path(out)}: {e.strerror}; the {n_stored} committed episode(s) are safe: "
-                                "free some space and re-run the same command to resume") from None
+            raise DiskFullError(
+                f"{_attempts_path(out)}: {e.strerror}; the {n_stored} committed episode(s) are safe: "
+                "free some space and re-run the same command to resume"
+            ) from None
         postfix()
 
     postfix()
@@ -298,8 +312,9 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited simulator state
-            with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init,
-                                     initargs=(cfg.task, cfg.backend, sim_cfg)) as pool:
+            with ProcessPoolExecutor(
+                cfg.workers, mp_context=ctx, initializer=_worker_init, initargs=(cfg.task, cfg.backend, sim_cfg)
+            ) as pool:
                 inflight: Dict[Any, int] = {}
                 ready: Dict[int, Tuple] = {}
                 order = []  # seeds submitted, in order; results are committed in this order
@@ -342,8 +357,10 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         "size_mb": round(os.path.getsize(out) / 2**20, 2),
     }
     if not summary["complete"]:
-        print(f"warning: only {n_success} of {target} demos succeeded within {budget} attempts "
-              f"(raise --max-attempts-factor or check the task's demonstrator)")
+        print(
+            f"warning: only {n_success} of {target} demos succeeded within {budget} attempts "
+            f"(raise --max-attempts-factor or check the task's demonstrator)"
+        )
     return summary
 
 

@@ -4,6 +4,7 @@ Every file the project writes goes through :func:`atomic_write` (a temp file in 
 flushed and fsynced, then ``os.replace``), so a reader never sees a half-written file and a killed
 writer leaves at most a ``.<name>.tmp<pid>`` file, which the next write replaces.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -46,8 +47,10 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(e, OSError) and not isinstance(e, DiskFullError) and e.errno in (errno.ENOSPC, errno.EFBIG):
-            raise DiskFullError(f"{path}: {e.strerror} while writing it; the previous version (if any) is kept. "
-                                "Free some space (or raise `ulimit -f`) and re-run: the work resumes") from e
+            raise DiskFullError(
+                f"{path}: {e.strerror} while writing it; the previous version (if any) is kept. "
+                "Free some space (or raise `ulimit -f`) and re-run: the work resumes"
+            ) from e
         raise
 
 

@@ -18,6 +18,7 @@ Per step it fills every field of :data:`sphinx_lab.data.format.STEP_FIELDS`:
 IK failures and waypoints the controller did not reach are never ignored: they end the episode,
 are listed in ``info`` and make ``success`` False.
 """
+
 from __future__ import annotations
 
 from typing import Any, Dict, List, Optional, Tuple
@@ -41,12 +42,27 @@ class _Buffer:
 
     def __init__(self, observe: bool = True):
         self.observe = observe
-        self.rows: Dict[str, List[Any]] = {k: [] for k in (
-            "points_xyz", "points_rgb", "points_count", "wrist_rgb", "ee_pos", "ee_quat", "gripper", "action", "mode",
-            "waypoint", "segment_id", "segment_start", "segment_len", "salient")}
+        self.rows: Dict[str, List[Any]] = {
+            k: []
+            for k in (
+                "points_xyz",
+                "points_rgb",
+                "points_count",
+                "wrist_rgb",
+                "ee_pos",
+                "ee_quat",
+                "gripper",
+                "action",
+                "mode",
+                "waypoint",
+                "segment_id",
+                "segment_start",
+                "segment_len",
+                "salient",
+            )
+        }
 
-    def add(self, obs, cmd: Pose, grip_cmd: float, mode: int, waypoint: np.ndarray, seg_id: int, seg_start: int,
-            salient) -> None:
+    def add(self, obs, cmd: Pose, grip_cmd: float, mode: int, waypoint: np.ndarray, seg_id: int, seg_start: int, salient) -> None:
         r = self.rows
         if self.observe:
             r["points_xyz"].append(obs.points_xyz)
@@ -91,8 +107,14 @@ class _Buffer:
         }
 
 
-def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional[ControllerConfig] = None,
-                   max_steps: Optional[int] = None, observe: bool = True) -> Tuple[Optional[Episode], Dict[str, Any]]:
+def record_episode(
+    sim: SimBackend,
+    spec: TaskSpec,
+    seed: int,
+    ctl_cfg: Optional[ControllerConfig] = None,
+    max_steps: Optional[int] = None,
+    observe: bool = True,
+) -> Tuple[Optional[Episode], Dict[str, Any]]:
     """Run the scripted demonstrator of ``spec`` for ``seed`` in ``sim`` and record every step.
 
     ``max_steps`` caps the recorded steps (default: ``4 * spec.max_steps``, far above any demo).
@@ -122,8 +144,9 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
         """Apply one command; record IK failures. Returns False when the episode must stop."""
         r = sim.apply(cmd, g)
         if not r.ik_ok:
-            info["ik_failures"].append({"step": len(buf) - 1, "segment": seg_name, "ik_error": float(r.ik_error),
-                                        "target": [float(x) for x in cmd.pa]})
+            info["ik_failures"].append(
+                {"step": len(buf) - 1, "segment": seg_name, "ik_error": float(r.ik_error), "target": [float(x) for x in cmd.pa]}
+            )
             info["error"] = f"IK failure in segment '{seg_name}' at step {len(buf) - 1} (error {r.ik_error:.3f} m)"
             return False
         return True
@@ -191,8 +214,14 @@ def record_episode(sim: SimBackend, spec: TaskSpec, seed: int, ctl_cfg: Optional
     if not observe:
         return None, info
     ep = Episode(
-        steps=buf.arrays(), seed=int(seed), success=success, task=spec.name, backend=sim.name,
-        demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.solve", demonstrator_version=str(spec.demonstrator_version),
-        controller=ctl_cfg.to_dict(), cameras=sim.camera_info(),
+        steps=buf.arrays(),
+        seed=int(seed),
+        success=success,
+        task=spec.name,
+        backend=sim.name,
+        demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.solve",
+        demonstrator_version=str(spec.demonstrator_version),
+        controller=ctl_cfg.to_dict(),
+        cameras=sim.camera_info(),
     )
     return ep, info

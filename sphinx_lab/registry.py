@@ -13,6 +13,7 @@ CLI or the ablation runner. docs/extending.md walks through it.
     >>> sorted(entry.presets)
     ['paper', 'smoke', 'teach']
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -66,10 +67,17 @@ def get_policy(name: str) -> PolicyEntry:
 def _register_builtin() -> None:
     from sphinx_lab import evaluate, train
 
-    register_policy(PolicyEntry(
-        name="waypoint", description="the SPHINX / Vanilla / Vanilla+AuxSP waypoint policy on point clouds",
-        config_class=train.TrainConfig, presets=train.PRESETS, train=train.run, evaluate=evaluate.run,
-        cli=train.cli_config))
+    register_policy(
+        PolicyEntry(
+            name="waypoint",
+            description="the SPHINX / Vanilla / Vanilla+AuxSP waypoint policy on point clouds",
+            config_class=train.TrainConfig,
+            presets=train.PRESETS,
+            train=train.run,
+            evaluate=evaluate.run,
+            cli=train.cli_config,
+        )
+    )
 
 
 _register_builtin()

@@ -15,6 +15,7 @@ Conventions (shared by every backend):
 * Gripper: 1.0 = open, 0.0 = closed (the paper's convention).
 * Cylinders and capsules have their axis along the shape's local **z** axis.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -374,15 +375,15 @@ def register_task(cls: T) -> T:
     if not name or not isinstance(name, str):
         raise ConfigError(f"task class {cls.__qualname__} needs a non-empty class attribute `name`")
     if len(cls.home_qpos) != 9:
-        raise ConfigError(f"task '{name}': home_qpos must have 9 entries (7 arm + 2 finger joints), "
-                          f"got {len(cls.home_qpos)}")
+        raise ConfigError(f"task '{name}': home_qpos must have 9 entries (7 arm + 2 finger joints), got {len(cls.home_qpos)}")
     old = _TASKS.get(name)
     if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
-        if old.__qualname__ == cls.__qualname__ and _source_file(old) is not None \
-                and _source_file(old) == _source_file(cls):
+        if old.__qualname__ == cls.__qualname__ and _source_file(old) is not None and _source_file(old) == _source_file(cls):
             return cls  # one file imported under two module names (``tasks.can`` from the repo root): keep the first
-        raise DuplicateTaskError(f"task name '{name}' is taken by {old.__module__}.{old.__qualname__}; "
-                                 f"give {cls.__module__}.{cls.__qualname__} another `name`")
+        raise DuplicateTaskError(
+            f"task name '{name}' is taken by {old.__module__}.{old.__qualname__}; "
+            f"give {cls.__module__}.{cls.__qualname__} another `name`"
+        )
     _TASKS[name] = cls
     for hook in list(_ON_REGISTER):
         hook(cls)

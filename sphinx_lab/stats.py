@@ -1,4 +1,5 @@
 """Statistics of success rates: the one Wilson interval of the project."""
+
 from __future__ import annotations
 
 import math

@@ -21,6 +21,7 @@ Outputs in ``--out``:
 A run that finds ``ckpt.pt`` in ``--out`` resumes from it (same config required); a finished run
 returns at once.
 """
+
 from __future__ import annotations
 
 import copy
@@ -41,6 +42,7 @@ from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
 from sphinx_lab.errors import CheckpointError, ConfigError, TrainingError
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig, count_parameters
+
 
 @dataclass
 class OptimConfig:
@@ -110,13 +112,17 @@ PRESETS: Dict[str, TrainConfig] = {
     # learning rate because the model is small and the schedule ~15x shorter than the paper's;
     # position terms x1000 (metres^2 are ~1000x smaller than the salient cross-entropy's excess: at
     # x100 the teach model on Can reached 40 % after 1000 steps, at x1000 90 %; docs/presets.md).
-    "teach": TrainConfig(policy=WaypointPolicyConfig(n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0,
-                                                     position_loss_weight=1000.0),
-                         optim=OptimConfig(lr=1e-3, epochs=None, steps=1000)),
+    "teach": TrainConfig(
+        policy=WaypointPolicyConfig(
+            n_layer=3, n_embd=64, n_head=4, num_points=256, attn_dropout=0.0, position_loss_weight=1000.0
+        ),
+        optim=OptimConfig(lr=1e-3, epochs=None, steps=1000),
+    ),
     # seconds, for tests and `make demo`
-    "smoke": TrainConfig(policy=WaypointPolicyConfig(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0,
-                                                     position_loss_weight=100.0),
-                         optim=OptimConfig(lr=1e-3, epochs=None, steps=20)),
+    "smoke": TrainConfig(
+        policy=WaypointPolicyConfig(n_layer=1, n_embd=32, n_head=2, num_points=64, attn_dropout=0.0, position_loss_weight=100.0),
+        optim=OptimConfig(lr=1e-3, epochs=None, steps=20),
+    ),
 }
 """The training presets, as config instances (see docs/presets.md). Pick one and override fields:
 ``preset("teach", dataset="data/can.h5", **{"policy.method": "vanilla"})`` in code, or
@@ -143,9 +149,12 @@ def code_version() -> str:
     v = sphinx_lab.__version__
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
-        sha = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "sphinx_lab"], capture_output=True, text=True,
-                               timeout=5).stdout.strip()
+        sha = subprocess.run(
+            ["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--", "sphinx_lab"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
         if sha:
             v += f"+g{sha}" + (".dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
@@ -193,7 +202,7 @@ def batch_order(n: int, batch_size: int, seed: int, epoch: int) -> List[np.ndarr
     perm = np.random.default_rng([seed, epoch, 0xBA7C]).permutation(n)
     if n <= batch_size:
         return [perm]
-    return [perm[i:i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
 
 
 def _to(batch: Dict[str, torch.Tensor], dev: torch.device) -> Dict[str, torch.Tensor]:
@@ -209,11 +218,15 @@ def load_checkpoint(path: str, map_location="cpu") -> dict:
     try:
         ck = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as e:  # truncated, empty, random bytes, an .h5 ...: torch raises many kinds
-        raise CheckpointError(f"cannot read the checkpoint {path} ({type(e).__name__}: {str(e)[:120]}); "
-                              "pass a run directory or ckpt.pt written by `sphinx-lab train`") from None
+        raise CheckpointError(
+            f"cannot read the checkpoint {path} ({type(e).__name__}: {str(e)[:120]}); "
+            "pass a run directory or ckpt.pt written by `sphinx-lab train`"
+        ) from None
     if not isinstance(ck, dict) or not {"model", "ema", "policy_config", "step"} <= set(ck):
-        raise CheckpointError(f"{path} is not a sphinx-lab checkpoint (no model/EMA/config); "
-                              "pass a run directory or ckpt.pt written by `sphinx-lab train`")
+        raise CheckpointError(
+            f"{path} is not a sphinx-lab checkpoint (no model/EMA/config); "
+            "pass a run directory or ckpt.pt written by `sphinx-lab train`"
+        )
     return ck
 
 
@@ -263,11 +276,15 @@ def run(cfg: TrainConfig) -> dict:
         old, new = _resume_key(ck["train_config"]), _resume_key(cfg_dict)
         if old != new:
             diff = sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
-            raise CheckpointError(f"{ckpt_path} was trained with a different config (differs in {diff}); "
-                                  "use another --out or delete the run directory")
+            raise CheckpointError(
+                f"{ckpt_path} was trained with a different config (differs in {diff}); "
+                "use another --out or delete the run directory"
+            )
         if ck.get("dataset_fingerprint", data_fp) != data_fp:
-            raise CheckpointError(f"{ckpt_path} was trained on other data: {cfg.dataset} changed since (episodes added "
-                                  "or replaced); use another --out, or restore the dataset the run started with")
+            raise CheckpointError(
+                f"{ckpt_path} was trained on other data: {cfg.dataset} changed since (episodes added "
+                "or replaced); use another --out, or restore the dataset the run started with"
+            )
         model.load_state_dict(ck["model"])
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["optimizer"])
@@ -279,13 +296,25 @@ def run(cfg: TrainConfig) -> dict:
     io.write_json(os.path.join(cfg.out, "dataset.json"), ds.describe())
 
     def save():
-        atomic_torch_save({
-            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(), "step": step,
-            "total_steps": total, "train_config": cfg_dict, "policy_config": to_dict(pcfg), "code_version": code_version(),
-            "task": ds.task, "controller": ds.controller, "dataset": ds.describe(), "torch": torch.__version__,
-            "dataset_fingerprint": data_fp,
-            "torch_rng": torch.get_rng_state(),
-        }, ckpt_path)
+        atomic_torch_save(
+            {
+                "model": model.state_dict(),
+                "ema": ema.state_dict(),
+                "optimizer": opt.state_dict(),
+                "step": step,
+                "total_steps": total,
+                "train_config": cfg_dict,
+                "policy_config": to_dict(pcfg),
+                "code_version": code_version(),
+                "task": ds.task,
+                "controller": ds.controller,
+                "dataset": ds.describe(),
+                "torch": torch.__version__,
+                "dataset_fingerprint": data_fp,
+                "torch_rng": torch.get_rng_state(),
+            },
+            ckpt_path,
+        )
 
     def batches_from(step0: int) -> Iterator[Dict[str, torch.Tensor]]:
         epoch, b = divmod(step0, spe)
@@ -323,9 +352,11 @@ def run(cfg: TrainConfig) -> dict:
                 if not torch.isfinite(loss):  # never train on (or checkpoint) a NaN: stop at once, say where
                     eps = sorted({ds.episode_names[int(e)] for e in batch["episode"].tolist()})
                     bad = [k for k, v in terms.items() if not torch.isfinite(v)]
-                    raise TrainingError(f"non-finite loss at step {step + 1} (terms {bad or ['loss']}) on a batch from "
-                                        f"episodes {eps} of {cfg.dataset}; check them with `sphinx-lab inspect "
-                                        f"{cfg.dataset} --validate`. The last checkpoint is kept.")
+                    raise TrainingError(
+                        f"non-finite loss at step {step + 1} (terms {bad or ['loss']}) on a batch from "
+                        f"episodes {eps} of {cfg.dataset}; check them with `sphinx-lab inspect "
+                        f"{cfg.dataset} --validate`. The last checkpoint is kept."
+                    )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), ocfg.grad_clip)
@@ -341,8 +372,14 @@ def run(cfg: TrainConfig) -> dict:
                 if step % cfg.log_every == 0 or step == end:
                     last = {k: v / n_acc for k, v in acc.items()}
                     el = time.time() - t0
-                    rec = {"step": step, "epoch": step / spe, "lr": lr, **last, "elapsed_s": el,
-                           "samples_per_s": (step - start_step) * ocfg.batch_size / max(el, 1e-9)}
+                    rec = {
+                        "step": step,
+                        "epoch": step / spe,
+                        "lr": lr,
+                        **last,
+                        "elapsed_s": el,
+                        "samples_per_s": (step - start_step) * ocfg.batch_size / max(el, 1e-9),
+                    }
                     log.write(json.dumps(rec) + "\n")
                     log.flush()
                     bar.set_postfix(loss=f"{last['loss']:.3f}")
@@ -353,10 +390,21 @@ def run(cfg: TrainConfig) -> dict:
     elif not last:
         last = _last_log(log_path)
     wall = time.time() - t0
-    return {"out": cfg.out, "ckpt": ckpt_path, "steps": step, "total_steps": total, "steps_per_epoch": spe,
-            "epochs": step / spe, "resumed_from": start_step, "wall_s": wall,
-            "samples_per_s": (step - start_step) * ocfg.batch_size / wall if step > start_step else None,
-            "final": last, "dataset": ds.describe(), "parameters": count_parameters(model), "device": str(dev)}
+    return {
+        "out": cfg.out,
+        "ckpt": ckpt_path,
+        "steps": step,
+        "total_steps": total,
+        "steps_per_epoch": spe,
+        "epochs": step / spe,
+        "resumed_from": start_step,
+        "wall_s": wall,
+        "samples_per_s": (step - start_step) * ocfg.batch_size / wall if step > start_step else None,
+        "final": last,
+        "dataset": ds.describe(),
+        "parameters": count_parameters(model),
+        "device": str(dev),
+    }
 
 
 _RESUME_FREE = {"out", "progress", "log_every", "ckpt_every", "num_workers", "threads", "device", "stop_after"}

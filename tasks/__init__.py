@@ -10,6 +10,7 @@ A task file defines a :class:`sphinx_lab.spec.TaskSpec` subclass decorated with
 start with ``_`` (a ``pkgutil`` scan), so a new task needs its file and nothing else: no list to
 edit here, no backend code, no test edit (``tests/test_task_registry.py`` shows it).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -17,11 +18,9 @@ import pkgutil
 from typing import List
 
 from sphinx_lab.errors import ConfigError
-from sphinx_lab.spec import (DuplicateTaskError, TaskSpec, on_task_registered, register_task, registered_tasks,
-                             unregister_task)
+from sphinx_lab.spec import DuplicateTaskError, TaskSpec, on_task_registered, register_task, registered_tasks, unregister_task
 
-__all__ = ["names", "get", "register_task", "unregister_task", "on_task_registered", "UnknownTaskError",
-           "DuplicateTaskError"]
+__all__ = ["names", "get", "register_task", "unregister_task", "on_task_registered", "UnknownTaskError", "DuplicateTaskError"]
 
 
 class UnknownTaskError(ConfigError, KeyError):

@@ -5,6 +5,7 @@ Everything a backend needs to rebuild a scene identically lives here or in the t
 in a backend: table size, camera poses and intrinsics, crop box (the home joint positions are
 ``TaskSpec.home_qpos``, by default :data:`sphinx_lab.spec.PANDA_REST_QPOS`).
 """
+
 from __future__ import annotations
 
 from typing import Sequence, Tuple
@@ -74,7 +75,13 @@ def wrist_camera(size: int = 96) -> CameraSpec:
 
     T = look_at_cv(eye=(0.08, 0.0, -0.11), target=(0.0, 0.0, 0.04), up=(-1.0, 0.0, 0.0))  # (4, 4) cam -> tcp
     return CameraSpec(
-        "wrist", width=size, height=size, fov_y_deg=70.0, near=0.01, far=2.0, mount="hand",
+        "wrist",
+        width=size,
+        height=size,
+        fov_y_deg=70.0,
+        near=0.01,
+        far=2.0,
+        mount="hand",
         mount_pose=Pose.from_arrays(T[:3, 3], matrix_to_quat(T[:3, :3])),
     )
 
@@ -134,6 +141,20 @@ def disc_point(rng: np.random.Generator, radius: float) -> np.ndarray:
 
 
 __all__ = [
-    "HOME_QPOS", "GRIPPER_OPEN_WIDTH", "ROBOT_BASE_POS", "table_body", "cameras", "external_cameras", "wrist_camera",
-    "CROP_MIN", "CROP_MAX", "yaw_of", "rot2d", "wrap_pi", "grasp_pose", "in_box", "uniform", "disc_point",
+    "HOME_QPOS",
+    "GRIPPER_OPEN_WIDTH",
+    "ROBOT_BASE_POS",
+    "table_body",
+    "cameras",
+    "external_cameras",
+    "wrist_camera",
+    "CROP_MIN",
+    "CROP_MAX",
+    "yaw_of",
+    "rot2d",
+    "wrap_pi",
+    "grasp_pose",
+    "in_box",
+    "uniform",
+    "disc_point",
 ]

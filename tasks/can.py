@@ -19,14 +19,27 @@ our 16 cm bin, fixed right beside the start bin at (-0.015, 0.21), the same 0.60
 as robosuite's bins (1.2 cm between the two bins' walls; robosuite's are 1 cm apart).
 ``can_wide`` (``tasks/can_wide.py``) keeps the earlier distribution (no start bin, a moving bin).
 """
+
 from __future__ import annotations
 
 from typing import List
 
 import numpy as np
 
-from sphinx_lab.spec import (ROBOT_BASE_POS, Body, Box, Cylinder, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, register_task)
+from sphinx_lab.spec import (
+    ROBOT_BASE_POS,
+    Body,
+    Box,
+    Cylinder,
+    InitialState,
+    Pose,
+    Scene,
+    Segment,
+    SimState,
+    TaskSpec,
+    WaypointSegment,
+    register_task,
+)
 from sphinx_lab.tasks import _common as C
 
 CAN_RADIUS = 0.033
@@ -145,14 +158,23 @@ class Task(TaskSpec):
         can = Body(
             "can",
             (Cylinder(CAN_RADIUS, CAN_HALF_HEIGHT, Pose(), color=(0.85, 0.12, 0.1, 1.0)),),
-            kind="dynamic", mass=CAN_MASS, friction=CAN_FRICTION,
+            kind="dynamic",
+            mass=CAN_MASS,
+            friction=CAN_FRICTION,
             pose=Pose((float(np.mean(CAN_X)), float(np.mean(CAN_Y)), CAN_HALF_HEIGHT + START_BIN_FLOOR)),
         )
         bin_ = Body("bin", _bin_shapes(), kind="kinematic", friction=0.8, pose=self.bin_default)
         bodies = [C.table_body(), can, bin_]
         if self.start_bin:
-            bodies.append(Body("start_bin", start_bin_shapes(), kind="static", friction=0.8,
-                               pose=Pose((START_BIN_XY[0], START_BIN_XY[1], 0.0))))
+            bodies.append(
+                Body(
+                    "start_bin",
+                    start_bin_shapes(),
+                    kind="static",
+                    friction=0.8,
+                    pose=Pose((START_BIN_XY[0], START_BIN_XY[1], 0.0)),
+                )
+            )
         lo, hi = self.crop()
         return Scene(bodies=tuple(bodies), cameras=self.cameras(), crop_min=lo, crop_max=hi)
 

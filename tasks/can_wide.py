@@ -5,6 +5,7 @@ Against ``can`` (``tasks/can.py``, Robomimic's fixed bins) it shows what a movin
 policy. The scene, randomization and success test are those of ``can`` before it became
 Robomimic's, and so is the demonstrator (``can``'s, which lifts over the highest wall in the scene).
 """
+
 from __future__ import annotations
 
 import numpy as np

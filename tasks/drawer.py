@@ -1,4 +1,5 @@
 """Drawer: pull a cabinet drawer open by its vertical handle (the paper's real *Drawer* task)."""
+
 from __future__ import annotations
 
 from typing import List
@@ -6,8 +7,19 @@ from typing import List
 import numpy as np
 
 from sphinx_lab.geometry import matrix_to_quat
-from sphinx_lab.spec import (Box, InitialState, Pose, PrismaticArticulation, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, register_task, yaw_quat)
+from sphinx_lab.spec import (
+    Box,
+    InitialState,
+    Pose,
+    PrismaticArticulation,
+    Scene,
+    Segment,
+    SimState,
+    TaskSpec,
+    WaypointSegment,
+    register_task,
+    yaw_quat,
+)
 from sphinx_lab.tasks import _common as C
 
 CAB_HALF = (0.12, 0.15, 0.08)
@@ -128,9 +140,17 @@ class Task(TaskSpec):
 
     def scene(self) -> Scene:
         cab = PrismaticArticulation(
-            name="cabinet", base_shapes=_base_shapes(), link_shapes=_drawer_shapes(), axis=(-1.0, 0.0, 0.0),
-            limit=DRAWER_LIMIT, link_mass=0.6, joint_friction=0.05, damping=2.0, friction=1.0,
-            pose=Pose((0.2, 0.0, 0.1 + CAB_HALF[2])), joint_name="drawer",
+            name="cabinet",
+            base_shapes=_base_shapes(),
+            link_shapes=_drawer_shapes(),
+            axis=(-1.0, 0.0, 0.0),
+            limit=DRAWER_LIMIT,
+            link_mass=0.6,
+            joint_friction=0.05,
+            damping=2.0,
+            friction=1.0,
+            pose=Pose((0.2, 0.0, 0.1 + CAB_HALF[2])),
+            joint_name="drawer",
         )
         # the cabinet faces -x, so the cameras sit on the robot's side of the workspace
         cams = C.cameras(eye=(-0.2, 0.6, 0.62), target=(0.1, 0.0, 0.12))
@@ -139,8 +159,11 @@ class Task(TaskSpec):
 
     def sample_initial_state(self, rng: np.random.Generator) -> InitialState:
         p = (C.uniform(rng, *CAB_X), C.uniform(rng, *CAB_Y), C.uniform(rng, *CAB_LIFT) + CAB_HALF[2])
-        return InitialState(object_poses={}, joint_positions={"drawer": 0.0},
-                            articulation_poses={"cabinet": Pose(p, yaw_quat(C.uniform(rng, *CAB_YAW)))})
+        return InitialState(
+            object_poses={},
+            joint_positions={"drawer": 0.0},
+            articulation_poses={"cabinet": Pose(p, yaw_quat(C.uniform(rng, *CAB_YAW)))},
+        )
 
     def success(self, state: SimState) -> bool:
         return bool(state.joint_positions["drawer"] > OPEN_DISTANCE)

@@ -19,6 +19,7 @@ The geometry is robosuite's (``square-nut.xml``, ``pegs_arena.xml``): a 3.2 cm s
 across and 2 cm thick, and a 5.05 x 3.175 cm handle whose outer 3.55 cm stick out of the ring.
 ``square_wide`` (``tasks/square_wide.py``) keeps the earlier wide distribution and tighter nut.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,8 +27,20 @@ from typing import List, Tuple
 
 import numpy as np
 
-from sphinx_lab.spec import (Body, Box, ConvexMesh, InitialState, Pose, Scene, Segment, SimState, TaskSpec,
-                             WaypointSegment, register_task, yaw_quat)
+from sphinx_lab.spec import (
+    Body,
+    Box,
+    ConvexMesh,
+    InitialState,
+    Pose,
+    Scene,
+    Segment,
+    SimState,
+    TaskSpec,
+    WaypointSegment,
+    register_task,
+    yaw_quat,
+)
 from sphinx_lab.tasks import _common as C
 
 ROBOSUITE_BASE_X = -0.56
@@ -82,9 +95,16 @@ class NutPegGeometry:
 
 
 ROBOMIMIC = NutPegGeometry(
-    peg_half=0.016, peg_height=0.15, base_height=0.0, chamfer=0.0,
-    hole_half=0.02275, ring_wall=0.021, nut_half_thick=0.01,
-    handle_center=-0.054, handle_half_len=0.02525, handle_half_w=0.015875,
+    peg_half=0.016,
+    peg_height=0.15,
+    base_height=0.0,
+    chamfer=0.0,
+    hole_half=0.02275,
+    ring_wall=0.021,
+    nut_half_thick=0.01,
+    handle_center=-0.054,
+    handle_half_len=0.02525,
+    handle_half_w=0.015875,
 )
 """robosuite's ``square-nut.xml`` (walls at +-0.03325 with half-thickness 0.0105, the handle box at
 0.054 with half extents 0.02525 x 0.015875 x 0.01; mirrored to -x here) and ``peg1`` (half extents
@@ -135,8 +155,10 @@ def frustum(lo_half: float, hi_half: float, z0: float, z1: float):
     """A square truncated pyramid from half-side ``lo_half`` at z0 to ``hi_half`` at z1 (trimesh)."""
     import trimesh  # here, not at module level: importing the task registry stays light
 
-    verts = np.array([[sx * lo_half, sy * lo_half, z0] for sx in (-1, 1) for sy in (-1, 1)]
-                     + [[sx * hi_half, sy * hi_half, z1] for sx in (-1, 1) for sy in (-1, 1)])
+    verts = np.array(
+        [[sx * lo_half, sy * lo_half, z0] for sx in (-1, 1) for sy in (-1, 1)]
+        + [[sx * hi_half, sy * hi_half, z1] for sx in (-1, 1) for sy in (-1, 1)]
+    )
     return trimesh.Trimesh(vertices=verts).convex_hull
 
 
@@ -210,23 +232,24 @@ class Task(TaskSpec):
 
     def scene(self) -> Scene:
         g = self.geometry
-        nut = Body("nut", nut_shapes(g), kind="dynamic", mass=NUT_MASS, friction=NUT_FRICTION,
-                   pose=self.nut_default)
+        nut = Body("nut", nut_shapes(g), kind="dynamic", mass=NUT_MASS, friction=NUT_FRICTION, pose=self.nut_default)
         peg = Body("peg", peg_shapes(g), kind="kinematic", friction=0.5, pose=self.peg_default)
         lo, hi = self.crop()
         return Scene(bodies=(C.table_body(), nut, peg), cameras=self.cameras(), crop_min=lo, crop_max=hi)
 
     def sample_initial_state(self, rng: np.random.Generator) -> InitialState:
-        nut = Pose((C.uniform(rng, *NUT_X), C.uniform(rng, *NUT_Y), self.geometry.nut_half_thick),
-                   yaw_quat(C.uniform(rng, *NUT_YAW)))
+        nut = Pose(
+            (C.uniform(rng, *NUT_X), C.uniform(rng, *NUT_Y), self.geometry.nut_half_thick), yaw_quat(C.uniform(rng, *NUT_YAW))
+        )
         return InitialState(object_poses={"nut": nut, "peg": self.peg_default})
 
     def success(self, state: SimState) -> bool:
         nut = state.object_poses["nut"].pa
         peg = state.object_poses["peg"].pa
         d = nut[:2] - peg[:2]
-        near = bool(np.abs(d).max() < self.success_xy) if self.success_metric == "box" \
-            else bool(np.linalg.norm(d) < self.success_xy)
+        near = (
+            bool(np.abs(d).max() < self.success_xy) if self.success_metric == "box" else bool(np.linalg.norm(d) < self.success_xy)
+        )
         return near and bool(nut[2] < self.success_z)
 
     # -- the scripted demonstrator ----------------------------------------------------------
@@ -275,8 +298,9 @@ class Task(TaskSpec):
         g_xy = nut.pa[:2] + Rn @ np.array([gx, rng.normal(0, 0.002)])  # grasp-pose jitter across the handle
         # the click on the handle: between the fingers and the ring, the part the hand never hides
         cx = min(gx + rng.uniform(0.012, 0.03), edge - 0.002)
-        click_handle = np.array([*(nut.pa[:2] + Rn @ np.array([cx, rng.uniform(-0.6, 0.6) * g_.handle_half_w])),
-                                 2 * g_.nut_half_thick])  # on the handle's top face
+        click_handle = np.array(
+            [*(nut.pa[:2] + Rn @ np.array([cx, rng.uniform(-0.6, 0.6) * g_.handle_half_w])), 2 * g_.nut_half_thick]
+        )  # on the handle's top face
         grasp_yaw, psi = self.grasp_plan(nyaw, pyaw, peg.pa[:2], gx)
         g_yaw = grasp_yaw + rng.normal(0, 0.03)
         top = 2 * g_.nut_half_thick

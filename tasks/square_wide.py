@@ -7,6 +7,7 @@ policy. The scene, randomization and success test are those of ``square`` before
 Robomimic's; the demonstrator is ``square``'s (with this variant's ranges it makes the same choices
 as before: the handle is taken with the tool along the nut's yaw and turned by less than 45 deg).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,9 +17,16 @@ from sphinx_lab.tasks import _common as C
 from sphinx_lab.tasks import square as sq
 
 TIGHT = sq.NutPegGeometry(
-    peg_half=0.015, peg_height=0.10, base_height=0.01, chamfer=0.004,
-    hole_half=0.015 + 0.008 / 2, ring_wall=0.012, nut_half_thick=0.006,
-    handle_center=-(0.019 + 0.012 + 0.07 / 2), handle_half_len=0.035, handle_half_w=0.01,
+    peg_half=0.015,
+    peg_height=0.10,
+    base_height=0.01,
+    chamfer=0.004,
+    hole_half=0.015 + 0.008 / 2,
+    ring_wall=0.012,
+    nut_half_thick=0.006,
+    handle_center=-(0.019 + 0.012 + 0.07 / 2),
+    handle_half_len=0.035,
+    handle_half_w=0.01,
 )
 """A 3 cm square peg 10 cm tall on a 1 cm base plate (4 mm chamfer), a nut with a 3.8 cm hole
 (8 mm clearance in total, 4 mm a side), a 6.2 cm ring 1.2 cm thick and a 7 x 2 cm handle."""

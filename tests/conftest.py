@@ -3,6 +3,7 @@
 The repository root goes on ``sys.path`` so the tests can import the folders that are run from the
 root and not installed (``ablations/``, ``exercises/``), whichever way pytest was started.
 """
+
 from __future__ import annotations
 
 import sys

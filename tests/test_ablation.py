@@ -2,6 +2,7 @@
 
 The dataset and cell steps are injected as small real functions (no simulator), so these run in
 seconds; the real end-to-end smoke sweep is in ``test_ablation_smoke.py``."""
+
 from __future__ import annotations
 
 import csv
@@ -103,8 +104,9 @@ def test_typos_in_modifiers_fail_at_definition():
         c.eval.episode = 5  # a plain attribute assignment: caught when the ablation probes its modifiers
 
     with pytest.raises(ab.ConfigKeyError, match="modifier 'typo'.*'eval.episode'.*did you mean 'episodes'"):
-        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bad", [typo])],
-                    table=ab.Table(rows=["bad"], cols=["task"]))
+        ab.Ablation(
+            "t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bad", [typo])], table=ab.Table(rows=["bad"], cols=["task"])
+        )
 
 
 def test_modifier_function_name_becomes_cell_name():
@@ -112,8 +114,9 @@ def test_modifier_function_name_becomes_cell_name():
     def big_batch(c):
         c.train.optim.batch_size = 128
 
-    abl = ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bs", [big_batch])],
-                      table=ab.Table(rows=["bs"], cols=["task"]))
+    abl = ab.Ablation(
+        "t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("bs", [big_batch])], table=ab.Table(rows=["bs"], cols=["task"])
+    )
     (cell,) = ab.expand(abl, ab.DEFAULT_BUDGETS["smoke"])
     assert cell.name == "can-big_batch" and cell.cfg.train.optim.batch_size == 128
     # the budget's preset is the start, the modifier wins, and the grid knobs reach the real configs
@@ -132,11 +135,20 @@ def test_cell_config_round_trips_through_json():
 
 def test_ablation_definition_errors():
     with pytest.raises(ab.AblationError, match="no modifier 'sphnx'"):
-        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
-                    table=ab.Table(rows=["m"], cols=["task"]), paper={("can", "sphnx"): 1.0})
+        ab.Ablation(
+            "t",
+            "t",
+            axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
+            table=ab.Table(rows=["m"], cols=["task"]),
+            paper={("can", "sphnx"): 1.0},
+        )
     with pytest.raises(ab.AblationError, match="every axis"):
-        ab.Ablation("t", "t", axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
-                    table=ab.Table(rows=[], cols=["task"]))
+        ab.Ablation(
+            "t",
+            "t",
+            axes=[ab.Axis("task", [ablations.CAN]), ab.Axis("m", [ablations.SPHINX])],
+            table=ab.Table(rows=[], cols=["task"]),
+        )
     with pytest.raises(ab.AblationError, match="duplicate"):
         ab.Axis("m", [ablations.SPHINX, ablations.SPHINX])
     with pytest.raises(ab.AblationError, match="unknown budget"):
@@ -261,8 +273,10 @@ def _cell_touching_dataset(cfg, cell_dir, dataset):
 def _save_cell(out, name, seed, cfg, successes, n):
     d = out / "cells" / name / f"seed{seed}"
     io.write_json(d / "config.json", {"cell": cfg.to_dict(), "dataset": "x.h5"})
-    io.write_json(d / "eval.json", ab.normalise_eval({"episodes": [{"success": i < successes} for i in range(n)]},
-                                                     train_s=10.0, eval_s=20.0))
+    io.write_json(
+        d / "eval.json",
+        ab.normalise_eval({"episodes": [{"success": i < successes} for i in range(n)]}, train_s=10.0, eval_s=20.0),
+    )
     io.write_json(d / "done", {})
 
 
@@ -290,8 +304,11 @@ def test_report_from_saved_results(tmp_path, capsys):
     header = rows[0]
     assert header[1].startswith("Can (20 demos)") and header[1].endswith("Vanilla") and header[6].endswith("SPHINX")
     assert rows[1][0] == "w/o Temp. Aug." and rows[2][0] == "w/ Temp. Aug."
-    col = {(t, m): 1 + 3 * ("can", "square").index(t) + ("vanilla", "vanilla_auxsp", "sphinx").index(m)
-           for t in ("can", "square") for m in ("vanilla", "vanilla_auxsp", "sphinx")}
+    col = {
+        (t, m): 1 + 3 * ("can", "square").index(t) + ("vanilla", "vanilla_auxsp", "sphinx").index(m)
+        for t in ("can", "square")
+        for m in ("vanilla", "vanilla_auxsp", "sphinx")
+    }
     for name, r in rates.items():
         t, m, ta = name.split("-")
         cell = rows[1 + ("no_ta", "ta").index(ta)][col[(t, m)]]
@@ -387,9 +404,14 @@ def test_ordering_checks_are_honest(tmp_path):
     abl = ablations.get("temporal_aug")
     out = tmp_path / "out"
     cells = {c.name: c for c in ab.expand(abl, abl.budget("teach"), tasks=["can", "square"], seeds=1)}
-    k = {"can-sphinx-ta": 45, "can-sphinx-no_ta": 20,            # 90 % vs 40 %: significant
-         "square-sphinx-ta": 26, "square-sphinx-no_ta": 25,      # 52 % vs 50 %: noise
-         "square-vanilla_auxsp-ta": 0, "square-vanilla-ta": 0}   # 0 ≥ 0: tied, not "holds"
+    k = {
+        "can-sphinx-ta": 45,
+        "can-sphinx-no_ta": 20,  # 90 % vs 40 %: significant
+        "square-sphinx-ta": 26,
+        "square-sphinx-no_ta": 25,  # 52 % vs 50 %: noise
+        "square-vanilla_auxsp-ta": 0,
+        "square-vanilla-ta": 0,
+    }  # 0 ≥ 0: tied, not "holds"
     for name, kk in k.items():
         _save_cell(out, name, 0, cells[name].cfg, kk, 50)
     checks = dict(ab.check_results(abl, ab.collect(abl, out)))
@@ -414,12 +436,14 @@ def test_protocol_states_seeds_per_cell_and_all_generation_time(tmp_path):
     for i, g in enumerate((30.0, 12.0)):
         io.write_json(ab.dataset_done_path(tmp_path / f"d{i}.h5"), {"gen_s": g})
     for j, (name, c) in enumerate(sorted(cells.items())):
-        for s in ((0, 1) if j == 0 else (0,)):
+        for s in (0, 1) if j == 0 else (0,):
             cfg = c.cfg.copy()
             cfg.seed = s
             _save_cell(out, name, s, cfg, 1, 2)
-            io.write_json(out / "cells" / name / f"seed{s}" / "config.json",
-                          {"cell": cfg.to_dict(), "dataset": str(tmp_path / f"d{j % 2}.h5")})
+            io.write_json(
+                out / "cells" / name / f"seed{s}" / "config.json",
+                {"cell": cfg.to_dict(), "dataset": str(tmp_path / f"d{j % 2}.h5")},
+            )
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
     assert "Seeds: differ by cell: 0 in 5 cell(s); 0, 1 in 1 cell(s)" in text
     assert "generation 42 s" in text
@@ -447,8 +471,9 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     for i, c in enumerate(teach):
         d = out / "cells" / c.name / "seed0"
         io.write_json(d / "config.json", {"cell": c.cfg.to_dict(), "dataset": "x.h5"})
-        io.write_json(d / "eval.json", ab.normalise_eval({"episodes": [{"success": True}]},
-                                                         train_result={"steps": 300 + 100 * i}))
+        io.write_json(
+            d / "eval.json", ab.normalise_eval({"episodes": [{"success": True}]}, train_result={"steps": 300 + 100 * i})
+        )
         io.write_json(d / "done", {})
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
     assert "Training: fixed 140 epochs per cell (the paper's protocol" in text and "300–800 steps per cell" in text

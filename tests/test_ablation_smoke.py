@@ -1,6 +1,7 @@
 """The real ablation sweep end to end (scripted demos -> training -> closed-loop evaluation in the
 PyBullet simulator): ``temporal_aug --budget smoke``, and a sweep killed with SIGKILL mid-cell
 that a re-run completes without redoing or losing a finished cell."""
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,21 @@ CELLS = [f"can-{m}-{t}" for m in ("vanilla", "vanilla_auxsp", "sphinx") for t in
 
 
 def _cmd(out, datasets, workers=1):
-    return [sys.executable, "-m", "ablations.run", "temporal_aug", "--budget", "smoke", "--out", str(out),
-            "--datasets", str(datasets), "--workers", str(workers), "--no-progress"]
+    return [
+        sys.executable,
+        "-m",
+        "ablations.run",
+        "temporal_aug",
+        "--budget",
+        "smoke",
+        "--out",
+        str(out),
+        "--datasets",
+        str(datasets),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +75,9 @@ def test_sigkill_mid_cell_then_resume(tmp_path, datasets):
     """Kill the runner (SIGKILL, no clean-up) while a cell runs; the re-run finishes the sweep,
     redoes no finished cell and loses none."""
     out = tmp_path / "out"
-    proc = subprocess.Popen(_cmd(out, datasets, workers=2), cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        _cmd(out, datasets, workers=2), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
 
     def done_cells():
         return sorted(p.parent.parent.name for p in out.glob("cells/*/seed0/done"))

@@ -1,4 +1,5 @@
 """The sphinx-lab command line: doctor, inspect, error handling."""
+
 import os
 import subprocess
 import sys
@@ -7,8 +8,8 @@ import numpy as np
 import pytest
 
 from sphinx_lab.cli import main
-from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
+from sphinx_lab.data.writer import DatasetWriter
 
 
 def cli(*args, env=None):
@@ -90,8 +91,29 @@ def test_train_preset_with_nested_overrides(tiny_dataset, tmp_path, capsys):
     from sphinx_lab.train import PRESETS, load_checkpoint
 
     out = tmp_path / "run"
-    assert main(["train", "waypoint", "smoke", "--dataset", tiny_dataset, "--out", str(out), "--policy.n-layer", "2",
-                 "--optim.steps", "3", "--data.alpha", "0.5", "--no-progress", "--threads", "1"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "waypoint",
+                "smoke",
+                "--dataset",
+                tiny_dataset,
+                "--out",
+                str(out),
+                "--policy.n-layer",
+                "2",
+                "--optim.steps",
+                "3",
+                "--data.alpha",
+                "0.5",
+                "--no-progress",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     ck = load_checkpoint(str(out))
     assert ck["step"] == 3 and ck["policy_config"]["n_layer"] == 2
     assert ck["train_config"]["data"]["alpha"] == 0.5
@@ -115,12 +137,15 @@ def test_train_usage_errors_exit_2(tiny_dataset, tmp_path, capsys):
     assert "different config" in err and "policy.method" in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("args,msg", [
-    (["train", "waypoint", "smoke", "--policy.method", "bogus"], "unknown method 'bogus'"),
-    (["train", "waypoint", "smoke", "--policy.n-head", "3"], "must be divisible by n_head"),
-    (["eval", "--episodes", "0"], "--episodes must be an integer >= 1"),
-    (["generate", "--episodes", "0", "--backend", "pybullet"], "episodes"),
-])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["train", "waypoint", "smoke", "--policy.method", "bogus"], "unknown method 'bogus'"),
+        (["train", "waypoint", "smoke", "--policy.n-head", "3"], "must be divisible by n_head"),
+        (["eval", "--episodes", "0"], "--episodes must be an integer >= 1"),
+        (["generate", "--episodes", "0", "--backend", "pybullet"], "episodes"),
+    ],
+)
 def test_bad_config_values_are_one_error_line_even_through_tyro(args, msg, tmp_path):
     """A ConfigError raised while tyro builds a (nested) config reaches the one-line error path."""
     r = cli(*args, "--out", str(tmp_path / "o")) if args[0] != "train" else cli(*args)

@@ -1,4 +1,5 @@
 """sphinx_lab.config: dotted paths, checked overrides, dict round trips of nested configs."""
+
 import json
 from dataclasses import dataclass, field
 from typing import Optional

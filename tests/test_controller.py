@@ -1,4 +1,5 @@
 """The pure linear waypoint controller, driven by an ideal (perfect-tracking) and a lagging arm."""
+
 import math
 
 import numpy as np

@@ -1,5 +1,6 @@
 """Issue 15, items 6, 7 and 8 (dataset part): every array is validated on read, plain `inspect`
 runs a light validation, a mistyped flag is an error, and corrupt attributes are DatasetErrors."""
+
 import json
 import os
 import subprocess
@@ -12,8 +13,8 @@ import pytest
 from sphinx_lab.cli import main
 from sphinx_lab.data.format import DatasetError
 from sphinx_lab.data.reader import HybridDataset
-from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
+from sphinx_lab.data.writer import DatasetWriter
 
 
 def _dataset(path, n=2, **kw):
@@ -46,19 +47,30 @@ CASES = {
     # name: (field, edit, expected message part)
     "nan_waypoint": ("waypoint", lambda a: _nan_at(a, (2, 1)), "NaN or Inf at step 2"),
     "nan_salient_on_waypoint_step": ("salient", lambda a: _nan_at(a, (0, 0)), "NaN or Inf on a waypoint step at step 0"),
-    "inf_action": ("action", lambda a: np.where(np.arange(len(a))[:, None] == 3, np.inf, a).astype(np.float32),
-                   "NaN or Inf at step 3"),
+    "inf_action": (
+        "action",
+        lambda a: np.where(np.arange(len(a))[:, None] == 3, np.inf, a).astype(np.float32),
+        "NaN or Inf at step 3",
+    ),
     "nan_ee_pos": ("ee_pos", lambda a: _nan_at(a, (1, 2)), "NaN or Inf at step 1"),
     "float_segment_start": ("segment_start", lambda a: _nan_at(a, 5), "dtype float32, expected int32"),
     "float_mode": ("mode", lambda a: (a + 0.5 * (np.arange(len(a)) == 4)).astype(np.float32), "dtype float32, expected uint8"),
-    "bad_mode_value": ("mode", lambda a: np.where(np.arange(len(a)) == 4, 7, a).astype(np.uint8),
-                       "invalid mode value 7 at step 4"),
-    "segment_start_off": ("segment_start", lambda a: np.where(np.arange(len(a)) == 3, a + 1, a).astype(np.int32),
-                          "has segment_start"),
-    "segment_len_mixed": ("segment_len", lambda a: np.where(np.arange(len(a)) == 3, a + 1, a).astype(np.int32),
-                          "segment_len"),
-    "segment_id_backwards": ("segment_id", lambda a: np.where(np.arange(len(a)) == len(a) - 1, 0, a).astype(np.int32),
-                             "non-decreasing"),
+    "bad_mode_value": (
+        "mode",
+        lambda a: np.where(np.arange(len(a)) == 4, 7, a).astype(np.uint8),
+        "invalid mode value 7 at step 4",
+    ),
+    "segment_start_off": (
+        "segment_start",
+        lambda a: np.where(np.arange(len(a)) == 3, a + 1, a).astype(np.int32),
+        "has segment_start",
+    ),
+    "segment_len_mixed": ("segment_len", lambda a: np.where(np.arange(len(a)) == 3, a + 1, a).astype(np.int32), "segment_len"),
+    "segment_id_backwards": (
+        "segment_id",
+        lambda a: np.where(np.arange(len(a)) == len(a) - 1, 0, a).astype(np.int32),
+        "non-decreasing",
+    ),
     "wrong_shape_waypoint": ("waypoint", lambda a: a[:, :6], "per-step shape (6,), expected (7,)"),
     "short_gripper": ("gripper", lambda a: a[:-1], "expected"),
     "unnormalised_quat": ("ee_quat", lambda a: a * 2, "unit quaternion"),
@@ -108,12 +120,15 @@ def test_duplicate_seeds_are_a_validation_error(tmp_path):
     assert r.returncode == 2 and "seed 0 is stored twice" in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("attr,value,msg", [
-    ("schema_version", "one", "is not an integer"),
-    ("committed", "[not json", "not valid JSON"),
-    ("package_versions", "{oops", "not valid JSON"),
-    ("committed", '{"a": 1}', "corrupt episode index"),
-])
+@pytest.mark.parametrize(
+    "attr,value,msg",
+    [
+        ("schema_version", "one", "is not an integer"),
+        ("committed", "[not json", "not valid JSON"),
+        ("package_versions", "{oops", "not valid JSON"),
+        ("committed", '{"a": 1}', "corrupt episode index"),
+    ],
+)
 def test_bad_root_attributes_are_dataset_errors(tmp_path, attr, value, msg):
     p = _dataset(tmp_path / "d.h5")
     with h5py.File(p, "a") as f:
@@ -125,10 +140,15 @@ def test_bad_root_attributes_are_dataset_errors(tmp_path, attr, value, msg):
     assert r.returncode == 2 and "error:" in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("attr,value,msg", [
-    ("controller", "{bad", "not valid JSON"), ("cameras", "", "not valid JSON"), ("seed", "x", "is not an integer"),
-    ("num_steps", 3, "num_steps 3 but the arrays hold"),
-])
+@pytest.mark.parametrize(
+    "attr,value,msg",
+    [
+        ("controller", "{bad", "not valid JSON"),
+        ("cameras", "", "not valid JSON"),
+        ("seed", "x", "is not an integer"),
+        ("num_steps", 3, "num_steps 3 but the arrays hold"),
+    ],
+)
 def test_bad_episode_attributes_are_dataset_errors(tmp_path, attr, value, msg):
     p = _dataset(tmp_path / "d.h5")
     with h5py.File(p, "a") as f:

@@ -4,6 +4,7 @@ checkpoint's weights (item 4), and one clean error path for bad input (item 8, t
 The keying tests run the real :func:`sphinx_lab.evaluate.run` with the simulator and the rollout
 replaced by fakes that echo what they were given (fast, no rendering); the bad-input tests run the
 command line in a subprocess, as a user would."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,8 +38,20 @@ def _make_ckpt(path: Path, task: str = "can", seed: int = 0) -> Path:
     pcfg = WaypointPolicyConfig(n_layer=1, n_embd=32, n_head=2, num_points=64, dropout=0.0, attn_dropout=0.0)
     m = WaypointPolicy(pcfg)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": m.state_dict(), "ema": m.state_dict(), "optimizer": {}, "step": 1, "total_steps": 1,
-                "policy_config": to_dict(pcfg), "task": task, "controller": {}, "code_version": "test"}, path)
+    torch.save(
+        {
+            "model": m.state_dict(),
+            "ema": m.state_dict(),
+            "optimizer": {},
+            "step": 1,
+            "total_steps": 1,
+            "policy_config": to_dict(pcfg),
+            "task": task,
+            "controller": {},
+            "code_version": "test",
+        },
+        path,
+    )
     return path
 
 
@@ -76,10 +89,24 @@ def fake_sim(monkeypatch):
 
     def rollout(sim, policy, ctl_cfg, seed, max_steps, max_decisions, rng, frames=None, keep_obs=False):
         calls.append(seed)
-        return {"seed": int(seed), "success": seed % 2 == 0, "steps": 3, "decisions": 1, "renders": 1,
-                "reason": "success" if seed % 2 == 0 else "step_cap", "ik_failures": 0, "wall_s": 0.0, "render_s": 0.0,
-                "policy_s": 0.0, "waypoints": [], "task": sim.spec.name, "speed": ctl_cfg.speed,
-                "max_decisions": max_decisions, "max_steps": max_steps, "gif": frames is not None}
+        return {
+            "seed": int(seed),
+            "success": seed % 2 == 0,
+            "steps": 3,
+            "decisions": 1,
+            "renders": 1,
+            "reason": "success" if seed % 2 == 0 else "step_cap",
+            "ik_failures": 0,
+            "wall_s": 0.0,
+            "render_s": 0.0,
+            "policy_s": 0.0,
+            "waypoints": [],
+            "task": sim.spec.name,
+            "speed": ctl_cfg.speed,
+            "max_decisions": max_decisions,
+            "max_steps": max_steps,
+            "gif": frames is not None,
+        }
 
     monkeypatch.setattr(evaluate, "_make_sim", make_sim)
     monkeypatch.setattr(evaluate, "rollout", rollout)
@@ -152,8 +179,9 @@ def test_legacy_results_without_a_key_are_not_reused(run_dir, fake_sim):
     out = run_dir / "eval_pybullet" / "episodes"
     out.mkdir(parents=True)
     for i in range(2):  # written by the old code: no eval_key, and labelled another task
-        (out / f"ep_{100_000 + i:07d}.json").write_text(json.dumps(
-            {"seed": 100_000 + i, "success": True, "steps": 1, "decisions": 1, "reason": "success", "task": "square"}))
+        (out / f"ep_{100_000 + i:07d}.json").write_text(
+            json.dumps({"seed": 100_000 + i, "success": True, "steps": 1, "decisions": 1, "reason": "success", "task": "square"})
+        )
     s = evaluate.run(_cfg(run_dir))
     assert s["new_episodes"] == 2 and all(r["task"] == "can" for r in _records(s))
     assert Path(s["results_dir"]).parent == run_dir / "eval_pybullet"
@@ -205,9 +233,19 @@ def test_a_run_that_never_started_leaves_no_folder(run_dir, monkeypatch, tmp_pat
 
 
 def test_config_checks_at_construction():
-    for bad in ({"episodes": 0}, {"speed": 0.0}, {"speed": float("nan")}, {"backend": "bogus"}, {"num_points": 0},
-                {"max_decisions": 0}, {"max_steps": 0}, {"seed_offset": -1}, {"gif": -1}, {"threads": 0},
-                {"device": "bogus"}):
+    for bad in (
+        {"episodes": 0},
+        {"speed": 0.0},
+        {"speed": float("nan")},
+        {"backend": "bogus"},
+        {"num_points": 0},
+        {"max_decisions": 0},
+        {"max_steps": 0},
+        {"seed_offset": -1},
+        {"gif": -1},
+        {"threads": 0},
+        {"device": "bogus"},
+    ):
         with pytest.raises(ConfigError):
             EvalConfig(**bad)
     ok = EvalConfig(episodes=2, progress=False)  # the ablation grid's default
@@ -233,8 +271,9 @@ def test_unreadable_checkpoints_are_checkpoint_errors(tmp_path):
 
 def _cli(args):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "sphinx_lab", "eval", *args], capture_output=True, text=True,
-                          timeout=300, env=env, cwd=str(ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "sphinx_lab", "eval", *args], capture_output=True, text=True, timeout=300, env=env, cwd=str(ROOT)
+    )
 
 
 def _assert_one_error_line(r, *words):

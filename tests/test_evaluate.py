@@ -1,4 +1,5 @@
 """Closed-loop evaluation: real rollouts in the simulators (the Wilson interval: test_stats.py)."""
+
 import json
 
 import numpy as np
@@ -37,12 +38,24 @@ class ScriptedWaypointPolicy:
         from sphinx_lab.geometry import tool_euler
 
         if self.i >= len(self.segments):
-            return {"mode": 2, "pos": obs.ee_pos, "quat": obs.ee_quat, "euler": tool_euler(obs.ee_quat), "gripper": obs.gripper,
-                    "mode_probs": np.array([0, 0, 1.0])}
+            return {
+                "mode": 2,
+                "pos": obs.ee_pos,
+                "quat": obs.ee_quat,
+                "euler": tool_euler(obs.ee_quat),
+                "gripper": obs.gripper,
+                "mode_probs": np.array([0, 0, 1.0]),
+            }
         s = self.segments[self.i]
         self.i += 1
-        return {"mode": 0, "pos": s.pose.pa, "quat": s.pose.qa, "euler": tool_euler(s.pose.qa), "gripper": s.gripper,
-                "mode_probs": np.array([1.0, 0, 0])}
+        return {
+            "mode": 0,
+            "pos": s.pose.pa,
+            "quat": s.pose.qa,
+            "euler": tool_euler(s.pose.qa),
+            "gripper": s.gripper,
+            "mode_probs": np.array([1.0, 0, 0]),
+        }
 
 
 @pytest.mark.sim
@@ -84,8 +97,16 @@ def test_eval_run_writes_results_and_resumes(tmp_path, backend):
     assert info["success"], info["error"]
     DatasetWriter(data, task=spec.name, task_spec_hash=spec.spec_hash(), backend=backend).append(ep)
     train_run(preset("smoke", dataset=data, out=str(tmp_path / "run"), progress=False, threads=1, **{"optim.steps": 3}))
-    cfg = EvalConfig(ckpt=str(tmp_path / "run"), episodes=1, backend=backend, max_steps=40, max_decisions=5, progress=False,
-                     num_points=512, plot=1)
+    cfg = EvalConfig(
+        ckpt=str(tmp_path / "run"),
+        episodes=1,
+        backend=backend,
+        max_steps=40,
+        max_decisions=5,
+        progress=False,
+        num_points=512,
+        plot=1,
+    )
     s = run(cfg)
     assert s["episodes"] == 1 and s["task"] == "can" and 0.0 <= s["success_rate"] <= 1.0
     assert s["wilson95"][0] <= s["success_rate"] <= s["wilson95"][1]

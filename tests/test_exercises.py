@@ -1,5 +1,6 @@
 """The classroom exercises: every check fails on the blank stub, passes on the solution, and
 catches plausible wrong solutions; the solutions agree with hand computations."""
+
 from __future__ import annotations
 
 import inspect
@@ -96,11 +97,21 @@ def test_missing_exercises_folder_is_a_clear_error(tmp_path, monkeypatch):
 
 def test_module_cli_from_the_repo_root():
     root = Path(__file__).resolve().parents[1]
-    r = subprocess.run([sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout", "--solution"], cwd=root,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout", "--solution"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0 and "PASS topk_readout" in r.stdout, r.stderr
-    r = subprocess.run([sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout"], cwd=root,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "sphinx_lab.exercises", "check", "topk_readout"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 1 and "YOUR CODE HERE" in r.stderr
 
 
@@ -298,8 +309,14 @@ def _wrong_threshold_mask(pred_offset, xyz, waypoint_pos, target):
     return ((err * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)).mean()
 
 
-OFFSET_WRONG = [_wrong_weighted_by_target, _wrong_sign, _wrong_unmasked, _wrong_detached, _wrong_nan_on_empty_mask,
-                _wrong_threshold_mask]
+OFFSET_WRONG = [
+    _wrong_weighted_by_target,
+    _wrong_sign,
+    _wrong_unmasked,
+    _wrong_detached,
+    _wrong_nan_on_empty_mask,
+    _wrong_threshold_mask,
+]
 
 
 @pytest.mark.parametrize("seed", range(5))

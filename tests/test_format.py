@@ -1,4 +1,5 @@
 """Hybrid dataset format: round trip, bad files, crash safety."""
+
 import json
 import signal
 import subprocess
@@ -10,11 +11,9 @@ import numpy as np
 import pytest
 
 from sphinx_lab.data.format import SCHEMA_VERSION, STEP_FIELDS, DatasetError, validate_episode_arrays
-
 from sphinx_lab.data.reader import HybridDataset
-
-from sphinx_lab.data.writer import DatasetWriter
 from sphinx_lab.data.synthetic import synthetic_episode
+from sphinx_lab.data.writer import DatasetWriter
 
 
 def _write(path, eps, task="synthetic"):

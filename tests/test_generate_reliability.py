@@ -1,5 +1,6 @@
 """Issue 15, items 1, 2, 3 and 8 (generate part): one writer per file, readers that hold the
 file open, a full disk, and bad `generate` input that fails before anything is created."""
+
 import json
 import os
 import subprocess
@@ -13,8 +14,8 @@ import pytest
 from sphinx_lab import generate, tasks
 from sphinx_lab.cli import main
 from sphinx_lab.data.reader import HybridDataset
-from sphinx_lab.data.writer import DatasetWriter, writer_lock_path
 from sphinx_lab.data.synthetic import synthetic_episode
+from sphinx_lab.data.writer import DatasetWriter, writer_lock_path
 from sphinx_lab.errors import BackendError, ConfigError, LockError
 
 PY = sys.executable
@@ -55,13 +56,33 @@ HOLDER = textwrap.dedent("""
 
 def test_second_generate_on_the_same_out_fails_at_once_naming_the_pid(tmp_path):
     out = tmp_path / "same.h5"
-    holder = subprocess.Popen([PY, "-c", HOLDER, str(out), "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env=ENV)
+    holder = subprocess.Popen(
+        [PY, "-c", HOLDER, str(out), "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
+    )
     try:
         _wait_line(holder, "ready")
         t0 = time.time()
-        r = subprocess.run([PY, "-m", "sphinx_lab", "generate", "--task", "can", "--backend", "pybullet", "--episodes", "2",
-                            "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=300, env=ENV)
+        r = subprocess.run(
+            [
+                PY,
+                "-m",
+                "sphinx_lab",
+                "generate",
+                "--task",
+                "can",
+                "--backend",
+                "pybullet",
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=ENV,
+        )
         assert r.returncode == 2, r.stderr
         assert f"pid {holder.pid}" in r.stderr and "in use" in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
@@ -159,8 +180,13 @@ FILLER = textwrap.dedent("""
 
 
 def _fill(path, mode, kib=1500):
-    return subprocess.run(["bash", "-c", f'ulimit -f {kib}; exec "$0" -c "$1" "$2" "$3"', PY, FILLER, str(path), mode],
-                          capture_output=True, text=True, timeout=300, env=ENV)
+    return subprocess.run(
+        ["bash", "-c", f'ulimit -f {kib}; exec "$0" -c "$1" "$2" "$3"', PY, FILLER, str(path), mode],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=ENV,
+    )
 
 
 def _resume_and_check(path, committed_before):
@@ -222,14 +248,18 @@ def test_disk_full_preallocation_is_exact_for_the_file_size_limit(tmp_path):
 
 # ---- 8. bad generate input: one line, exit 2, nothing left behind --------------------------------
 
-@pytest.mark.parametrize("args,msg", [
-    (["--episodes", "0"], "--episodes must be an integer >= 1"),
-    (["--backend", "bogus"], "unknown backend 'bogus'; known backends: maniskill, pybullet"),
-    (["--num-points", "0"], "--num-points must be an integer >= 1"),
-    (["--task", "bogus"], "unknown task 'bogus'; known tasks:"),
-    (["--workers", "0"], "--workers must be an integer >= 1"),
-    (["--max-attempts-factor", "nan"], "--max-attempts-factor must be a finite number"),
-])
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--episodes", "0"], "--episodes must be an integer >= 1"),
+        (["--backend", "bogus"], "unknown backend 'bogus'; known backends: maniskill, pybullet"),
+        (["--num-points", "0"], "--num-points must be an integer >= 1"),
+        (["--task", "bogus"], "unknown task 'bogus'; known tasks:"),
+        (["--workers", "0"], "--workers must be an integer >= 1"),
+        (["--max-attempts-factor", "nan"], "--max-attempts-factor must be a finite number"),
+    ],
+)
 def test_generate_bad_options_are_one_line_errors(tmp_path, capsys, args, msg):
     out = tmp_path / "x.h5"
     assert main(["generate", "--backend", "pybullet", *args, "--out", str(out), "--no-progress"]) == 2
@@ -252,10 +282,15 @@ def test_generate_bad_out_paths(tmp_path, capsys):
     folder = tmp_path / "adir"
     folder.mkdir()
     before = sorted(p.name for p in tmp_path.iterdir())
-    for out, msg in ((text, "exists and is not an HDF5 dataset"), (folder, "is a folder"),
-                     ("/proc/sphinx_lab_test/x.h5", "cannot create files in /proc")):
-        assert main(["generate", "--task", "can", "--backend", "pybullet", "--episodes", "1", "--out", str(out),
-                     "--no-progress"]) == 2, out
+    for out, msg in (
+        (text, "exists and is not an HDF5 dataset"),
+        (folder, "is a folder"),
+        ("/proc/sphinx_lab_test/x.h5", "cannot create files in /proc"),
+    ):
+        assert (
+            main(["generate", "--task", "can", "--backend", "pybullet", "--episodes", "1", "--out", str(out), "--no-progress"])
+            == 2
+        ), out
         assert msg in capsys.readouterr().err
     assert text.read_text() == "my notes"
     assert sorted(p.name for p in tmp_path.iterdir()) == before and list(folder.iterdir()) == []
@@ -269,8 +304,13 @@ def test_generate_bad_out_paths(tmp_path, capsys):
 
 
 def test_generate_bad_input_through_the_real_cli_has_no_traceback(tmp_path):
-    r = subprocess.run([PY, "-m", "sphinx_lab", "generate", "--episodes", "0", "--out", str(tmp_path / "x.h5")],
-                       capture_output=True, text=True, timeout=300, env=ENV)
+    r = subprocess.run(
+        [PY, "-m", "sphinx_lab", "generate", "--episodes", "0", "--out", str(tmp_path / "x.h5")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=ENV,
+    )
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
     assert list(tmp_path.iterdir()) == []
 

@@ -1,12 +1,13 @@
 """Geometry core: rotations, back-projection/fusion/crop, FPS, nearest point."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from sphinx_lab import geometry as G
 
-
 # ---------------------------------------------------------------- rotations
+
 
 def test_euler_matches_scipy_extrinsic_xyz():
     rng = np.random.default_rng(0)
@@ -133,6 +134,7 @@ def test_pixel_offset_shifts_points():
 
 
 # ---------------------------------------------------------------- FPS / nearest
+
 
 def test_fps_matches_brute_force_reference():
     rng = np.random.default_rng(3)

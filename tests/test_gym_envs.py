@@ -6,6 +6,7 @@ observation held no object pose, and an unseeded reset always gave the same scen
 gymnasium's ``check_env`` through ManiSkill's ``CPUGymWrapper``. One env per task is created once
 per module (creation costs seconds) and reused.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,8 +35,9 @@ POSE_DIM = 7  # position + wxyz quaternion
 
 
 def _make(env_id: str, **kw):
-    return CPUGymWrapper(gym.make(env_id, obs_mode="state", sim_backend=ms._DEVICE.sim_backend,
-                                  render_backend=ms._DEVICE.render_backend, **kw))
+    return CPUGymWrapper(
+        gym.make(env_id, obs_mode="state", sim_backend=ms._DEVICE.sim_backend, render_backend=ms._DEVICE.render_backend, **kw)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -88,8 +90,9 @@ def test_state_obs_holds_the_scene(envs, name):
     for a in scene.articulations:
         pose = init.articulation_poses.get(a.name, a.pose)
         assert np.allclose(extra["articulation_pose"][a.name][0, :3].numpy(), pose.pa, atol=1e-5)
-        assert np.allclose(extra["articulation_qpos"][a.name][0].numpy(),
-                           [init.joint_positions.get(a.joint_name, 0.0)], atol=1e-5)
+        assert np.allclose(
+            extra["articulation_qpos"][a.name][0].numpy(), [init.joint_positions.get(a.joint_name, 0.0)], atol=1e-5
+        )
 
 
 def test_unseeded_reset_draws_a_fresh_scene(envs):
@@ -223,10 +226,15 @@ def test_check_env_passes_on_our_env(envs):
     check_env(envs["can"], **_CHECK)
 
 
-@pytest.mark.xfail(strict=True, raises=_KnownUpstreamFailure, reason=(
-    "known upstream issue, ManiSkill 3.0.1: BaseEnv.reset never seeds gymnasium's env.np_random "
-    "(no super().reset(seed=seed)), so check_env's reset-seed check fails on stock PickCube-v1 with "
-    "'Expects the random number generator to have been generated given a seed was passed to reset'"))
+@pytest.mark.xfail(
+    strict=True,
+    raises=_KnownUpstreamFailure,
+    reason=(
+        "known upstream issue, ManiSkill 3.0.1: BaseEnv.reset never seeds gymnasium's env.np_random "
+        "(no super().reset(seed=seed)), so check_env's reset-seed check fails on stock PickCube-v1 with "
+        "'Expects the random number generator to have been generated given a seed was passed to reset'"
+    ),
+)
 def test_check_env_on_stock_pickcube():
     env = _make("PickCube-v1")
     try:
@@ -239,10 +247,15 @@ def test_check_env_on_stock_pickcube():
         env.close()
 
 
-@pytest.mark.xfail(strict=True, raises=_KnownUpstreamFailure, reason=(
-    "known upstream issue, ManiSkill 3.0.1: its TimeLimitWrapper and CPUGymWrapper do not inherit "
-    "gymnasium.utils.RecordConstructorArgs, so env.spec.make() (check_env's close check) "
-    "fails with 'TimeLimitWrapper wrapper does not inherit from `gymnasium.utils.RecordConstructorArgs`'"))
+@pytest.mark.xfail(
+    strict=True,
+    raises=_KnownUpstreamFailure,
+    reason=(
+        "known upstream issue, ManiSkill 3.0.1: its TimeLimitWrapper and CPUGymWrapper do not inherit "
+        "gymnasium.utils.RecordConstructorArgs, so env.spec.make() (check_env's close check) "
+        "fails with 'TimeLimitWrapper wrapper does not inherit from `gymnasium.utils.RecordConstructorArgs`'"
+    ),
+)
 def test_check_env_close_check_rebuilds_from_spec(envs):
     try:
         check_env(envs["can"], skip_render_check=True)

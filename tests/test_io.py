@@ -1,4 +1,5 @@
 """sphinx_lab.io: atomic writes, JSON conversion, and advisory file locks across processes."""
+
 import json
 import os
 import signal
@@ -70,13 +71,26 @@ class _Outer:
 
 def test_to_jsonable_round_trips_numpy_dataclasses_and_paths(tmp_path):
     obj = {
-        "f32": np.float32(0.25), "f64": np.float64(1.5), "i": np.int64(7), "u8": np.uint8(200), "b": np.bool_(True),
-        "arr": np.array([[1.0, 2.5], [3.0, -4.0]], np.float32), "path": Path("/tmp/x.h5"), "tuple": (1, np.int32(2)),
+        "f32": np.float32(0.25),
+        "f64": np.float64(1.5),
+        "i": np.int64(7),
+        "u8": np.uint8(200),
+        "b": np.bool_(True),
+        "arr": np.array([[1.0, 2.5], [3.0, -4.0]], np.float32),
+        "path": Path("/tmp/x.h5"),
+        "tuple": (1, np.int32(2)),
         "cfg": _Outer("run", _Inner(Path("data/can.h5"))),
     }
     expected = {
-        "f32": 0.25, "f64": 1.5, "i": 7, "u8": 200, "b": True, "arr": [[1.0, 2.5], [3.0, -4.0]], "path": "/tmp/x.h5",
-        "tuple": [1, 2], "cfg": {"name": "run", "inner": {"where": "data/can.h5", "shape": [2, 3]}, "values": [0, 1, 2]},
+        "f32": 0.25,
+        "f64": 1.5,
+        "i": 7,
+        "u8": 200,
+        "b": True,
+        "arr": [[1.0, 2.5], [3.0, -4.0]],
+        "path": "/tmp/x.h5",
+        "tuple": [1, 2],
+        "cfg": {"name": "run", "inner": {"where": "data/can.h5", "shape": [2, 3]}, "values": [0, 1, 2]},
     }
     assert io.to_jsonable({3: "a", np.int64(4): "b"}) == {"3": "a", "4": "b"}  # keys become strings
     plain = io.to_jsonable(obj)

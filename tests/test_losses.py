@@ -63,8 +63,9 @@ def test_offset_loss_empty_mask_and_tiny_weights(weighting):
     assert float(loss) == pytest.approx((0.0 + 1.0 + 4.0) / 3, rel=1e-9)
     loss.backward()
     assert torch.isfinite(pred.grad).all() and float(pred.grad[0].abs().sum()) == 0.0
-    only_empty = losses.offset_loss(torch.zeros(1, 2, 3), torch.zeros(1, 2, 3), torch.ones(1, 3), torch.zeros(1, 2),
-                                    weighting=weighting)
+    only_empty = losses.offset_loss(
+        torch.zeros(1, 2, 3), torch.zeros(1, 2, 3), torch.ones(1, 3), torch.zeros(1, 2), weighting=weighting
+    )
     assert float(only_empty) == 0.0
 
 

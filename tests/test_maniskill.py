@@ -2,6 +2,7 @@
 
 One backend per task is created once per module (env creation costs 5-9 s) and reused.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,17 +10,16 @@ import pytest
 from helpers import Lazy
 
 from sphinx_lab import tasks
-from sphinx_lab.errors import ConfigError
 from sphinx_lab.controller import ControllerConfig
 from sphinx_lab.data.format import STEP_FIELDS
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.writer import DatasetWriter
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.geometry import tool_euler
-from sphinx_lab.spec import Pose, WaypointSegment
-
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim import render_device
 from sphinx_lab.sim.base import IKError, SimConfig, make_backend
+from sphinx_lab.spec import Pose, WaypointSegment
 
 pytestmark = pytest.mark.sim
 
@@ -91,8 +91,9 @@ def test_reset_with_the_same_seed_is_identical(sims, name):
     assert np.array_equal(oa.points_xyz, ob.points_xyz) and np.array_equal(oa.wrist_rgb, ob.wrist_rgb)
     # a different seed gives a different scene
     c = sim.reset(5)
-    assert any(not np.allclose(c.object_poses[k].pa, b.object_poses[k].pa) for k in b.object_poses) or \
-        any(not np.allclose(c.articulation_poses[k].pa, b.articulation_poses[k].pa) for k in b.articulation_poses)
+    assert any(not np.allclose(c.object_poses[k].pa, b.object_poses[k].pa) for k in b.object_poses) or any(
+        not np.allclose(c.articulation_poses[k].pa, b.articulation_poses[k].pa) for k in b.articulation_poses
+    )
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -231,14 +232,21 @@ def test_unreachable_waypoint_is_detected(sims):
 def test_registered_env_works_with_gym_make():
     import gymnasium as gym
 
-    env = gym.make(ms.ENV_IDS["drawer"], obs_mode="state", control_mode="pd_ee_pose",
-                   sim_backend=ms._DEVICE.sim_backend, render_backend=ms._DEVICE.render_backend)
+    env = gym.make(
+        ms.ENV_IDS["drawer"],
+        obs_mode="state",
+        control_mode="pd_ee_pose",
+        sim_backend=ms._DEVICE.sim_backend,
+        render_backend=ms._DEVICE.render_backend,
+    )
     try:
         obs, info = env.reset(seed=3)
         base = env.unwrapped
         assert base.task_spec.name == "drawer"
         st = base.sim_state()
-        assert np.allclose(st.articulation_poses["cabinet"].pa, tasks.get("drawer").initial_state(3).articulation_poses["cabinet"].pa, atol=1e-5)
+        assert np.allclose(
+            st.articulation_poses["cabinet"].pa, tasks.get("drawer").initial_state(3).articulation_poses["cabinet"].pa, atol=1e-5
+        )
         a = env.action_space.sample() * 0
         tcp = base.agent.tcp.pose.raw_pose[0].numpy()
         a[:3] = tcp[:3] - np.asarray(ms.ROBOT_BASE_POS)

@@ -5,6 +5,7 @@ Notebooks are stored only as jupytext percent scripts (``notebooks/NN_name.py``)
 Jupyter with the jupytext extension, or convert it with ``jupytext --to notebook notebooks/01_tour.py``.
 A notebook that fails to import a module of the project fails its test (nothing is skipped).
 """
+
 from __future__ import annotations
 
 import json
@@ -74,13 +75,17 @@ def execute_notebook(path: Path, workdir: Path, budget: str = "smoke", solutions
 
     nb = jupytext.read(path)
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    env_keep = {k: os.environ.get(k) for k in ("SPHINX_LAB_NB_BUDGET", "SPHINX_LAB_NB_OUT", "SPHINX_LAB_NB_SOLUTIONS",
-                                               "MPLBACKEND")}
+    env_keep = {
+        k: os.environ.get(k) for k in ("SPHINX_LAB_NB_BUDGET", "SPHINX_LAB_NB_OUT", "SPHINX_LAB_NB_SOLUTIONS", "MPLBACKEND")
+    }
     os.environ.pop("MPLBACKEND", None)  # let ipykernel use its inline backend (figures become PNG outputs)
-    os.environ.update(SPHINX_LAB_NB_BUDGET=budget, SPHINX_LAB_NB_OUT=str(workdir), SPHINX_LAB_NB_SOLUTIONS="1" if solutions else "0")
+    os.environ.update(
+        SPHINX_LAB_NB_BUDGET=budget, SPHINX_LAB_NB_OUT=str(workdir), SPHINX_LAB_NB_SOLUTIONS="1" if solutions else "0"
+    )
     try:
-        client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
-                                         resources={"metadata": {"path": str(ROOT)}})
+        client = nbclient.NotebookClient(
+            nb, timeout=CELL_TIMEOUT_S, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+        )
         client.execute()
     finally:
         for k, v in env_keep.items():
@@ -138,9 +143,12 @@ def test_notebook_executes(name, nb_out):
         assert f"NOT YET: check_{ex} failed" in text
 
 
-EXERCISES_IN = {"03_hybrid_episode.py": ["linear_step"], "04_salient_points.py": ["soft_salient_target"],
-                "05_waypoint_transformer.py": ["offset_loss", "topk_readout"],
-                "06_temporal_augmentation.py": ["temporal_aug_indices"]}
+EXERCISES_IN = {
+    "03_hybrid_episode.py": ["linear_step"],
+    "04_salient_points.py": ["soft_salient_target"],
+    "05_waypoint_transformer.py": ["offset_loss", "topk_readout"],
+    "06_temporal_augmentation.py": ["temporal_aug_indices"],
+}
 
 
 @pytest.mark.sim

@@ -8,18 +8,18 @@
 The ManiSkill tests skip (with the reason) when ManiSkill cannot render on this machine (a device
 probe); an import error of the project's own modules fails.
 """
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.sim
-
-from sphinx_lab import tasks
-
-TASKS = tasks.names()
 from sphinx_lab import geometry as G
+from sphinx_lab import tasks
 from sphinx_lab.sim.base import SimConfig, make_backend
+
+pytestmark = pytest.mark.sim
+TASKS = tasks.names()
 
 
 def _maniskill_reason():
@@ -73,7 +73,7 @@ def test_clouds_agree_between_backends(pair):
         ms.reset(seed)
         pb.reset(seed)
         oa, ob = ms.capture(), pb.capture()
-        xa, xb = oa.points_xyz[:oa.points_count], ob.points_xyz[:ob.points_count]  # the full cropped clouds
+        xa, xb = oa.points_xyz[: oa.points_count], ob.points_xyz[: ob.points_count]  # the full cropped clouds
         assert 0.9 < len(xa) / len(xb) < 1.1, (name, len(xa), len(xb))
         cd = G.chamfer_distance(xa, xb)
         assert cd <= 0.01, f"{name} seed {seed}: Chamfer {cd * 1000:.2f} mm"

@@ -3,6 +3,7 @@ drawer, two external cameras and a wrist camera), built only from ``sphinx_lab.s
 
 Every test runs the real PyBullet simulator (DIRECT mode, TinyRenderer).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,10 +42,18 @@ class MiniSpec(TaskSpec):
     max_steps = 100
 
     def scene(self) -> Scene:
-        tri = ConvexMesh(vertices=((0, 0, 0), (0.04, 0, 0), (0, 0.04, 0), (0, 0, 0.04)),
-                         faces=((0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)), pose=Pose((0.03, 0.0, 0.0)))
-        table = Body("table", (Box((0.6, 0.7, 0.02), Pose((0.0, 0.0, -0.02)), color=(0.8, 0.75, 0.6, 1.0)),),
-                     kind="static", friction=0.6, pose=Pose((-0.2, 0.0, 0.0)))
+        tri = ConvexMesh(
+            vertices=((0, 0, 0), (0.04, 0, 0), (0, 0.04, 0), (0, 0, 0.04)),
+            faces=((0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)),
+            pose=Pose((0.03, 0.0, 0.0)),
+        )
+        table = Body(
+            "table",
+            (Box((0.6, 0.7, 0.02), Pose((0.0, 0.0, -0.02)), color=(0.8, 0.75, 0.6, 1.0)),),
+            kind="static",
+            friction=0.6,
+            pose=Pose((-0.2, 0.0, 0.0)),
+        )
         bodies = (
             table,
             Body("box", (Box(BOX_HALF, color=(0.8, 0.1, 0.1, 1.0)),), mass=0.1, friction=1.0),
@@ -55,13 +64,28 @@ class MiniSpec(TaskSpec):
         )
         base = (Box((0.1, 0.01, 0.05), pose=Pose((0, 0.1, 0.05))), Box((0.1, 0.01, 0.05), pose=Pose((0, -0.1, 0.05))))
         link = (Box((0.08, 0.08, 0.01), pose=Pose((0, 0, 0.02))), Box((0.01, 0.03, 0.01), pose=Pose((-0.1, 0, 0.05))))
-        drawer = PrismaticArticulation("cabinet", base, link, axis=(-1, 0, 0), limit=0.2, link_mass=0.3,
-                                       joint_friction=0.05, damping=1.0, pose=Pose((0.2, 0.25, 0.0)))
+        drawer = PrismaticArticulation(
+            "cabinet",
+            base,
+            link,
+            axis=(-1, 0, 0),
+            limit=0.2,
+            link_mass=0.3,
+            joint_friction=0.05,
+            damping=1.0,
+            pose=Pose((0.2, 0.25, 0.0)),
+        )
         cams = (
             CameraSpec("front", 128, 128, fov_y_deg=50, eye=(0.55, 0.0, 0.55), target=(0.0, 0.0, 0.05)),
             CameraSpec("side", 128, 128, fov_y_deg=50, eye=(0.0, -0.6, 0.5), target=(0.0, 0.0, 0.05)),
-            CameraSpec("wrist", 96, 96, fov_y_deg=70, mount="hand",
-                       mount_pose=Pose((0.06, 0.0, -0.12), tuple(G.axis_angle_to_quat((0, 1, 0), -0.4)))),
+            CameraSpec(
+                "wrist",
+                96,
+                96,
+                fov_y_deg=70,
+                mount="hand",
+                mount_pose=Pose((0.06, 0.0, -0.12), tuple(G.axis_angle_to_quat((0, 1, 0), -0.4))),
+            ),
         )
         return Scene(bodies, (drawer,), cams)
 
@@ -201,8 +225,10 @@ def test_pixel_corner_offset_is_the_right_one(size):
         blue = (c[:, 2] > 120) & (c[:, 0] < 80) & (c[:, 1] < 80)
         z_top = 2 * BLOCK_HALF[2]
         errs = {}
-        for name, xyz in (("corner", backproject_tiny(depth, cam.intrinsic(), T)),
-                          ("centre", G.backproject_depth(depth, cam.intrinsic(), T, pixel_offset=0.5))):
+        for name, xyz in (
+            ("corner", backproject_tiny(depth, cam.intrinsic(), T)),
+            ("centre", G.backproject_depth(depth, cam.intrinsic(), T, pixel_offset=0.5)),
+        ):
             xyz = xyz.reshape(-1, 3)
             top = blue & np.isfinite(xyz).all(1) & (np.abs(xyz[:, 2] - z_top) < 0.01)
             assert top.sum() > 10
@@ -349,14 +375,16 @@ def test_prismatic_joint_moves_when_pulled(sim):
         sim.apply(st.ee_pose, 1.0)
     assert abs(sim.get_state().joint_positions["drawer"]) < 1e-3  # at rest it stays shut
     for _ in range(40):  # pull along -x (the joint axis) with 5 N at the handle for 2 s
-        p.applyExternalForce(aid, 0, [-5.0, 0, 0], p.getLinkState(aid, 0, physicsClientId=cid)[0], p.WORLD_FRAME,
-                             physicsClientId=cid)
+        p.applyExternalForce(
+            aid, 0, [-5.0, 0, 0], p.getLinkState(aid, 0, physicsClientId=cid)[0], p.WORLD_FRAME, physicsClientId=cid
+        )
         sim.apply(st.ee_pose, 1.0)
     q = sim.get_state().joint_positions["drawer"]
     assert 0.02 < q <= art.limit + 5e-3
     for _ in range(200):
-        p.applyExternalForce(aid, 0, [-20.0, 0, 0], p.getLinkState(aid, 0, physicsClientId=cid)[0], p.WORLD_FRAME,
-                             physicsClientId=cid)
+        p.applyExternalForce(
+            aid, 0, [-20.0, 0, 0], p.getLinkState(aid, 0, physicsClientId=cid)[0], p.WORLD_FRAME, physicsClientId=cid
+        )
         p.stepSimulation(physicsClientId=cid)
     assert sim.get_state().joint_positions["drawer"] == pytest.approx(art.limit, abs=5e-3)
 
@@ -406,8 +434,10 @@ def test_compound_mass_properties():
     assert m == pytest.approx(1.2)
     assert np.allclose(com, [(8e-4 * 0.1 + 4e-4 * -0.05) / 12e-4, 0, 0])
     # inertia about z through the COM: each box's own term + parallel axis
-    Iz = sum(v * 1000 * ((2 * hx) ** 2 + (2 * hy) ** 2) / 12 + v * 1000 * (cx - com[0]) ** 2
-             for v, hx, hy, cx in ((8e-4, 0.1, 0.05, 0.1), (4e-4, 0.05, 0.05, -0.05)))
+    Iz = sum(
+        v * 1000 * ((2 * hx) ** 2 + (2 * hy) ** 2) / 12 + v * 1000 * (cx - com[0]) ** 2
+        for v, hx, hy, cx in ((8e-4, 0.1, 0.05, 0.1), (4e-4, 0.05, 0.05, -0.05))
+    )
     R = G.quat_to_matrix(q)
     I_body = R @ np.diag(I) @ R.T
     assert I_body[2, 2] == pytest.approx(Iz, rel=1e-6)

@@ -1,4 +1,5 @@
 """The one Wilson interval (sphinx_lab.stats.wilson) against scipy and hand-derived values."""
+
 import math
 
 import pytest

@@ -5,6 +5,7 @@ primitives and ``tasks/_common.py``) into a temporary folder that is added to th
 package path, and runs the package's own module scan. Nothing else is edited: the registry lists
 the task, both backends build it, and the ManiSkill backend registers ``SphinxLab-Toy-v1`` for it.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -105,11 +106,13 @@ def test_the_registry_lists_and_builds_the_new_task(toy):
 
 def test_a_duplicate_name_is_an_error(toy):
     with pytest.raises(ConfigError, match="task name 'toy' is taken"):
+
         @register_task
         class Other(TaskSpec):
             name = TOY
 
     with pytest.raises(ConfigError, match="taken"):  # a real task's name too
+
         @register_task
         class Can2(TaskSpec):
             name = "can"
@@ -130,11 +133,13 @@ def test_a_duplicate_name_is_an_error(toy):
 
 def test_registration_checks_the_contract():
     with pytest.raises(ConfigError, match="name"):
+
         @register_task
         class Nameless(TaskSpec):
             pass
 
     with pytest.raises(ConfigError, match="home_qpos"):
+
         @register_task
         class Short(TaskSpec):
             name = "short_home"
@@ -202,8 +207,13 @@ def test_maniskill_registers_an_env_for_it(toy):
 
     assert ms.ENV_IDS[TOY] == "SphinxLab-Toy-v1"
     assert gym.spec("SphinxLab-Toy-v1").max_episode_steps == toy.Task.max_steps
-    env = gym.make("SphinxLab-Toy-v1", obs_mode="state", control_mode="pd_ee_pose",
-                   sim_backend=ms._DEVICE.sim_backend, render_backend=ms._DEVICE.render_backend)
+    env = gym.make(
+        "SphinxLab-Toy-v1",
+        obs_mode="state",
+        control_mode="pd_ee_pose",
+        sim_backend=ms._DEVICE.sim_backend,
+        render_backend=ms._DEVICE.render_backend,
+    )
     try:
         env.reset(seed=2)
         base = env.unwrapped

@@ -1,4 +1,5 @@
 """Simulator-free tests of the task specs: registry, randomization, success predicates, demonstrators."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,8 +8,18 @@ import pytest
 from sphinx_lab import tasks
 from sphinx_lab.errors import ConfigError
 from sphinx_lab.geometry import quat_to_matrix
-from sphinx_lab.spec import (PANDA_REST_QPOS, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation, SimState, TaskSpec,
-                             WaypointSegment, yaw_quat)
+from sphinx_lab.spec import (
+    PANDA_REST_QPOS,
+    Box,
+    ConvexMesh,
+    Cylinder,
+    Pose,
+    PrismaticArticulation,
+    SimState,
+    TaskSpec,
+    WaypointSegment,
+    yaw_quat,
+)
 from sphinx_lab.tasks import _common as C
 from sphinx_lab.tasks import can as can_mod
 from sphinx_lab.tasks import drawer as drawer_mod
@@ -25,8 +36,13 @@ def _state(spec: TaskSpec, seed: int, **over) -> SimState:
     objs.update(over.pop("objects", {}))
     joints = dict(init.joint_positions)
     joints.update(over.pop("joints", {}))
-    return SimState(object_poses=objs, joint_positions=joints, articulation_poses=dict(init.articulation_poses),
-                    ee_pose=Pose((0.0, 0.0, 0.17), (0.0, 1.0, 0.0, 0.0)), gripper=1.0)
+    return SimState(
+        object_poses=objs,
+        joint_positions=joints,
+        articulation_poses=dict(init.articulation_poses),
+        ee_pose=Pose((0.0, 0.0, 0.17), (0.0, 1.0, 0.0, 0.0)),
+        gripper=1.0,
+    )
 
 
 # -- registry ---------------------------------------------------------------------------------
@@ -282,8 +298,12 @@ def test_square_success_is_robosuites_on_peg():
     """|dx|, |dy| < 3 cm and below table + 5 cm (robosuite's ``on_peg``)."""
     spec = tasks.get("square")
     peg = spec.initial_state(0).object_poses["peg"].pa
-    for dx, dy, z, ok in ((0.029, 0.029, 0.049, True), (0.031, 0.0, 0.01, False), (0.0, -0.031, 0.01, False),
-                          (0.0, 0.0, 0.051, False)):
+    for dx, dy, z, ok in (
+        (0.029, 0.029, 0.049, True),
+        (0.031, 0.0, 0.01, False),
+        (0.0, -0.031, 0.01, False),
+        (0.0, 0.0, 0.051, False),
+    ):
         assert spec.success(_state(spec, 0, objects={"nut": Pose((peg[0] + dx, peg[1] + dy, z))})) is ok
 
 

@@ -1,5 +1,6 @@
 """Training: the smoke preset runs and resumes exactly, a tiny model overfits a few samples, the
 EMA and learning-rate schedules follow their formulas."""
+
 import json
 import os
 
@@ -9,7 +10,7 @@ import torch
 
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetConfig, collate
 from sphinx_lab.errors import CheckpointError, ConfigError, ConfigKeyError
-from sphinx_lab.train import (PRESETS, cosine_lr, ema_decay, load_checkpoint, policy_from_checkpoint, preset, run)
+from sphinx_lab.train import PRESETS, cosine_lr, ema_decay, load_checkpoint, policy_from_checkpoint, preset, run
 
 
 @pytest.fixture
@@ -19,7 +20,7 @@ def syn_path(synthetic_dataset):
 
 def test_schedules():
     assert ema_decay(0) == 0.0
-    assert ema_decay(9) == pytest.approx(1 - 10 ** -0.75)
+    assert ema_decay(9) == pytest.approx(1 - 10**-0.75)
     assert ema_decay(10**9) == 0.9999
     assert cosine_lr(0, 100, 1e-4) == pytest.approx(1e-4)
     assert cosine_lr(50, 100, 1e-4) == pytest.approx(0.5e-4)
@@ -65,9 +66,24 @@ def test_interrupted_run_resumes_to_the_same_weights(syn_path, tmp_path):
 @pytest.mark.parametrize("method", ["sphinx", "vanilla"])
 def test_tiny_model_overfits_a_few_samples(syn_path, tmp_path, method):
     """The reducible loss (total minus the salient CE's entropy floor H(p)) falls >= 10x."""
-    kw = {"dataset": syn_path, "policy.method": method, "optim.steps": 300, "optim.lr": 1e-3, "policy.dropout": 0.0,
-          "data.max_episodes": 1, "data.alpha": 0.0, "data.translate": 0.0, "data.rgb_noise": 0.0, "policy.n_layer": 2,
-          "policy.n_embd": 64, "policy.num_points": 64, "optim.batch_size": 8, "progress": False, "log_every": 10, "threads": 1}
+    kw = {
+        "dataset": syn_path,
+        "policy.method": method,
+        "optim.steps": 300,
+        "optim.lr": 1e-3,
+        "policy.dropout": 0.0,
+        "data.max_episodes": 1,
+        "data.alpha": 0.0,
+        "data.translate": 0.0,
+        "data.rgb_noise": 0.0,
+        "policy.n_layer": 2,
+        "policy.n_embd": 64,
+        "policy.num_points": 64,
+        "optim.batch_size": 8,
+        "progress": False,
+        "log_every": 10,
+        "threads": 1,
+    }
     cfg = preset("smoke", out=str(tmp_path / method), **kw)
     ds = WaypointDataset(syn_path, WaypointDatasetConfig(alpha=0.0, augment=False, max_episodes=1), num_points=64)
     batch = collate([ds[i] for i in range(len(ds))])
@@ -121,10 +137,8 @@ def test_resume_without_checkpoint_does_not_duplicate_log_lines(syn_path, tmp_pa
 def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_another_path(tmp_path, monkeypatch):
     import shutil
 
-    import numpy as np
-
-    from sphinx_lab.data.writer import DatasetWriter
     from sphinx_lab.data.synthetic import synthetic_episode
+    from sphinx_lab.data.writer import DatasetWriter
 
     data = str(tmp_path / "grow.h5")
     w = DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic")
@@ -141,7 +155,8 @@ def test_resume_refuses_a_dataset_that_changed_and_accepts_the_same_folder_by_an
     assert r["resumed_from"] == 3 and r["steps"] == 4
     shutil.copy(data, tmp_path / "before.h5")
     DatasetWriter(data, task="synthetic", task_spec_hash="h", backend="synthetic").append(
-        synthetic_episode(rng, num_points=128, seg_lens=(4, 3), seed=2))
+        synthetic_episode(rng, num_points=128, seg_lens=(4, 3), seed=2)
+    )
     with pytest.raises(CheckpointError, match="trained on other data"):
         run(preset("smoke", out="run", **rel))
     # with data.max_episodes the run only ever sees the first 2 episodes: a grown file is the same data

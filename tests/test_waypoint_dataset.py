@@ -1,5 +1,6 @@
 """Temporal augmentation, the soft salient target and the WaypointDataset view, on synthetic
 episodes with known structure."""
+
 import math
 
 import numpy as np
@@ -9,8 +10,13 @@ import torch
 from sphinx_lab import geometry
 from sphinx_lab.data.format import DatasetError
 from sphinx_lab.data.synthetic import synthetic_episode
-from sphinx_lab.data.waypoint_dataset import (WaypointDataset, WaypointDatasetConfig, collate, soft_salient_target_np,
-                                              temporal_aug_indices)
+from sphinx_lab.data.waypoint_dataset import (
+    WaypointDataset,
+    WaypointDatasetConfig,
+    collate,
+    soft_salient_target_np,
+    temporal_aug_indices,
+)
 from sphinx_lab.policies import processor
 
 WPS = 5  # waypoints per synthetic episode (default plan)
@@ -162,12 +168,16 @@ def test_samples_use_the_inference_encoder(synthetic_dataset, synthetic_spec):
     ds = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.0, augment=False), num_points=64)
     ep = synthetic_episode(0, num_points=synthetic_spec["num_points"], seg_len=synthetic_spec["seg_len"])
     for i, t in enumerate(np.nonzero(ep["segment_start"] == np.arange(len(ep["mode"])))[0][:WPS]):
-        obs = processor.read_observation({k: ep[k][t] for k in ("points_xyz", "points_rgb", "points_count", "ee_pos",
-                                                                 "ee_quat", "gripper")})
+        obs = processor.read_observation(
+            {k: ep[k][t] for k in ("points_xyz", "points_rgb", "points_count", "ee_pos", "ee_quat", "gripper")}
+        )
         idx = geometry.fps(obs["points_xyz"], 64, rng=None)  # the deterministic FPS of augment=False
         enc = processor.encode_observation(**obs, idx=idx)
         s = ds[i]
         for k in ("xyz", "rgb", "proprio"):
             np.testing.assert_array_equal(s[k].numpy(), enc[k], err_msg=k)
-        np.testing.assert_allclose(enc["proprio"], np.r_[ep["ee_pos"][t], geometry.tool_euler(ep["ee_quat"][t].astype(float)),
-                                                         ep["gripper"][t]], atol=1e-6)
+        np.testing.assert_allclose(
+            enc["proprio"],
+            np.r_[ep["ee_pos"][t], geometry.tool_euler(ep["ee_quat"][t].astype(float)), ep["gripper"][t]],
+            atol=1e-6,
+        )

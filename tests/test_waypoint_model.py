@@ -1,12 +1,12 @@
 """The waypoint transformer: shapes per variant, set semantics, read-out rules, inference."""
+
 import numpy as np
 import pytest
 import torch
 
 from sphinx_lab import geometry
 from sphinx_lab.policies import processor
-from sphinx_lab.policies.waypoint import (METHODS, WaypointPolicy, WaypointPolicyConfig, argmax_readout, prob_readout,
-                                          topk_readout)
+from sphinx_lab.policies.waypoint import METHODS, WaypointPolicy, WaypointPolicyConfig, argmax_readout, prob_readout, topk_readout
 
 TINY = dict(n_layer=2, n_embd=32, n_head=4, num_points=48, dropout=0.0, attn_dropout=0.0)
 
@@ -15,16 +15,27 @@ def _batch(B=3, N=48, seed=0):
     g = torch.Generator().manual_seed(seed)
     xyz = torch.rand(B, N, 3, generator=g) * 0.2
     t = torch.softmax(torch.randn(B, N, generator=g), 1)
-    return {"xyz": xyz, "rgb": torch.rand(B, N, 3, generator=g), "proprio": torch.randn(B, 7, generator=g),
-            "salient_target": t, "target_pos": torch.rand(B, 3, generator=g), "target_euler": torch.randn(B, 3, generator=g),
-            "target_gripper": torch.tensor([1.0, 0.0, 1.0])[:B], "mode": torch.tensor([0, 2, 1])[:B], "valid": torch.ones(B)}
+    return {
+        "xyz": xyz,
+        "rgb": torch.rand(B, N, 3, generator=g),
+        "proprio": torch.randn(B, 7, generator=g),
+        "salient_target": t,
+        "target_pos": torch.rand(B, 3, generator=g),
+        "target_euler": torch.randn(B, 3, generator=g),
+        "target_gripper": torch.tensor([1.0, 0.0, 1.0])[:B],
+        "mode": torch.tensor([0, 2, 1])[:B],
+        "valid": torch.ones(B),
+    }
 
 
-@pytest.mark.parametrize("method,terms", [
-    ("sphinx", {"salient", "offset", "rotation", "gripper", "mode"}),
-    ("vanilla", {"position", "rotation", "gripper", "mode"}),
-    ("vanilla_auxsp", {"salient", "position", "rotation", "gripper", "mode"}),
-])
+@pytest.mark.parametrize(
+    "method,terms",
+    [
+        ("sphinx", {"salient", "offset", "rotation", "gripper", "mode"}),
+        ("vanilla", {"position", "rotation", "gripper", "mode"}),
+        ("vanilla_auxsp", {"salient", "position", "rotation", "gripper", "mode"}),
+    ],
+)
 def test_shapes_and_loss_terms_per_method(method, terms):
     torch.manual_seed(0)
     m = WaypointPolicy(WaypointPolicyConfig(method=method, **TINY))
@@ -71,9 +82,14 @@ def test_readouts_against_manual():
 
 def _obs(seed=0, M=300):
     g = np.random.default_rng(seed)
-    return {"points_xyz": g.uniform(-0.2, 0.2, size=(M + 20, 3)).astype(np.float32),
-            "points_rgb": g.integers(0, 255, size=(M + 20, 3)).astype(np.uint8), "points_count": M,
-            "ee_pos": np.array([0.0, 0.0, 0.3]), "ee_quat": geometry.top_down_quat(0.3), "gripper": 1.0}
+    return {
+        "points_xyz": g.uniform(-0.2, 0.2, size=(M + 20, 3)).astype(np.float32),
+        "points_rgb": g.integers(0, 255, size=(M + 20, 3)).astype(np.uint8),
+        "points_count": M,
+        "ee_pos": np.array([0.0, 0.0, 0.3]),
+        "ee_quat": geometry.top_down_quat(0.3),
+        "gripper": 1.0,
+    }
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
@@ -104,8 +120,13 @@ def test_predict_sphinx_position_is_mean_over_passes_of_topk():
     prop = torch.tensor(np.r_[obs["ee_pos"], geometry.tool_euler(obs["ee_quat"]), 1.0], dtype=torch.float32)[None].expand(3, -1)
     with torch.no_grad():
         pr = m(xyz, rgb, prop)
-    ref = np.mean([topk_readout(xyz[p].double().numpy(), pr["salient_logit"][p].double().numpy(),
-                                pr["offset"][p].double().numpy(), 3) for p in range(3)], axis=0)
+    ref = np.mean(
+        [
+            topk_readout(xyz[p].double().numpy(), pr["salient_logit"][p].double().numpy(), pr["offset"][p].double().numpy(), 3)
+            for p in range(3)
+        ],
+        axis=0,
+    )
     np.testing.assert_allclose(out["pos"], ref, atol=1e-6)
     # rotation: sign-aligned quaternion mean of the 3 passes (each pass's quaternion may flip sign)
     qs = np.stack([geometry.tool_euler_to_quat(e) for e in pr["euler"].double().numpy()])

@@ -1,4 +1,5 @@
 """Solution: one step of the linear waypoint controller (see ``exercises/linear_step.py``)."""
+
 import numpy as np
 
 from sphinx_lab.geometry import quat_angle, quat_slerp

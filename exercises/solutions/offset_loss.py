@@ -1,9 +1,9 @@
 """Solution: the masked offset loss, paper eq. 3 (see ``exercises/offset_loss.py``)."""
+
 import torch
 
 
-def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor,
-                target: torch.Tensor) -> torch.Tensor:
+def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Masked offset loss (paper eq. 3); returns a scalar tensor."""
     offset_target = xyz - waypoint_pos[:, None, :]  # (B, N, 3) point minus waypoint
     err = ((pred_offset - offset_target) ** 2).sum(dim=-1)  # (B, N)

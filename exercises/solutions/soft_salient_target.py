@@ -1,4 +1,5 @@
 """Solution: the soft salient target (see ``exercises/soft_salient_target.py``)."""
+
 import torch
 
 

@@ -1,4 +1,5 @@
 """Solution: temporal-augmentation index selection (see ``exercises/temporal_aug_indices.py``)."""
+
 import numpy as np
 
 

@@ -1,4 +1,5 @@
 """Solution: the top-k waypoint read-out (see ``exercises/topk_readout.py``)."""
+
 import torch
 
 

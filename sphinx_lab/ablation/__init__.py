@@ -16,20 +16,79 @@ The package is split along its seams (each module imports only the ones above it
 An ablation file in ``ablations/`` imports what it needs from here; see docs/extending.md for
 how a new ablation plugs in.
 """
+
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_path, generate_dataset, task_fingerprint
-from sphinx_lab.ablation.grid import (CELL_JOIN, DEFAULT_BUDGETS, Ablation, AblationError, Axis, Bars, Budget, Cell,
-                                      CellConfig, Check, Curve, Modifier, Table, expand, modifier, setter)
+from sphinx_lab.ablation.grid import (
+    CELL_JOIN,
+    DEFAULT_BUDGETS,
+    Ablation,
+    AblationError,
+    Axis,
+    Bars,
+    Budget,
+    Cell,
+    CellConfig,
+    Check,
+    Curve,
+    Modifier,
+    Table,
+    expand,
+    modifier,
+    setter,
+)
 from sphinx_lab.ablation.report import check_results, protocol_text, table_markdown, write_csv, write_report
 from sphinx_lab.ablation.results import CellResult, collect
-from sphinx_lab.ablation.sweep import (Plan, describe_plan, estimate, machine_info, make_plan, measured_costs,
-                                       normalise_eval, run_cell, run_sweep)
+from sphinx_lab.ablation.sweep import (
+    Plan,
+    describe_plan,
+    estimate,
+    machine_info,
+    make_plan,
+    measured_costs,
+    normalise_eval,
+    run_cell,
+    run_sweep,
+)
 from sphinx_lab.errors import ConfigKeyError
 from sphinx_lab.stats import wilson
 
 __all__ = [
-    "CELL_JOIN", "DEFAULT_BUDGETS", "Ablation", "AblationError", "Axis", "Bars", "Budget", "Cell", "CellConfig",
-    "CellResult", "Check", "ConfigKeyError", "Curve", "Modifier", "Plan", "Table", "check_results", "collect",
-    "dataset_done_path", "dataset_path", "describe_plan", "estimate", "expand", "generate_dataset", "machine_info",
-    "make_plan", "measured_costs", "modifier", "normalise_eval", "protocol_text", "run_cell", "run_sweep", "setter",
-    "table_markdown", "task_fingerprint", "wilson", "write_csv", "write_report",
+    "CELL_JOIN",
+    "DEFAULT_BUDGETS",
+    "Ablation",
+    "AblationError",
+    "Axis",
+    "Bars",
+    "Budget",
+    "Cell",
+    "CellConfig",
+    "CellResult",
+    "Check",
+    "ConfigKeyError",
+    "Curve",
+    "Modifier",
+    "Plan",
+    "Table",
+    "check_results",
+    "collect",
+    "dataset_done_path",
+    "dataset_path",
+    "describe_plan",
+    "estimate",
+    "expand",
+    "generate_dataset",
+    "machine_info",
+    "make_plan",
+    "measured_costs",
+    "modifier",
+    "normalise_eval",
+    "protocol_text",
+    "run_cell",
+    "run_sweep",
+    "setter",
+    "table_markdown",
+    "task_fingerprint",
+    "wilson",
+    "write_csv",
+    "write_report",
 ]

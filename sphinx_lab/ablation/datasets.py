@@ -8,6 +8,7 @@ shares one file, and editing a task or a generator setting makes a new one. A da
 complete when its ``.done.json`` marker exists; generation holds a lock, so two sweeps that need
 the same dataset make it once.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -48,9 +49,19 @@ def generate_dataset(request: Dict[str, Any], path: str, workers: int = 1) -> Di
     """Real dataset step: ``sphinx_lab.generate.run`` into ``path`` (resumable)."""
     from sphinx_lab import generate
 
-    cfg = from_dict(generate.GenerateConfig, {**request["gen"], "task": request["task"], "backend": request["backend"],
-                                              "episodes": request["demos"], "seed": request["data_seed"],
-                                              "out": str(path), "workers": workers, "progress": False})
+    cfg = from_dict(
+        generate.GenerateConfig,
+        {
+            **request["gen"],
+            "task": request["task"],
+            "backend": request["backend"],
+            "episodes": request["demos"],
+            "seed": request["data_seed"],
+            "out": str(path),
+            "workers": workers,
+            "progress": False,
+        },
+    )
     return generate.run(cfg) or {}
 
 
@@ -64,7 +75,12 @@ def dataset_job(request: Dict[str, Any], path: str, dataset_fn: Callable, worker
             return io.read_json(done)
         t0 = time.time()
         summary = dataset_fn(request, str(path), workers)
-        marker = {"request": request, "path": str(path), "gen_s": time.time() - t0,
-                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "summary": summary}
+        marker = {
+            "request": request,
+            "path": str(path),
+            "gen_s": time.time() - t0,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "summary": summary,
+        }
         io.write_json(done, marker)
         return marker

@@ -15,6 +15,7 @@ A cell's config (:class:`CellConfig`) holds the real ``GenerateConfig``, ``Train
 (``train.policy.method``); :func:`setter` checks each path when the modifier is *defined*, and an
 :class:`Ablation` probes every modifier when it is defined, so a typo fails at import time.
 """
+
 from __future__ import annotations
 
 import copy
@@ -108,8 +109,13 @@ class CellConfig:
         """The part of the config that decides the dataset content (the cache key's input)."""
         run_only = {"task", "backend", "episodes", "seed", "out", "workers", "progress"}
         gen = {k: v for k, v in sorted(to_dict(self.gen).items()) if k not in run_only}
-        return {"task": self.task, "demos": int(self.demos), "backend": self.backend,
-                "data_seed": int(self.data_seed), "gen": gen}
+        return {
+            "task": self.task,
+            "demos": int(self.demos),
+            "backend": self.backend,
+            "data_seed": int(self.data_seed),
+            "gen": gen,
+        }
 
     def to_dict(self) -> Dict[str, Any]:
         return to_dict(self)
@@ -342,7 +348,8 @@ class Ablation:
                 for cell in pair:
                     self._check_key(tuple(cell.split(CELL_JOIN)), f"check '{c.text}'")
         for plot_axes in ([self.bars.panel, self.bars.x, self.bars.hue] if self.bars else []) + (
-                [self.curve.x, self.curve.lines] if self.curve else []):
+            [self.curve.x, self.curve.lines] if self.curve else []
+        ):
             if plot_axes is not None and plot_axes not in names:
                 raise AblationError(f"ablation '{self.name}': plot axis '{plot_axes}' is not one of {names}")
         if self.curve is not None:
@@ -365,8 +372,10 @@ class Ablation:
             try:
                 ax.get(n)
             except KeyError:
-                raise AblationError(f"ablation '{self.name}': {what} key {key}: axis '{ax.name}' has no "
-                                    f"modifier '{n}' ({[m.name for m in ax.modifiers]})") from None
+                raise AblationError(
+                    f"ablation '{self.name}': {what} key {key}: axis '{ax.name}' has no "
+                    f"modifier '{n}' ({[m.name for m in ax.modifiers]})"
+                ) from None
 
     def axis(self, name: str) -> Axis:
         for a in self.axes:
@@ -391,22 +400,53 @@ class Ablation:
 
 
 DEFAULT_BUDGETS: Dict[str, Budget] = {
-    "smoke": Budget("smoke", preset="smoke", seeds=1, eval_episodes=2, max_demos=3, max_tasks=1,
-                    est_gen_s_per_demo=8.0, est_train_s=15.0, est_eval_s_per_episode=5.0),
+    "smoke": Budget(
+        "smoke",
+        preset="smoke",
+        seeds=1,
+        eval_episodes=2,
+        max_demos=3,
+        max_tasks=1,
+        est_gen_s_per_demo=8.0,
+        est_train_s=15.0,
+        est_eval_s_per_episode=5.0,
+    ),
     # teach: the paper's demo counts, one seed x 50 episodes, the `teach` model trained a fixed 140
     # epochs as the paper trains fixed epochs (so an alpha = 0.2 cell gets more steps than an alpha = 0
     # one); 140 epochs is the `teach` preset's 1000 steps on Can (143 epochs, 90 % with SPHINX,
     # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. At most 15 waypoint decisions
     # per episode (the demos need 5-7).
-    "teach": Budget("teach", preset="teach", seeds=1, eval_episodes=50,
-                    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
-                    est_gen_s_per_demo=2.5, est_train_s=1000.0, est_eval_s_per_episode=1.0),
+    "teach": Budget(
+        "teach",
+        preset="teach",
+        seeds=1,
+        eval_episodes=50,
+        overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
+        est_gen_s_per_demo=2.5,
+        est_train_s=1000.0,
+        est_eval_s_per_episode=1.0,
+    ),
     # teach_steps: the same, steps-matched (every cell 1000 steps, whatever its sample count): the
     # protocol of the teach table measured before (docs/ablations.md)
-    "teach_steps": Budget("teach_steps", preset="teach", seeds=1, eval_episodes=50, overrides={"eval.max_decisions": 15},
-                          est_gen_s_per_demo=2.5, est_train_s=550.0, est_eval_s_per_episode=1.0),
-    "paper": Budget("paper", preset="paper", seeds=3, eval_episodes=100,
-                    est_gen_s_per_demo=8.0, est_train_s=4 * 3600.0, est_eval_s_per_episode=3.0),
+    "teach_steps": Budget(
+        "teach_steps",
+        preset="teach",
+        seeds=1,
+        eval_episodes=50,
+        overrides={"eval.max_decisions": 15},
+        est_gen_s_per_demo=2.5,
+        est_train_s=550.0,
+        est_eval_s_per_episode=1.0,
+    ),
+    "paper": Budget(
+        "paper",
+        preset="paper",
+        seeds=3,
+        eval_episodes=100,
+        est_gen_s_per_demo=8.0,
+        est_train_s=4 * 3600.0,
+        est_eval_s_per_episode=3.0,
+    ),
 }
 """Budgets shared by the ablations (an ablation can define its own in ``Ablation.budgets``)."""
 
@@ -435,8 +475,13 @@ class Cell:
         return Path(out) / "cells" / self.name / f"seed{self.seed}"
 
 
-def expand(ablation: Ablation, budget: Budget, seeds: Optional[int] = None, tasks: Optional[Sequence[str]] = None,
-           base: Optional[Dict[str, Any]] = None) -> List[Cell]:
+def expand(
+    ablation: Ablation,
+    budget: Budget,
+    seeds: Optional[int] = None,
+    tasks: Optional[Sequence[str]] = None,
+    base: Optional[Dict[str, Any]] = None,
+) -> List[Cell]:
     """All cells of ``ablation`` under ``budget``: axes product x seeds, in a stable order.
 
     Each cell config is built as: the budget's preset and overrides, the ablation's ``base``, the
@@ -450,12 +495,15 @@ def expand(ablation: Ablation, budget: Budget, seeds: Optional[int] = None, task
         try:
             axis = ablation.axis(ax)
         except KeyError:
-            raise AblationError(f"budget '{budget.name}' selects axis '{ax}', which ablation '{ablation.name}' does not "
-                                f"have ({[a.name for a in ablation.axes]})") from None
+            raise AblationError(
+                f"budget '{budget.name}' selects axis '{ax}', which ablation '{ablation.name}' does not "
+                f"have ({[a.name for a in ablation.axes]})"
+            ) from None
         bad = [m for m in keep_mods if m not in [x.name for x in axis.modifiers]]
         if bad:
-            raise AblationError(f"budget '{budget.name}' selects {bad} on axis '{ax}', which has "
-                                f"{[x.name for x in axis.modifiers]}")
+            raise AblationError(
+                f"budget '{budget.name}' selects {bad} on axis '{ax}', which has {[x.name for x in axis.modifiers]}"
+            )
     task_names_seen: List[str] = []
     cells: List[Cell] = []
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):

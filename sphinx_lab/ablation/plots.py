@@ -2,6 +2,7 @@
 
 Both read :class:`~sphinx_lab.ablation.results.CellResult` s; the report calls them, never the reverse.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -49,16 +50,38 @@ def plot_bars(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
                 r = results[CELL_JOIN.join(d[n] for n in names)]
                 x = xi + (hi - (len(hmods) - 1) / 2) * width
                 if r.rates:
-                    ax.bar(x, r.mean, width * 0.95, yerr=r.std if len(r.rates) > 1 else None, capsize=3,
-                           color=colors[hi % len(colors)], label=hm.label if xi == 0 else None)
+                    ax.bar(
+                        x,
+                        r.mean,
+                        width * 0.95,
+                        yerr=r.std if len(r.rates) > 1 else None,
+                        capsize=3,
+                        color=colors[hi % len(colors)],
+                        label=hm.label if xi == 0 else None,
+                    )
                 else:
-                    ax.text(x, 2, "not run" if r.status == "not run" else "no data", rotation=90, ha="center",
-                            va="bottom", fontsize=7, color="gray")
+                    ax.text(
+                        x,
+                        2,
+                        "not run" if r.status == "not run" else "no data",
+                        rotation=90,
+                        ha="center",
+                        va="bottom",
+                        fontsize=7,
+                        color="gray",
+                    )
                     if xi == 0:
                         ax.bar(x, 0, width, color=colors[hi % len(colors)], label=hm.label)
                 if r.paper is not None:
-                    ax.plot([x], [r.paper], marker="D", color="black", markersize=4,
-                            label="paper" if (pi == 0 and hi == 0 and xi == 0) else None, linestyle="none")
+                    ax.plot(
+                        [x],
+                        [r.paper],
+                        marker="D",
+                        color="black",
+                        markersize=4,
+                        label="paper" if (pi == 0 and hi == 0 and xi == 0) else None,
+                        linestyle="none",
+                    )
         ax.set_xticks(range(len(xmods)))
         ax.set_xticklabels([m.label for m in xmods], rotation=15, fontsize=8)
         if pm is not None:

@@ -3,6 +3,7 @@
 Everything is rebuilt offline from the saved cell folders by :func:`write_report`
 (``python -m ablations.run <name> --report-only``).
 """
+
 from __future__ import annotations
 
 import csv
@@ -81,29 +82,91 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
     Every column name is unique, so ``csv.DictReader`` reads every value."""
     buf = _io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["ablation", "cell", *axis_columns(ablation), "task", "demos", "paper_demos", "method", "alpha", "preset", "backend",
-                "seed", "episodes", "successes", "success_rate", "train_s", "eval_s", "paper"])
+    w.writerow(
+        [
+            "ablation",
+            "cell",
+            *axis_columns(ablation),
+            "task",
+            "demos",
+            "paper_demos",
+            "method",
+            "alpha",
+            "preset",
+            "backend",
+            "seed",
+            "episodes",
+            "successes",
+            "success_rate",
+            "train_s",
+            "eval_s",
+            "paper",
+        ]
+    )
     for name, r in results.items():
         for sd in sorted((out / "cells" / name).glob("seed*")) if (out / "cells" / name).exists() else []:
             if not (sd / "done").exists():
                 continue
             cfg = CellConfig.from_dict(io.read_json(sd / "config.json")["cell"])
             e = io.read_json(sd / "eval.json")
-            w.writerow([ablation.name, name, *r.mods, cfg.task, cfg.demos, cfg.paper_demos, cfg.method, cfg.alpha,
-                        cfg.preset, cfg.backend, cfg.seed, e.get("num_episodes"), e.get("successes"),
-                        f"{float(e['success_rate']):.4f}", f"{e.get('timing', {}).get('train_s', 0):.1f}",
-                        f"{e.get('timing', {}).get('eval_s', 0):.1f}", "" if r.paper is None else r.paper])
+            w.writerow(
+                [
+                    ablation.name,
+                    name,
+                    *r.mods,
+                    cfg.task,
+                    cfg.demos,
+                    cfg.paper_demos,
+                    cfg.method,
+                    cfg.alpha,
+                    cfg.preset,
+                    cfg.backend,
+                    cfg.seed,
+                    e.get("num_episodes"),
+                    e.get("successes"),
+                    f"{float(e['success_rate']):.4f}",
+                    f"{e.get('timing', {}).get('train_s', 0):.1f}",
+                    f"{e.get('timing', {}).get('eval_s', 0):.1f}",
+                    "" if r.paper is None else r.paper,
+                ]
+            )
     io.write_text(out / "results.csv", buf.getvalue())
     buf = _io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["ablation", "cell", *axis_columns(ablation), "status", "seeds", "episodes", "successes", "mean_pct", "std_pct",
-                "wilson_lo_pct", "wilson_hi_pct", "paper_pct"])
+    w.writerow(
+        [
+            "ablation",
+            "cell",
+            *axis_columns(ablation),
+            "status",
+            "seeds",
+            "episodes",
+            "successes",
+            "mean_pct",
+            "std_pct",
+            "wilson_lo_pct",
+            "wilson_hi_pct",
+            "paper_pct",
+        ]
+    )
     for name, r in results.items():
         lo, hi = wilson(r.successes, r.episodes)
-        w.writerow([ablation.name, name, *r.mods, r.status, len(r.rates), r.episodes, r.successes,
-                    "" if not r.rates else f"{r.mean:.2f}", "" if not r.rates else f"{r.std:.2f}",
-                    "" if not r.episodes else f"{100 * lo:.1f}", "" if not r.episodes else f"{100 * hi:.1f}",
-                    "" if r.paper is None else r.paper])
+        w.writerow(
+            [
+                ablation.name,
+                name,
+                *r.mods,
+                r.status,
+                len(r.rates),
+                r.episodes,
+                r.successes,
+                "" if not r.rates else f"{r.mean:.2f}",
+                "" if not r.rates else f"{r.std:.2f}",
+                "" if not r.episodes else f"{100 * lo:.1f}",
+                "" if not r.episodes else f"{100 * hi:.1f}",
+                "" if r.paper is None else r.paper,
+            ]
+        )
     io.write_text(out / "summary.csv", buf.getvalue())
 
 
@@ -143,7 +206,8 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
         seed_txt = f"{len(seeds)} ({', '.join(map(str, seeds)) or '—'})"
     else:  # cells finished different seeds: say which, never one list for all
         seed_txt = "differ by cell: " + "; ".join(
-            f"{', '.join(map(str, k))} in {n} cell(s)" for k, n in sorted(seed_sets.items(), key=lambda kv: -kv[1]))
+            f"{', '.join(map(str, k))} in {n} cell(s)" for k, n in sorted(seed_sets.items(), key=lambda kv: -kv[1])
+        )
     eps = sorted({r.episodes // max(1, len(r.rates)) for r in results.values() if r.rates})
     tot = sorted({r.episodes for r in results.values() if r.rates})
     budget = sweep.get("budget", {})
@@ -168,7 +232,8 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
         f"Seeds: {seed_txt}, one model trained per seed. "
         f"Evaluation: {', '.join(map(str, eps)) or '—'} episodes per seed, {', '.join(map(str, tot)) or '—'} per cell "
-        f"in total; the evaluation initial states never overlap the demo seeds, and every cell with the same seed sees the same ones. "
+        f"in total; the evaluation initial states never overlap the demo seeds, and every cell with the same seed "
+        f"sees the same ones. "
         f"Numbers are success rate %, mean ± sample std over seeds; the paper's number (its protocol: "
         f"human waypoint-mode demos, 100 evaluation episodes per evaluation in the authors' code, the 6-layer "
         f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
@@ -183,8 +248,9 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
     """Rebuild ``report.md``, ``results.csv``, ``summary.csv`` and the plots from ``out``'s cell folders."""
     out = Path(out)
     if not (out / "cells").exists():
-        raise AblationError(f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first "
-                            f"(or pass the --out it used)")
+        raise AblationError(
+            f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first (or pass the --out it used)"
+        )
     results = collect(ablation, out)
     write_csv(ablation, out, results)
     bars = plot_bars(ablation, out, results)
@@ -194,8 +260,11 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
         md += [f"**{ablation.table.title}** — success rate %, ours mean ± std over seeds (paper's number).", ""]
     md += [table_markdown(ablation, results), ""]
     if any(len(r.rates) == 1 for r in results.values()):
-        md += ["A cell with one seed shows its success rate and, in brackets, the 95 % Wilson interval "
-               "over its evaluation episodes (there is no spread over seeds to show).", ""]
+        md += [
+            "A cell with one seed shows its success rate and, in brackets, the 95 % Wilson interval "
+            "over its evaluation episodes (there is no spread over seeds to show).",
+            "",
+        ]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
     md += [protocol_text(ablation, out, results), ""]
@@ -208,9 +277,11 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
     plots = [p for p in (bars, curve) if p is not None]
     if plots:
         md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
-    md += ["Files: `results.csv` (one row per cell and seed), `summary.csv` (one row per cell), "
-           "`cells/<cell>/seed<k>/` (config.json, train/, eval.json, done). Rebuild this report with "
-           f"`python -m ablations.run {ablation.name} --report-only --out {out}`.", ""]
+    md += [
+        "Files: `results.csv` (one row per cell and seed), `summary.csv` (one row per cell), "
+        "`cells/<cell>/seed<k>/` (config.json, train/, eval.json, done). Rebuild this report with "
+        f"`python -m ablations.run {ablation.name} --report-only --out {out}`.",
+        "",
+    ]
     io.write_text(out / "report.md", "\n".join(md))
-    return {"report": str(out / "report.md"), "results": results, "checks": checks,
-            "plots": [str(p) for p in plots]}
+    return {"report": str(out / "report.md"), "results": results, "checks": checks, "plots": [str(p) for p in plots]}

@@ -3,6 +3,7 @@
 :func:`collect` reads ``<out>/cells/<cell>/seed<k>/{config.json, eval.json, done}`` and
 aggregates each grid point over its finished seeds into a :class:`CellResult`.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -103,10 +104,16 @@ def axis_label(ablation: Ablation, axis: str, mod: str, results: Dict[str, CellR
     label = m.label
     if axis == ablation.task_axis:
         # the paper's demo count is in the label; add ours when the budget used fewer
-        ours = {r.cfg.demos for r in results.values() if r.cfg is not None and r.status != "not run"
-                and r.mods[[a.name for a in ablation.axes].index(axis)] == mod}
-        paper = {r.cfg.paper_demos for r in results.values() if r.cfg is not None
-                 and r.mods[[a.name for a in ablation.axes].index(axis)] == mod}
+        ours = {
+            r.cfg.demos
+            for r in results.values()
+            if r.cfg is not None and r.status != "not run" and r.mods[[a.name for a in ablation.axes].index(axis)] == mod
+        }
+        paper = {
+            r.cfg.paper_demos
+            for r in results.values()
+            if r.cfg is not None and r.mods[[a.name for a in ablation.axes].index(axis)] == mod
+        }
         if ours and paper and ours != paper:
             label += f" [here {', '.join(str(x) for x in sorted(ours))} demos]"
     return label

@@ -8,10 +8,10 @@ A cell (one grid point and one seed) runs: dataset (generated once, cached and s
 so a killed sweep resumes and loses nothing; an unfinished cell resumes from its training
 checkpoint. Cells run in parallel in a local process pool (``workers`` processes).
 """
+
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import platform
 import sys
@@ -44,19 +44,22 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     cell_dir = Path(cell_dir)
     t0 = time.time()
     # progress off (the sweep shows one bar); threads: this worker's share of the cores
-    tcfg = dataclasses.replace(cfg.train, dataset=str(dataset), out=str(cell_dir / "train"), progress=False,
-                               threads=torch.get_num_threads())
+    tcfg = dataclasses.replace(
+        cfg.train, dataset=str(dataset), out=str(cell_dir / "train"), progress=False, threads=torch.get_num_threads()
+    )
     tres = entry.train(tcfg) or {}
     t1 = time.time()
-    ecfg = dataclasses.replace(cfg.eval, ckpt=str(tres.get("ckpt") or cell_dir / "train"), out=str(cell_dir / "eval"),
-                               progress=False)
+    ecfg = dataclasses.replace(
+        cfg.eval, ckpt=str(tres.get("ckpt") or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
+    )
     eres = entry.evaluate(ecfg) or {}
     t2 = time.time()
     return normalise_eval(eres, train_result=tres, train_s=t1 - t0, eval_s=t2 - t1)
 
 
-def normalise_eval(eres: Dict[str, Any], train_result: Optional[Dict[str, Any]] = None, train_s: float = 0.0,
-                   eval_s: float = 0.0) -> Dict[str, Any]:
+def normalise_eval(
+    eres: Dict[str, Any], train_result: Optional[Dict[str, Any]] = None, train_s: float = 0.0, eval_s: float = 0.0
+) -> Dict[str, Any]:
     """Bring an evaluation result into the ``eval.json`` shape used by the report."""
     out = dict(eres)
     eps = eres.get("episodes")
@@ -154,9 +157,12 @@ def measured_costs(out: Path, budget: Budget) -> Dict[str, float]:
                 ev.append(float(t["eval_s"]) / r["num_episodes"])
         except Exception:
             continue
-    return {"train_s": float(np.mean(train)) if train else budget.est_train_s,
-            "eval_s_per_episode": float(np.mean(ev)) if ev else budget.est_eval_s_per_episode,
-            "gen_s_per_demo": budget.est_gen_s_per_demo, "measured": bool(train)}
+    return {
+        "train_s": float(np.mean(train)) if train else budget.est_train_s,
+        "eval_s_per_episode": float(np.mean(ev)) if ev else budget.est_eval_s_per_episode,
+        "gen_s_per_demo": budget.est_gen_s_per_demo,
+        "measured": bool(train),
+    }
 
 
 def estimate(plan: Plan, workers: int) -> Dict[str, float]:
@@ -168,8 +174,7 @@ def estimate(plan: Plan, workers: int) -> Dict[str, float]:
     ev = sum(cl.cfg.eval.episodes for cl in pending) * c["eval_s_per_episode"]
     ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
     wall = gen / min(workers, ndata) + (train + ev) / max(1, min(workers, max(1, len(pending))))
-    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall,
-            "measured": c["measured"]}
+    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall, "measured": c["measured"]}
 
 
 def fmt_s(s: float) -> str:
@@ -184,12 +189,16 @@ def fmt_s(s: float) -> str:
 def describe_plan(plan: Plan, workers: int) -> str:
     """The grid as text (cells x seeds with status) and the estimated cost."""
     ab, b = plan.ablation, plan.budget
-    lines = [f"ablation '{ab.name}' — budget '{b.name}' (preset {b.preset}, "
-             f"{len({c.seed for c in plan.cells})} seed(s), {b.eval_episodes} eval episodes per seed) -> {plan.out}"]
+    lines = [
+        f"ablation '{ab.name}' — budget '{b.name}' (preset {b.preset}, "
+        f"{len({c.seed for c in plan.cells})} seed(s), {b.eval_episodes} eval episodes per seed) -> {plan.out}"
+    ]
     lines.append("axes: " + " x ".join(f"{a.name}{{{', '.join(m.name for m in a.modifiers)}}}" for a in ab.axes))
     lines.append("datasets:")
     for p, r in plan.datasets.items():
-        lines.append(f"  {'cached ' if plan.dataset_done(p) else 'to make'}  {p}  ({r['task']}, {r['demos']} demos, {r['backend']})")
+        lines.append(
+            f"  {'cached ' if plan.dataset_done(p) else 'to make'}  {p}  ({r['task']}, {r['demos']} demos, {r['backend']})"
+        )
     lines.append(f"{'cell':40s} {'task':8s} {'demos':>5s} {'method':14s} {'alpha':>5s}  seeds")
     by_name: Dict[str, List[Cell]] = {}
     for c in plan.cells:
@@ -204,16 +213,25 @@ def describe_plan(plan: Plan, workers: int) -> str:
     e = estimate(plan, workers)
     runnable = [c for c in plan.cells if c.cfg.runnable]
     todo = [c for c in runnable if not plan.done(c)]
-    lines.append(f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
-                 f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
-                 f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
-                 f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s)")
+    lines.append(
+        f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
+        f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
+        f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
+        f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s)"
+    )
     return "\n".join(lines)
 
 
-def make_plan(ablation: Ablation, budget: Budget, out, datasets_dir,
-              seeds: Optional[int] = None, tasks: Optional[Sequence[str]] = None, base: Optional[Dict[str, Any]] = None,
-              fingerprint: Callable[[str], str] = task_fingerprint) -> Plan:
+def make_plan(
+    ablation: Ablation,
+    budget: Budget,
+    out,
+    datasets_dir,
+    seeds: Optional[int] = None,
+    tasks: Optional[Sequence[str]] = None,
+    base: Optional[Dict[str, Any]] = None,
+    fingerprint: Callable[[str], str] = task_fingerprint,
+) -> Plan:
     cells = expand(ablation, budget, seeds=seeds, tasks=tasks, base=base)
     datasets: Dict[str, Dict[str, Any]] = {}
     cell_dataset: Dict[str, str] = {}
@@ -247,8 +265,13 @@ def machine_info() -> Dict[str, Any]:
                     break
     except OSError:
         pass
-    info = {"host": platform.node(), "os": platform.platform(), "python": platform.python_version(),
-            "cpu": cpu, "cores": os.cpu_count()}
+    info = {
+        "host": platform.node(),
+        "os": platform.platform(),
+        "python": platform.python_version(),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+    }
     try:
         import torch
 
@@ -259,8 +282,14 @@ def machine_info() -> Dict[str, Any]:
     return info
 
 
-def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, dataset_fn: Callable = generate_dataset,
-              progress: bool = True, log: Callable[[str], None] = print) -> Dict[str, Any]:
+def run_sweep(
+    plan: Plan,
+    workers: int = 1,
+    cell_fn: Callable = run_cell,
+    dataset_fn: Callable = generate_dataset,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> Dict[str, Any]:
     """Run every pending cell of ``plan``: first the missing datasets (each once, in this process,
     the generator using ``workers`` processes), then the cells in a pool of ``workers`` processes
     (1 = in this process). Finished cells are skipped.
@@ -324,8 +353,12 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
             elif jobs:
                 import multiprocessing as mp
 
-                with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
-                                         initializer=worker_init, initargs=(threads,)) as pool:
+                with ProcessPoolExecutor(
+                    max_workers=min(workers, len(jobs)),
+                    mp_context=mp.get_context("spawn"),
+                    initializer=worker_init,
+                    initargs=(threads,),
+                ) as pool:
                     futures = {pool.submit(cell_job, *args(c)): c for c in jobs}
                     pending = set(futures)
                     while pending:
@@ -334,8 +367,9 @@ def run_sweep(plan: Plan, workers: int = 1, cell_fn: Callable = run_cell, datase
                             try:
                                 finished(futures[fut], fut.result())
                             except Exception as e:  # noqa: BLE001
-                                finished(futures[fut], error=e,
-                                         tb="".join(traceback.format_exception(type(e), e, e.__traceback__)))
+                                finished(
+                                    futures[fut], error=e, tb="".join(traceback.format_exception(type(e), e, e.__traceback__))
+                                )
         finally:
             bar.close()
         wall = time.time() - t_start
@@ -352,17 +386,26 @@ def _set_threads(threads: int) -> None:
         pass
 
 
-def _record_session(plan: Plan, workers: int, t_start: float, ran: List[str], failed: Dict[str, str], status: str,
-                    index: Optional[int] = None) -> int:
+def _record_session(
+    plan: Plan, workers: int, t_start: float, ran: List[str], failed: Dict[str, str], status: str, index: Optional[int] = None
+) -> int:
     """Record this invocation in ``<out>/sweep.json`` (budget, workers, wall time so far, machine):
     appended when it starts (``index`` None), then updated in place after each cell and at the end,
     so an invocation that was killed still counts, with the wall time up to its last finished cell.
     Returns the session's index."""
     p = plan.out / "sweep.json"
     data = io.read_json(p) if p.exists() else {"ablation": plan.ablation.name, "sessions": []}
-    rec = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)), "wall_s": time.time() - t_start,
-           "status": status, "budget": plan.budget.name, "workers": workers, "ran": list(ran), "failed": dict(failed),
-           "machine": machine_info(), "argv": sys.argv}
+    rec = {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
+        "wall_s": time.time() - t_start,
+        "status": status,
+        "budget": plan.budget.name,
+        "workers": workers,
+        "ran": list(ran),
+        "failed": dict(failed),
+        "machine": machine_info(),
+        "argv": sys.argv,
+    }
     if index is None:
         data["sessions"].append(rec)
         index = len(data["sessions"]) - 1

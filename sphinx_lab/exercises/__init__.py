@@ -15,6 +15,7 @@ solutions live apart in ``exercises/solutions/<name>.py``. Check a function in P
 
 In a notebook, :func:`try_check` prints the failure instead of raising, so the notebook goes on.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -41,9 +42,24 @@ from sphinx_lab.exercises.checks import (
 )
 
 __all__ = [
-    "EXERCISES", "Case", "Exercise", "ExerciseCheckError", "ReferenceMissingError", "check", "check_linear_step",
-    "check_offset_loss", "check_soft_salient_target", "check_temporal_aug_indices", "check_topk_readout",
-    "exercises_dir", "get_exercise", "load", "make_episode_layout", "names", "reference", "try_check",
+    "EXERCISES",
+    "Case",
+    "Exercise",
+    "ExerciseCheckError",
+    "ReferenceMissingError",
+    "check",
+    "check_linear_step",
+    "check_offset_loss",
+    "check_soft_salient_target",
+    "check_temporal_aug_indices",
+    "check_topk_readout",
+    "exercises_dir",
+    "get_exercise",
+    "load",
+    "make_episode_layout",
+    "names",
+    "reference",
+    "try_check",
 ]
 
 
@@ -58,8 +74,10 @@ def exercises_dir() -> Path:
             return d
     raise SphinxLabError(
         "cannot find the exercises/ folder of the sphinx-lab repository (looked in "
-        + " and ".join(str(d) for d in candidates) + "); the exercises are files of the repository, not of the "
-        "installed package: clone the repository, install it with `pip install -e .` and run from its root")
+        + " and ".join(str(d) for d in candidates)
+        + "); the exercises are files of the repository, not of the "
+        "installed package: clone the repository, install it with `pip install -e .` and run from its root"
+    )
 
 
 def _import_file(modname: str, path: Path):

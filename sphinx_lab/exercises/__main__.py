@@ -1,4 +1,5 @@
 """Command line for the exercises: ``python -m sphinx_lab.exercises {list,check} ...``."""
+
 from __future__ import annotations
 
 import sys

@@ -24,6 +24,7 @@ The exercises, their references and the notebooks that use them:
 
 The cases are generated from a seeded RNG, so a failure is reproducible: ``check_x(fn, seed=s)``.
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -106,36 +107,67 @@ def _linear_step_cases(rng: np.random.Generator) -> List[Case]:
         tq = _rand_quat(rng) if i % 3 else q.copy()
         delta = float(rng.uniform(0.005, 0.03))
         max_rot = float(rng.uniform(0.05, 0.3))
-        cases.append(Case(f"random {i}", _fixed(p=p, q=q, target_p=tp, target_q=tq, delta=delta, max_rot=max_rot),
-                          hint="compute s = max(distance / delta, angle / max_rot); if s <= 1 return the target, "
-                               "else move the fraction 1/s of the way in position AND in rotation"))
+        cases.append(
+            Case(
+                f"random {i}",
+                _fixed(p=p, q=q, target_p=tp, target_q=tq, delta=delta, max_rot=max_rot),
+                hint="compute s = max(distance / delta, angle / max_rot); if s <= 1 return the target, "
+                "else move the fraction 1/s of the way in position AND in rotation",
+            )
+        )
     p0 = np.array([0.1, -0.05, 0.3])
     q0 = np.array([0.0, 1.0, 0.0, 0.0])  # top-down tool
-    qz = lambda a: (lambda r: r / np.linalg.norm(r))(np.array([  # noqa: E731  q0 turned by a about world z
-        0.0, np.cos(a / 2), np.sin(a / 2), 0.0]))
+    qz = lambda a: (lambda r: r / np.linalg.norm(r))(
+        np.array(
+            [  # noqa: E731  q0 turned by a about world z
+                0.0,
+                np.cos(a / 2),
+                np.sin(a / 2),
+                0.0,
+            ]
+        )
+    )
     cases += [
-        Case("already at the target", _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=q0.copy(), delta=0.01, max_rot=0.1),
-             hint="when the pose is already at the target, return the target (and do not divide by zero)"),
-        Case("target closer than one step", _fixed(p=p0, q=q0, target_p=p0 + [0.003, 0.0, -0.002], target_q=qz(0.03),
-                                                    delta=0.01, max_rot=0.1),
-             hint="if the target is within delta and max_rot, jump exactly onto it"),
-        Case("exactly one step away", _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.01, 0.0], target_q=q0.copy(),
-                                              delta=0.01, max_rot=0.1),
-             hint="a target exactly delta away is reached in this step (s <= 1 includes s == 1)"),
-        Case("translation dominates", _fixed(p=p0, q=q0, target_p=p0 + [0.1, 0.0, 0.0], target_q=qz(0.05),
-                                              delta=0.01, max_rot=0.1),
-             hint="10 cm at 1 cm per step: both position and rotation move 1/10 of the way"),
-        Case("rotation dominates", _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.0, -0.004], target_q=qz(0.8),
-                                           delta=0.01, max_rot=0.1),
-             hint="0.8 rad at 0.1 rad per step means s = 8: the position must also move only 1/8 of the way "
-                  "(lock-step), not jump to the target"),
-        Case("pure rotation", _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=qz(-1.2), delta=0.01, max_rot=0.1),
-             hint="rotate by max_rot towards the target with slerp (geometry.quat_slerp)"),
-        Case("same rotation, opposite quaternion sign", _fixed(p=p0, q=q0, target_p=p0 + [0.05, 0.0, 0.0],
-                                                                target_q=-q0, delta=0.01, max_rot=0.1),
-             hint="q and -q are the same rotation: the angle between them is 0 (use geometry.quat_angle)"),
-        Case("speed 2 (delta 2 cm, max_rot 0.2)", _fixed(p=p0, q=q0, target_p=p0 + [-0.07, 0.03, 0.05],
-                                                          target_q=qz(0.4), delta=0.02, max_rot=0.2)),
+        Case(
+            "already at the target",
+            _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=q0.copy(), delta=0.01, max_rot=0.1),
+            hint="when the pose is already at the target, return the target (and do not divide by zero)",
+        ),
+        Case(
+            "target closer than one step",
+            _fixed(p=p0, q=q0, target_p=p0 + [0.003, 0.0, -0.002], target_q=qz(0.03), delta=0.01, max_rot=0.1),
+            hint="if the target is within delta and max_rot, jump exactly onto it",
+        ),
+        Case(
+            "exactly one step away",
+            _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.01, 0.0], target_q=q0.copy(), delta=0.01, max_rot=0.1),
+            hint="a target exactly delta away is reached in this step (s <= 1 includes s == 1)",
+        ),
+        Case(
+            "translation dominates",
+            _fixed(p=p0, q=q0, target_p=p0 + [0.1, 0.0, 0.0], target_q=qz(0.05), delta=0.01, max_rot=0.1),
+            hint="10 cm at 1 cm per step: both position and rotation move 1/10 of the way",
+        ),
+        Case(
+            "rotation dominates",
+            _fixed(p=p0, q=q0, target_p=p0 + [0.0, 0.0, -0.004], target_q=qz(0.8), delta=0.01, max_rot=0.1),
+            hint="0.8 rad at 0.1 rad per step means s = 8: the position must also move only 1/8 of the way "
+            "(lock-step), not jump to the target",
+        ),
+        Case(
+            "pure rotation",
+            _fixed(p=p0, q=q0, target_p=p0.copy(), target_q=qz(-1.2), delta=0.01, max_rot=0.1),
+            hint="rotate by max_rot towards the target with slerp (geometry.quat_slerp)",
+        ),
+        Case(
+            "same rotation, opposite quaternion sign",
+            _fixed(p=p0, q=q0, target_p=p0 + [0.05, 0.0, 0.0], target_q=-q0, delta=0.01, max_rot=0.1),
+            hint="q and -q are the same rotation: the angle between them is 0 (use geometry.quat_angle)",
+        ),
+        Case(
+            "speed 2 (delta 2 cm, max_rot 0.2)",
+            _fixed(p=p0, q=q0, target_p=p0 + [-0.07, 0.03, 0.05], target_q=qz(0.4), delta=0.02, max_rot=0.2),
+        ),
     ]
     # consecutive steps of one trajectory: the output of step i is the input of step i+1
     from sphinx_lab.geometry import quat_angle, quat_slerp
@@ -143,8 +175,9 @@ def _linear_step_cases(rng: np.random.Generator) -> List[Case]:
     p, q = np.array([-0.1, 0.2, 0.25]), _quat_about([0.3, 1.0, 0.1], 2.5)
     tp, tq = np.array([0.05, -0.1, 0.05]), _quat_about([0.0, 1.0, 0.0], np.pi)
     for j in range(5):
-        cases.append(Case(f"trajectory step {j}", _fixed(p=p.copy(), q=q.copy(), target_p=tp, target_q=tq,
-                                                          delta=0.01, max_rot=0.1)))
+        cases.append(
+            Case(f"trajectory step {j}", _fixed(p=p.copy(), q=q.copy(), target_p=tp, target_q=tq, delta=0.01, max_rot=0.1))
+        )
         d, ang = np.linalg.norm(tp - p), float(quat_angle(q, tq))
         s = max(d / 0.01, ang / 0.1)
         p, q = p + (tp - p) / s, quat_slerp(q, tq, 1 / s)
@@ -164,8 +197,7 @@ def _linear_step_compare(expected, actual, inputs) -> Optional[str]:
         return f"the quaternion is not unit length (norm {np.linalg.norm(qa):.6f})"
     err = min(np.abs(qa - qe).max(), np.abs(qa + qe).max())  # q and -q are the same rotation
     if err > 1e-6:
-        return f"the rotation differs from the reference (largest quaternion component error {err:.3g}, " \
-               "compared up to sign)"
+        return f"the rotation differs from the reference (largest quaternion component error {err:.3g}, compared up to sign)"
     return None
 
 
@@ -186,39 +218,70 @@ def _soft_salient_cases(rng: np.random.Generator) -> List[Case]:
         pick = rng.integers(0, N, size=B)
         click = xyz[np.arange(B), pick] + rng.normal(scale=0.004, size=(B, 3)) * (i % 2)
         r = float(rng.choice([0.03, 0.05, 0.08]))
-        cases.append(Case(f"random {i} (B={B}, N={N}, r={r})", _fixed_torch(xyz=xyz, click=click, radius=r),
-                          hint="weight (r - d) for points with distance d <= r, 0 elsewhere, then divide by the "
-                               "sum over the points of each cloud (each row sums to 1)"))
+        cases.append(
+            Case(
+                f"random {i} (B={B}, N={N}, r={r})",
+                _fixed_torch(xyz=xyz, click=click, radius=r),
+                hint="weight (r - d) for points with distance d <= r, 0 elsewhere, then divide by the "
+                "sum over the points of each cloud (each row sums to 1)",
+            )
+        )
     # hand-made clouds
     base = np.array([[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.2], [0.3, 0.3, 0.3]]])
     cases += [
-        Case("click exactly on a point", _fixed_torch(xyz=base, click=base[:, 0].copy(), radius=0.05),
-             hint="the clicked point is the closest: it gets the LARGEST probability (weight r - 0 = r). "
-                  "The paper's eq. 1 reads `p_i proportional to d`, but its text (and the authors' code) "
-                  "make the probability DECREASE with distance: use (r - d)."),
-        Case("only one point inside the radius", _fixed_torch(xyz=base, click=np.array([[0.3, 0.3, 0.29]]), radius=0.05),
-             hint="one point within r: it gets probability 1, all others 0"),
+        Case(
+            "click exactly on a point",
+            _fixed_torch(xyz=base, click=base[:, 0].copy(), radius=0.05),
+            hint="the clicked point is the closest: it gets the LARGEST probability (weight r - 0 = r). "
+            "The paper's eq. 1 reads `p_i proportional to d`, but its text (and the authors' code) "
+            "make the probability DECREASE with distance: use (r - d).",
+        ),
+        Case(
+            "only one point inside the radius",
+            _fixed_torch(xyz=base, click=np.array([[0.3, 0.3, 0.29]]), radius=0.05),
+            hint="one point within r: it gets probability 1, all others 0",
+        ),
         Case("radius covers every point", _fixed_torch(xyz=base, click=np.array([[0.1, 0.1, 0.1]]), radius=1.0)),
-        Case("points at and beyond the radius", _fixed_torch(
-            xyz=np.array([[[0.0, 0.0, 0.0], [0.025, 0.0, 0.0], [0.0, 0.0625, 0.0], [0.0, 0.0, -0.2]]]),
-            click=np.array([[0.0, 0.0, 0.0]]), radius=0.0625),
-            hint="a point at distance d >= r has weight r - d <= 0 and must get probability 0 (not negative)"),
-        Case("two clouds in one batch, different clicks", _fixed_torch(
-            xyz=np.concatenate([base, base[:, ::-1] * 0.5], 0), click=np.array([[0.0, 0.0, 0.0], [0.15, 0.15, 0.15]]),
-            radius=0.05),
-            hint="normalise each cloud (row) on its own: sum over the points axis (dim=-1), not the whole batch"),
-        Case("no point inside the radius", _fixed_torch(xyz=base, click=np.array([[0.6, 0.6, 0.6]]), radius=0.05),
-             hint="when no point lies within r (a click off the sampled cloud), fall back to a one-hot target "
-                  "on the NEAREST point, so the sample still has a salient label"),
+        Case(
+            "points at and beyond the radius",
+            _fixed_torch(
+                xyz=np.array([[[0.0, 0.0, 0.0], [0.025, 0.0, 0.0], [0.0, 0.0625, 0.0], [0.0, 0.0, -0.2]]]),
+                click=np.array([[0.0, 0.0, 0.0]]),
+                radius=0.0625,
+            ),
+            hint="a point at distance d >= r has weight r - d <= 0 and must get probability 0 (not negative)",
+        ),
+        Case(
+            "two clouds in one batch, different clicks",
+            _fixed_torch(
+                xyz=np.concatenate([base, base[:, ::-1] * 0.5], 0),
+                click=np.array([[0.0, 0.0, 0.0], [0.15, 0.15, 0.15]]),
+                radius=0.05,
+            ),
+            hint="normalise each cloud (row) on its own: sum over the points axis (dim=-1), not the whole batch",
+        ),
+        Case(
+            "no point inside the radius",
+            _fixed_torch(xyz=base, click=np.array([[0.6, 0.6, 0.6]]), radius=0.05),
+            hint="when no point lies within r (a click off the sampled cloud), fall back to a one-hot target "
+            "on the NEAREST point, so the sample still has a salient label",
+        ),
         Case("duplicated points", _fixed_torch(xyz=np.repeat(base[:, :3], 2, axis=1), click=base[:, 1].copy(), radius=0.05)),
-        Case("mixed batch: one cloud with no point inside the radius, one with", _fixed_torch(
-            xyz=np.concatenate([base, base], 0), click=np.array([[0.6, 0.6, 0.6], [0.0, 0.0, 0.0]]), radius=0.05),
+        Case(
+            "mixed batch: one cloud with no point inside the radius, one with",
+            _fixed_torch(xyz=np.concatenate([base, base], 0), click=np.array([[0.6, 0.6, 0.6], [0.0, 0.0, 0.0]]), radius=0.05),
             hint="decide the nearest-point fallback PER CLOUD (row), e.g. with torch.where on a (B,) mask; "
-                 "a test on the whole batch (`if w.sum() == 0`) leaves the empty row as 0 / 0 = NaN"),
-        Case("mixed batch: empty rows first and last", _fixed_torch(
-            xyz=np.concatenate([base, base, base[:, ::-1]], 0),
-            click=np.array([[0.6, 0.6, 0.6], [0.005, 0.0, 0.0], [-0.5, 0.2, 0.1]]), radius=0.05),
-            hint="every cloud gets its own fallback: only the rows with no point within r become one-hot"),
+            "a test on the whole batch (`if w.sum() == 0`) leaves the empty row as 0 / 0 = NaN",
+        ),
+        Case(
+            "mixed batch: empty rows first and last",
+            _fixed_torch(
+                xyz=np.concatenate([base, base, base[:, ::-1]], 0),
+                click=np.array([[0.6, 0.6, 0.6], [0.005, 0.0, 0.0], [-0.5, 0.2, 0.1]]),
+                radius=0.05,
+            ),
+            hint="every cloud gets its own fallback: only the rows with no point within r become one-hot",
+        ),
     ]
     return cases
 
@@ -261,44 +324,80 @@ def _offset_cases(rng: np.random.Generator) -> List[Case]:
         wp = xyz[np.arange(B), rng.integers(0, N, size=B)] + rng.normal(scale=0.05, size=(B, 3))
         target = _soft_target(xyz, xyz[np.arange(B), rng.integers(0, N, size=B)], float(rng.choice([0.05, 0.1])))
         pred = (xyz - wp[:, None]) + rng.normal(scale=0.02, size=(B, N, 3))
-        cases.append(Case(f"random {i} (B={B}, N={N})", _fixed_torch(pred_offset=pred, xyz=xyz, waypoint_pos=wp, target=target),
-                          hint="per cloud: squared error summed over xyz, averaged over the points whose target > 0; "
-                               "then the mean over the batch. The offset target is xyz - waypoint_pos."))
+        cases.append(
+            Case(
+                f"random {i} (B={B}, N={N})",
+                _fixed_torch(pred_offset=pred, xyz=xyz, waypoint_pos=wp, target=target),
+                hint="per cloud: squared error summed over xyz, averaged over the points whose target > 0; "
+                "then the mean over the batch. The offset target is xyz - waypoint_pos.",
+            )
+        )
     xyz = np.array([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]]])
     wp = np.array([[0.0, 0.0, 0.2]])
     tgt = np.array([[0.7, 0.3, 0.0, 0.0]])
     cases += [
-        Case("perfect prediction: loss 0", _fixed_torch(pred_offset=xyz - wp[:, None], xyz=xyz, waypoint_pos=wp, target=tgt),
-             hint="offset target = point - waypoint (the waypoint is read out as point - offset)"),
-        Case("zero prediction, two salient points", _fixed_torch(pred_offset=np.zeros_like(xyz), xyz=xyz, waypoint_pos=wp,
-                                                                  target=tgt),
-             hint="eq. 3 averages the masked errors with EQUAL weight 1/#(p_i > 0); it does not weight them by p_i"),
-        Case("errors on non-salient points are ignored", _fixed_torch(
-            pred_offset=(xyz - wp[:, None]) + np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, 0.0, 0.0]]]),
-            xyz=xyz, waypoint_pos=wp, target=tgt),
-            hint="points whose target p_i is 0 are masked out of the loss"),
-        Case("one salient point", _fixed_torch(pred_offset=np.full_like(xyz, 0.05), xyz=xyz, waypoint_pos=wp,
-                                                target=np.array([[0.0, 0.0, 1.0, 0.0]]))),
-        Case("batch with different numbers of salient points", _fixed_torch(
-            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 2], 0),
-            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
-            target=np.array([[0.25, 0.25, 0.25, 0.25], [0.0, 1.0, 0.0, 0.0]])),
-            hint="average within each cloud first (over its own salient points), then over the batch"),
-        Case("a cloud with no salient point (empty mask): loss 0", _fixed_torch(
-            pred_offset=np.full_like(xyz, 0.3), xyz=xyz, waypoint_pos=wp, target=np.zeros((1, 4))),
+        Case(
+            "perfect prediction: loss 0",
+            _fixed_torch(pred_offset=xyz - wp[:, None], xyz=xyz, waypoint_pos=wp, target=tgt),
+            hint="offset target = point - waypoint (the waypoint is read out as point - offset)",
+        ),
+        Case(
+            "zero prediction, two salient points",
+            _fixed_torch(pred_offset=np.zeros_like(xyz), xyz=xyz, waypoint_pos=wp, target=tgt),
+            hint="eq. 3 averages the masked errors with EQUAL weight 1/#(p_i > 0); it does not weight them by p_i",
+        ),
+        Case(
+            "errors on non-salient points are ignored",
+            _fixed_torch(
+                pred_offset=(xyz - wp[:, None])
+                + np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, 0.0, 0.0]]]),
+                xyz=xyz,
+                waypoint_pos=wp,
+                target=tgt,
+            ),
+            hint="points whose target p_i is 0 are masked out of the loss",
+        ),
+        Case(
+            "one salient point",
+            _fixed_torch(pred_offset=np.full_like(xyz, 0.05), xyz=xyz, waypoint_pos=wp, target=np.array([[0.0, 0.0, 1.0, 0.0]])),
+        ),
+        Case(
+            "batch with different numbers of salient points",
+            _fixed_torch(
+                pred_offset=np.zeros((2, 4, 3)),
+                xyz=np.concatenate([xyz, xyz * 2], 0),
+                waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
+                target=np.array([[0.25, 0.25, 0.25, 0.25], [0.0, 1.0, 0.0, 0.0]]),
+            ),
+            hint="average within each cloud first (over its own salient points), then over the batch",
+        ),
+        Case(
+            "a cloud with no salient point (empty mask): loss 0",
+            _fixed_torch(pred_offset=np.full_like(xyz, 0.3), xyz=xyz, waypoint_pos=wp, target=np.zeros((1, 4))),
             hint="with no point whose target is > 0 the cloud contributes 0, not 0 / 0 = NaN: divide by "
-                 "the count clamped to at least 1 (e.g. mask.sum(-1).clamp(min=1))"),
-        Case("batch with one empty-mask cloud", _fixed_torch(
-            pred_offset=np.full((2, 4, 3), 0.1), xyz=np.concatenate([xyz, xyz * 2], 0),
-            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
-            target=np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.6, 0.4, 0.0]])),
+            "the count clamped to at least 1 (e.g. mask.sum(-1).clamp(min=1))",
+        ),
+        Case(
+            "batch with one empty-mask cloud",
+            _fixed_torch(
+                pred_offset=np.full((2, 4, 3), 0.1),
+                xyz=np.concatenate([xyz, xyz * 2], 0),
+                waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.0]]),
+                target=np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.6, 0.4, 0.0]]),
+            ),
             hint="an empty cloud contributes 0 and still counts in the batch mean; the other cloud's loss is "
-                 "averaged over its own salient points. No NaN, and no NaN gradient."),
-        Case("tiny but positive labels count as salient", _fixed_torch(
-            pred_offset=np.zeros((2, 4, 3)), xyz=np.concatenate([xyz, xyz * 3], 0),
-            waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.2, 0.0, 0.0]]),
-            target=np.array([[0.9989, 1e-3, 1e-4, 0.0], [2e-7, 0.0, 0.5, 0.4999998]])),
-            hint="the mask is target > 0 exactly: a label of 1e-4 or 1e-7 is salient (no threshold like > 1e-3)"),
+            "averaged over its own salient points. No NaN, and no NaN gradient.",
+        ),
+        Case(
+            "tiny but positive labels count as salient",
+            _fixed_torch(
+                pred_offset=np.zeros((2, 4, 3)),
+                xyz=np.concatenate([xyz, xyz * 3], 0),
+                waypoint_pos=np.array([[0.0, 0.0, 0.2], [0.2, 0.0, 0.0]]),
+                target=np.array([[0.9989, 1e-3, 1e-4, 0.0], [2e-7, 0.0, 0.5, 0.4999998]]),
+            ),
+            hint="the mask is target > 0 exactly: a label of 1e-4 or 1e-7 is salient (no threshold like > 1e-3)",
+        ),
     ]
     return cases
 
@@ -351,19 +450,32 @@ def _topk_cases(rng: np.random.Generator) -> List[Case]:
         xyz = _cloud(rng, 1, N)[0]  # (N, 3)
         logits = rng.normal(size=N) * 3  # (N,)
         offsets = rng.normal(scale=0.05, size=(N, 3))  # (N, 3)
-        cases.append(Case(f"random {i} (N={N}, k={k})", _fixed_torch(xyz=xyz, logits=logits, offsets=offsets, k=k),
-                          hint="take the k points with the HIGHEST logits, form xyz - offset for each, average them"))
+        cases.append(
+            Case(
+                f"random {i} (N={N}, k={k})",
+                _fixed_torch(xyz=xyz, logits=logits, offsets=offsets, k=k),
+                hint="take the k points with the HIGHEST logits, form xyz - offset for each, average them",
+            )
+        )
     xyz = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
     off = np.array([[0.0, 0.0, -0.1], [0.1, 0.0, -0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     cases += [
-        Case("k = 1 is the argmax", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=1),
-             hint="the waypoint is point - offset (offset = point - waypoint), here (0.1,0,0) - (0.1,0,-0.1)"),
+        Case(
+            "k = 1 is the argmax",
+            _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=1),
+            hint="the waypoint is point - offset (offset = point - waypoint), here (0.1,0,0) - (0.1,0,-0.1)",
+        ),
         Case("k = N averages every point", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=4)),
-        Case("k larger than N is clipped to N", _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]),
-                                                             offsets=off, k=9),
-             hint="with fewer than k points, use all of them (k = min(k, N))"),
-        Case("negative logits", _fixed_torch(xyz=xyz, logits=np.array([-9.0, -1.0, -2.0, -30.0]), offsets=off, k=2),
-             hint="rank by the logit value, largest first (not by its absolute value)"),
+        Case(
+            "k larger than N is clipped to N",
+            _fixed_torch(xyz=xyz, logits=np.array([0.0, 5.0, 1.0, -1.0]), offsets=off, k=9),
+            hint="with fewer than k points, use all of them (k = min(k, N))",
+        ),
+        Case(
+            "negative logits",
+            _fixed_torch(xyz=xyz, logits=np.array([-9.0, -1.0, -2.0, -30.0]), offsets=off, k=2),
+            hint="rank by the logit value, largest first (not by its absolute value)",
+        ),
         Case("the paper's 3 points", _fixed_torch(xyz=xyz + 0.5, logits=np.array([3.0, 0.0, 2.0, 9.0]), offsets=-off, k=3)),
     ]
     return cases
@@ -396,8 +508,11 @@ def make_episode_layout(segments: Sequence[tuple]) -> Dict[str, np.ndarray]:
     modes.append(MODE_TERMINATE)
     starts.append(t)
     lens.append(1)
-    return {"mode": np.array(modes, np.uint8), "segment_start": np.array(starts, np.int32),
-            "segment_len": np.array(lens, np.int32)}
+    return {
+        "mode": np.array(modes, np.uint8),
+        "segment_start": np.array(starts, np.int32),
+        "segment_len": np.array(lens, np.int32),
+    }
 
 
 def _ta_cases(rng: np.random.Generator) -> List[Case]:
@@ -411,20 +526,37 @@ def _ta_cases(rng: np.random.Generator) -> List[Case]:
         a = float(rng.choice(alphas))
         if _ta_ambiguous(lay, a):
             continue
-        cases.append(Case(f"random {i} (alpha={a}, segments {segs})", _fixed(alpha=a, **lay),
-                          hint="keep waypoint-mode steps t with (t - segment_start[t]) <= alpha * segment_len[t]"))
+        cases.append(
+            Case(
+                f"random {i} (alpha={a}, segments {segs})",
+                _fixed(alpha=a, **lay),
+                hint="keep waypoint-mode steps t with (t - segment_start[t]) <= alpha * segment_len[t]",
+            )
+        )
     lay = make_episode_layout([("waypoint", 10), ("waypoint", 8), ("dense", 5), ("waypoint", 4)])
     cases += [
-        Case("alpha = 0: only the first step of each waypoint segment", _fixed(alpha=0.0, **lay),
-             hint="alpha = 0 means no augmentation: only t = t' (the step the waypoint was given)"),
-        Case("alpha = 0.25 hits a step exactly (8 * 0.25 = 2)", _fixed(alpha=0.25, **lay),
-             hint="the bound is inclusive: t <= t' + alpha * k (t - t' = 2 is kept when alpha * k = 2)"),
-        Case("alpha = 1: every waypoint step, no dense or terminate step", _fixed(alpha=1.0, **lay),
-             hint="dense (mode 1) and terminate (mode 2) steps have no waypoint label: never select them"),
+        Case(
+            "alpha = 0: only the first step of each waypoint segment",
+            _fixed(alpha=0.0, **lay),
+            hint="alpha = 0 means no augmentation: only t = t' (the step the waypoint was given)",
+        ),
+        Case(
+            "alpha = 0.25 hits a step exactly (8 * 0.25 = 2)",
+            _fixed(alpha=0.25, **lay),
+            hint="the bound is inclusive: t <= t' + alpha * k (t - t' = 2 is kept when alpha * k = 2)",
+        ),
+        Case(
+            "alpha = 1: every waypoint step, no dense or terminate step",
+            _fixed(alpha=1.0, **lay),
+            hint="dense (mode 1) and terminate (mode 2) steps have no waypoint label: never select them",
+        ),
         Case("alpha = 0.5", _fixed(alpha=0.5, **lay)),
         Case("one-step segments", _fixed(alpha=0.5, **make_episode_layout([("waypoint", 1), ("waypoint", 1), ("dense", 1)]))),
-        Case("dense only", _fixed(alpha=0.2, **make_episode_layout([("dense", 6)])),
-             hint="no waypoint steps: return an empty index array"),
+        Case(
+            "dense only",
+            _fixed(alpha=0.2, **make_episode_layout([("dense", 6)])),
+            hint="no waypoint steps: return an empty index array",
+        ),
     ]
     return cases
 
@@ -459,8 +591,10 @@ def _ta_compare(expected, actual, inputs) -> Optional[str]:
         if len(missing):
             desc.append(f"missing steps {missing[:10].tolist()}" + (" ..." if len(missing) > 10 else ""))
         if len(extra):
-            desc.append(f"extra steps {extra[:10].tolist()} (their modes: {mode[extra[:10]].tolist()})"
-                        + (" ..." if len(extra) > 10 else ""))
+            desc.append(
+                f"extra steps {extra[:10].tolist()} (their modes: {mode[extra[:10]].tolist()})"
+                + (" ..." if len(extra) > 10 else "")
+            )
         return "; ".join(desc)
     return None
 
@@ -471,22 +605,48 @@ def _ta_compare(expected, actual, inputs) -> Optional[str]:
 
 EXERCISES: Dict[str, Exercise] = {
     "linear_step": Exercise(
-        "linear_step", "One step of the linear waypoint controller", "03_hybrid_episode",
-        "sphinx_lab.controller:linear_step", _linear_step_cases, _linear_step_compare),
+        "linear_step",
+        "One step of the linear waypoint controller",
+        "03_hybrid_episode",
+        "sphinx_lab.controller:linear_step",
+        _linear_step_cases,
+        _linear_step_compare,
+    ),
     "soft_salient_target": Exercise(
-        "soft_salient_target", "The soft salient-point target map", "04_salient_points",
-        "sphinx_lab.data.waypoint_dataset:soft_salient_target_np", _soft_salient_cases, _soft_salient_compare,
-        prepare_reference=_torch_soft_target),
+        "soft_salient_target",
+        "The soft salient-point target map",
+        "04_salient_points",
+        "sphinx_lab.data.waypoint_dataset:soft_salient_target_np",
+        _soft_salient_cases,
+        _soft_salient_compare,
+        prepare_reference=_torch_soft_target,
+    ),
     "offset_loss": Exercise(
-        "offset_loss", "The masked offset loss (paper eq. 3)", "05_waypoint_transformer",
-        "sphinx_lab.policies.losses:offset_loss", _offset_cases, _scalar_compare, extra=_offset_grad_extra,
-        prepare_reference=_eq3_reference),
+        "offset_loss",
+        "The masked offset loss (paper eq. 3)",
+        "05_waypoint_transformer",
+        "sphinx_lab.policies.losses:offset_loss",
+        _offset_cases,
+        _scalar_compare,
+        extra=_offset_grad_extra,
+        prepare_reference=_eq3_reference,
+    ),
     "topk_readout": Exercise(
-        "topk_readout", "The top-k waypoint read-out", "05_waypoint_transformer",
-        "sphinx_lab.policies.waypoint:topk_readout", _topk_cases, _topk_compare),
+        "topk_readout",
+        "The top-k waypoint read-out",
+        "05_waypoint_transformer",
+        "sphinx_lab.policies.waypoint:topk_readout",
+        _topk_cases,
+        _topk_compare,
+    ),
     "temporal_aug_indices": Exercise(
-        "temporal_aug_indices", "Temporal-augmentation index selection", "06_temporal_augmentation",
-        "sphinx_lab.data.waypoint_dataset:temporal_aug_indices", _ta_cases, _ta_compare),
+        "temporal_aug_indices",
+        "Temporal-augmentation index selection",
+        "06_temporal_augmentation",
+        "sphinx_lab.data.waypoint_dataset:temporal_aug_indices",
+        _ta_cases,
+        _ta_compare,
+    ),
 }
 
 

@@ -2,6 +2,7 @@
 
 :mod:`sphinx_lab.exercises.checks` builds each exercise's cases on top of it (see its docstring).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -25,8 +26,15 @@ class ExerciseCheckError(AssertionError):
     ``actual`` (``None`` if the function raised).
     """
 
-    def __init__(self, message: str, exercise: str = "", case: str = "", inputs: Optional[dict] = None,
-                 expected: Any = None, actual: Any = None):
+    def __init__(
+        self,
+        message: str,
+        exercise: str = "",
+        case: str = "",
+        inputs: Optional[dict] = None,
+        expected: Any = None,
+        actual: Any = None,
+    ):
         super().__init__(message)
         self.exercise, self.case, self.inputs = exercise, case, inputs or {}
         self.expected, self.actual = expected, actual
@@ -123,8 +131,10 @@ def _first_diff(expected: np.ndarray, actual: np.ndarray, atol: float, rtol: flo
     bad = ~np.isclose(actual, expected, atol=atol, rtol=rtol, equal_nan=True)
     idx = tuple(int(i) for i in np.argwhere(bad)[0])
     n = int(bad.sum())
-    return (f"{n} of {bad.size} entries differ; first at index {idx}: expected {expected[idx]:.6g}, "
-            f"got {actual[idx]:.6g} (tolerance atol={atol:g}, rtol={rtol:g})")
+    return (
+        f"{n} of {bad.size} entries differ; first at index {idx}: expected {expected[idx]:.6g}, "
+        f"got {actual[idx]:.6g} (tolerance atol={atol:g}, rtol={rtol:g})"
+    )
 
 
 def compare_arrays(expected, actual, atol: float = 1e-6, rtol: float = 1e-5, what: str = "the result") -> Optional[str]:
@@ -166,12 +176,20 @@ def run_check(ex: Exercise, student_fn: Callable, seed: int = 0, verbose: bool =
             raise ExerciseCheckError(
                 f"{where}:\n  your function raised NotImplementedError: it is still the blank stub.\n"
                 f"  -> Fill in the `YOUR CODE HERE` box of exercises/{name}.py.",
-                exercise=name, case=case.name, inputs=inputs, expected=expected) from None
+                exercise=name,
+                case=case.name,
+                inputs=inputs,
+                expected=expected,
+            ) from None
         except Exception as e:  # show the student's own traceback, then the input
             tb = "".join(traceback.format_exception_only(type(e), e)).strip()
             raise ExerciseCheckError(
                 f"{where}:\n  your function raised {tb}\n  input:\n{shown}\n  expected: {_fmt(expected)}",
-                exercise=name, case=case.name, inputs=inputs, expected=expected) from e
+                exercise=name,
+                case=case.name,
+                inputs=inputs,
+                expected=expected,
+            ) from e
         problem = ex.compare(expected, actual, inputs)
         if problem is None and ex.extra is not None:
             problem = ex.extra(student_fn, ref, case)
@@ -180,8 +198,12 @@ def run_check(ex: Exercise, student_fn: Callable, seed: int = 0, verbose: bool =
             raise ExerciseCheckError(
                 f"{where}:\n  input:\n{shown}\n  expected: {_fmt(expected)}\n  got:      {_fmt(actual)}\n"
                 f"  problem:  {problem}{hint}",
-                exercise=name, case=case.name, inputs=inputs, expected=expected, actual=actual)
+                exercise=name,
+                case=case.name,
+                inputs=inputs,
+                expected=expected,
+                actual=actual,
+            )
     if verbose:
-        print(f"PASS {name}: your function matches the reference on all {len(cases)} cases "
-              f"(random and edge cases, seed {seed}).")
+        print(f"PASS {name}: your function matches the reference on all {len(cases)} cases (random and edge cases, seed {seed}).")
     return len(cases)

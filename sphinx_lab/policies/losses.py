@@ -12,6 +12,7 @@ over the valid samples only (0 when there are none). The total waypoint loss is 
 
     L_waypoint = L_salient + L_offset + L_rot + L_gripper + L_mode.
 """
+
 from __future__ import annotations
 
 from typing import Optional
@@ -45,8 +46,14 @@ def salient_loss(logits: torch.Tensor, target: torch.Tensor, valid: Optional[tor
     return _masked_mean(per_sample, valid)
 
 
-def offset_loss(pred_offset: torch.Tensor, xyz: torch.Tensor, waypoint_pos: torch.Tensor, target: torch.Tensor,
-                valid: Optional[torch.Tensor] = None, weighting: str = "soft") -> torch.Tensor:
+def offset_loss(
+    pred_offset: torch.Tensor,
+    xyz: torch.Tensor,
+    waypoint_pos: torch.Tensor,
+    target: torch.Tensor,
+    valid: Optional[torch.Tensor] = None,
+    weighting: str = "soft",
+) -> torch.Tensor:
     """Offset regression on the salient points (paper eq. 3).
 
     Sign convention (the authors' code): the offset of point i is ``phi_i − xi`` (point minus

@@ -26,6 +26,7 @@ Model inputs (:func:`to_model_inputs`, what ``WaypointPolicy.forward`` takes), b
 
     xyz (B, N, 3), rgb (B, N, 3), proprio (B, 7)      float32 torch tensors; B = P passes at inference
 """
+
 from __future__ import annotations
 
 from typing import Any, Dict, Optional
@@ -43,8 +44,9 @@ POINT_DIM = 6
 
 def encode_proprio(ee_pos, ee_quat, gripper) -> np.ndarray:
     """Proprio vector (7,) float32: ee position (3,), tool-Euler angles of ``ee_quat`` (wxyz) (3,), gripper (1,)."""
-    return np.concatenate([np.asarray(ee_pos, np.float64), geometry.tool_euler(np.asarray(ee_quat, np.float64)),
-                           [float(gripper)]]).astype(np.float32)
+    return np.concatenate(
+        [np.asarray(ee_pos, np.float64), geometry.tool_euler(np.asarray(ee_quat, np.float64)), [float(gripper)]]
+    ).astype(np.float32)
 
 
 def read_observation(obs: Any) -> Dict[str, np.ndarray]:
@@ -65,15 +67,20 @@ def read_observation(obs: Any) -> Dict[str, np.ndarray]:
     return out
 
 
-def encode_observation(points_xyz, points_rgb, ee_pos, ee_quat, gripper, idx: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
+def encode_observation(
+    points_xyz, points_rgb, ee_pos, ee_quat, gripper, idx: Optional[np.ndarray] = None
+) -> Dict[str, np.ndarray]:
     """One observation -> ``{"xyz": (..., N, 3), "rgb": (..., N, 3), "proprio": (7,)}`` float32
     numpy arrays (see the module docstring). ``idx`` (..., N) selects the points (None: all M)."""
     xyz = np.asarray(points_xyz, dtype=np.float32)
     rgb = np.asarray(points_rgb)
     if idx is not None:
         xyz, rgb = xyz[idx], rgb[idx]
-    return {"xyz": xyz.astype(np.float32), "rgb": rgb.astype(np.float32) / 255.0,
-            "proprio": encode_proprio(ee_pos, ee_quat, gripper)}
+    return {
+        "xyz": xyz.astype(np.float32),
+        "rgb": rgb.astype(np.float32) / 255.0,
+        "proprio": encode_proprio(ee_pos, ee_quat, gripper),
+    }
 
 
 def to_model_inputs(enc: Dict[str, np.ndarray], device: Optional[torch.device] = None) -> Dict[str, torch.Tensor]:

@@ -28,6 +28,7 @@ Read this file top to bottom:
 
 Shapes: B batch, N points per cloud, D embedding width, T = N + 4 tokens.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -39,10 +40,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from sphinx_lab import geometry
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT  # noqa: F401 (re-exported)
 from sphinx_lab.errors import ConfigError
 from sphinx_lab.policies import losses, processor
-
-from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT  # noqa: F401 (re-exported)
 
 # ----------------------------------------------------------------------------------------------
 # 1. Configuration
@@ -157,7 +157,9 @@ class Head(nn.Module):
     def forward(self, feats: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:  # pragma: no cover
         raise NotImplementedError
 
-    def loss(self, pred: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor], cfg: WaypointPolicyConfig) -> Dict[str, torch.Tensor]:
+    def loss(
+        self, pred: Dict[str, torch.Tensor], batch: Dict[str, torch.Tensor], cfg: WaypointPolicyConfig
+    ) -> Dict[str, torch.Tensor]:
         return {}
 
 
@@ -180,8 +182,9 @@ class PointHead(Head):
         v = batch["valid"]
         terms = {"salient": losses.salient_loss(pred["salient_logit"], batch["salient_target"], v)}
         if self.use_offset:
-            terms["offset"] = losses.offset_loss(pred["offset"], batch["xyz"], batch["target_pos"], batch["salient_target"],
-                                                 v, cfg.offset_weighting)
+            terms["offset"] = losses.offset_loss(
+                pred["offset"], batch["xyz"], batch["target_pos"], batch["salient_target"], v, cfg.offset_weighting
+            )
         return terms
 
 
@@ -337,7 +340,13 @@ class WaypointPolicy(nn.Module):
         for blk in self.blocks:
             x = blk(x)
         x = self.ln_f(x)  # (B, T, D)
-        return {"points": x[:, :N], "translation": x[:, N], "rotation": x[:, N + 1], "gripper": x[:, N + 2], "proprio": x[:, N + 3]}
+        return {
+            "points": x[:, :N],
+            "translation": x[:, N],
+            "rotation": x[:, N + 1],
+            "gripper": x[:, N + 2],
+            "proprio": x[:, N + 3],
+        }
 
     def forward(self, xyz: torch.Tensor, rgb: torch.Tensor, proprio: torch.Tensor) -> Dict[str, torch.Tensor]:
         """All head predictions: e.g. salient_logit (B, N), offset (B, N, 3), euler (B, 3),

@@ -19,6 +19,7 @@ What a backend reads from the task is declared on :class:`sphinx_lab.spec.TaskSp
 docstring lists it). Errors a user can cause derive from :class:`sphinx_lab.errors.BackendError`:
 :class:`IKError` and :class:`RenderUnavailableError`.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -31,8 +32,18 @@ from sphinx_lab.errors import BackendError, ConfigError
 from sphinx_lab.sim.render_device import RenderUnavailableError
 from sphinx_lab.spec import Pose, SimState, TaskSpec
 
-__all__ = ["BackendError", "IKError", "RenderUnavailableError", "SimConfig", "Observation", "StepInfo", "SimBackend",
-           "register_backend", "backend_names", "make_backend"]
+__all__ = [
+    "BackendError",
+    "IKError",
+    "RenderUnavailableError",
+    "SimConfig",
+    "Observation",
+    "StepInfo",
+    "SimBackend",
+    "register_backend",
+    "backend_names",
+    "make_backend",
+]
 
 
 class IKError(BackendError):
@@ -99,8 +110,7 @@ class SimBackend(ABC):
         """Rebuild/reset the scene to ``spec.initial_state(seed)`` with the robot at home."""
 
     @abstractmethod
-    def get_state(self) -> SimState:
-        ...
+    def get_state(self) -> SimState: ...
 
     @abstractmethod
     def apply(self, ee_target: Pose, gripper: float) -> StepInfo:

@@ -19,6 +19,7 @@ Conventions handled here (so task code never sees them): ManiSkill cylinders lie
 Euler angles (transforms3d ``"rxyz"``, float64) and a gripper in [-1 closed, +1 open]; SAPIEN
 cameras look along +x with z up, OpenCV cameras along +z with y down.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -33,10 +34,10 @@ from sphinx_lab.sim import render_device
 
 _DEVICE = render_device.configure()  # must run before sapien / mani_skill are imported
 
-from gymnasium.utils import seeding  # noqa: E402
 import sapien  # noqa: E402
 import torch  # noqa: E402
 import transforms3d  # noqa: E402
+from gymnasium.utils import seeding  # noqa: E402
 from mani_skill import PACKAGE_ASSET_DIR  # noqa: E402
 from mani_skill.agents.registration import register_agent  # noqa: E402
 from mani_skill.agents.robots.panda.panda import Panda  # noqa: E402
@@ -48,10 +49,27 @@ from mani_skill.utils.structs.types import SimConfig as MSSimConfig  # noqa: E40
 
 from sphinx_lab import tasks as _tasks  # noqa: E402  (importing it registers the task files)
 from sphinx_lab.geometry import fps, fuse_and_crop, matrix_to_quat, quat_to_matrix  # noqa: E402
-from sphinx_lab.sim.base import (BackendError, IKError, Observation, SimBackend, SimConfig, StepInfo,  # noqa: E402
-                                 register_backend)
-from sphinx_lab.spec import (ROBOT_BASE_POS, Body, Box, ConvexMesh, Cylinder, Pose, PrismaticArticulation,  # noqa: E402
-                             SimState, TaskSpec, on_task_registered)
+from sphinx_lab.sim.base import (
+    BackendError,
+    IKError,
+    Observation,
+    SimBackend,
+    SimConfig,
+    StepInfo,
+    register_backend,
+)
+from sphinx_lab.spec import (
+    ROBOT_BASE_POS,
+    Body,
+    Box,
+    ConvexMesh,
+    Cylinder,
+    Pose,
+    PrismaticArticulation,  # noqa: E402
+    SimState,
+    TaskSpec,
+    on_task_registered,
+)
 
 # OpenCV camera axes (x right, y down, z forward) -> SAPIEN camera axes (x forward, y left, z up):
 # the columns are SAPIEN's x, y, z written in OpenCV coordinates.
@@ -81,7 +99,7 @@ def _shape_volume(s) -> float:
     if isinstance(s, Box):
         return 8.0 * float(np.prod(s.half_size))
     if isinstance(s, Cylinder):
-        return float(np.pi * s.radius ** 2 * 2 * s.half_length)
+        return float(np.pi * s.radius**2 * 2 * s.half_length)
     if isinstance(s, ConvexMesh):
         import trimesh
 
@@ -115,9 +133,12 @@ def _add_shapes(builder, shapes, density: float, material, collision: bool = Tru
         elif isinstance(s, Cylinder):
             p = _sp(s.pose * _CYL_FIX)
             if collision:
-                builder.add_cylinder_collision(pose=p, radius=s.radius, half_length=s.half_length, material=material, density=density)
-            builder.add_cylinder_visual(pose=p, radius=s.radius, half_length=s.half_length,
-                                        material=sapien.render.RenderMaterial(base_color=col))
+                builder.add_cylinder_collision(
+                    pose=p, radius=s.radius, half_length=s.half_length, material=material, density=density
+                )
+            builder.add_cylinder_visual(
+                pose=p, radius=s.radius, half_length=s.half_length, material=sapien.render.RenderMaterial(base_color=col)
+            )
         elif isinstance(s, ConvexMesh):
             f = _mesh_file(s)
             if collision:
@@ -166,8 +187,11 @@ def _light_panda_urdf() -> str:
         xml = f.read()
     mesh_dir = os.path.join(src_dir, "franka_description", "meshes")
     grey = '<material name="sphinx_grey"><color rgba="0.92 0.92 0.92 1"/></material>'
-    xml = re.sub(r'<mesh filename="franka_description/meshes/visual/(link\d|hand)\.glb"/>\s*</geometry>',
-                 lambda m: f'<mesh filename="{mesh_dir}/collision/{m.group(1)}.stl"/></geometry>{grey}', xml)
+    xml = re.sub(
+        r'<mesh filename="franka_description/meshes/visual/(link\d|hand)\.glb"/>\s*</geometry>',
+        lambda m: f'<mesh filename="{mesh_dir}/collision/{m.group(1)}.stl"/></geometry>{grey}',
+        xml,
+    )
     xml = xml.replace('filename="franka_description/', f'filename="{src_dir}/franka_description/')
     d = os.path.join(tempfile.gettempdir(), "sphinx_lab_assets")
     os.makedirs(d, exist_ok=True)
@@ -225,8 +249,15 @@ class SphinxLabEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["panda_sphinx_light", "panda"]
     task_name: str = ""
 
-    def __init__(self, *args, spec: Optional[TaskSpec] = None, camera_size: Optional[int] = None,
-                 wrist_size: Optional[int] = None, robot_uids="panda_sphinx_light", **kwargs):
+    def __init__(
+        self,
+        *args,
+        spec: Optional[TaskSpec] = None,
+        camera_size: Optional[int] = None,
+        wrist_size: Optional[int] = None,
+        robot_uids="panda_sphinx_light",
+        **kwargs,
+    ):
         if spec is None:
             if not self.task_name:
                 raise ValueError("SphinxLabEnv needs spec=<TaskSpec>, or use a registered env such as SphinxLab-Can-v1")
@@ -249,7 +280,7 @@ class SphinxLabEnv(BaseEnv):
             first = seed[0] if np.iterable(seed) else seed
             self._np_random, self._np_random_seed = seeding.np_random(int(first))
         elif not (options and "reset_to_env_states" in options):
-            seed = int(self.np_random.integers(2 ** 31))
+            seed = int(self.np_random.integers(2**31))
         return super().reset(seed=seed, options=options)
 
     @property
@@ -267,21 +298,47 @@ class SphinxLabEnv(BaseEnv):
         out = []
         for c in self.scene_spec.external_cameras():
             w = h = self._camera_size or None
-            out.append(CameraConfig(c.name, _cv_to_sapien_pose(c.cam2world_cv()), w or c.width, h or c.height,
-                                    fov=float(np.deg2rad(c.fov_y_deg)), near=c.near, far=c.far))
+            out.append(
+                CameraConfig(
+                    c.name,
+                    _cv_to_sapien_pose(c.cam2world_cv()),
+                    w or c.width,
+                    h or c.height,
+                    fov=float(np.deg2rad(c.fov_y_deg)),
+                    near=c.near,
+                    far=c.far,
+                )
+            )
         wc = self.scene_spec.wrist_camera()
         if wc is not None:
             s = self._wrist_size
-            out.append(CameraConfig(wc.name, _cv_to_sapien_pose(wc.mount_pose.matrix()), s or wc.width, s or wc.height,
-                                    fov=float(np.deg2rad(wc.fov_y_deg)), near=wc.near, far=wc.far, mount=self.agent.tcp))
+            out.append(
+                CameraConfig(
+                    wc.name,
+                    _cv_to_sapien_pose(wc.mount_pose.matrix()),
+                    s or wc.width,
+                    s or wc.height,
+                    fov=float(np.deg2rad(wc.fov_y_deg)),
+                    near=wc.near,
+                    far=wc.far,
+                    mount=self.agent.tcp,
+                )
+            )
         return out
 
     @property
     def _default_human_render_camera_configs(self):
         cams = self.scene_spec.external_cameras()
         c = cams[0]
-        return CameraConfig("render_camera", _cv_to_sapien_pose(c.cam2world_cv()), 256, 256,
-                            fov=float(np.deg2rad(c.fov_y_deg)), near=c.near, far=c.far)
+        return CameraConfig(
+            "render_camera",
+            _cv_to_sapien_pose(c.cam2world_cv()),
+            256,
+            256,
+            fov=float(np.deg2rad(c.fov_y_deg)),
+            near=c.near,
+            far=c.far,
+        )
 
     # -- building ---------------------------------------------------------------------------
     def _load_agent(self, options: dict):
@@ -319,8 +376,14 @@ class SphinxLabEnv(BaseEnv):
         link.set_joint_name(a.joint_name)
         _add_shapes(link, a.link_shapes, _density(a.link_shapes, a.link_mass, 1000.0), mat)
         jp = sapien.Pose(p=[0, 0, 0], q=_quat_x_to(a.axis).astype(np.float32))  # joint x axis = spec axis
-        link.set_joint_properties("prismatic", limits=[[0.0, a.limit]], pose_in_parent=jp, pose_in_child=jp,
-                                  friction=a.joint_friction, damping=a.damping)
+        link.set_joint_properties(
+            "prismatic",
+            limits=[[0.0, a.limit]],
+            pose_in_parent=jp,
+            pose_in_child=jp,
+            friction=a.joint_friction,
+            damping=a.damping,
+        )
         ab.initial_pose = _sp(a.pose)
         return ab.build(name=a.name, fix_root_link=True)
 
@@ -359,8 +422,14 @@ class SphinxLabEnv(BaseEnv):
             art_poses[a.name] = _from_ms(art.root.pose)
         qpos = self.agent.robot.get_qpos().reshape(-1).cpu().numpy()
         grip = float(np.clip((qpos[-1] + qpos[-2]) / (2 * _FINGER_OPEN), 0.0, 1.0))
-        return SimState(object_poses=objs, joint_positions=joints, articulation_poses=art_poses,
-                        ee_pose=_from_ms(self.agent.tcp.pose), gripper=grip, step=int(self.elapsed_steps.reshape(-1)[0]))
+        return SimState(
+            object_poses=objs,
+            joint_positions=joints,
+            articulation_poses=art_poses,
+            ee_pose=_from_ms(self.agent.tcp.pose),
+            gripper=grip,
+            step=int(self.elapsed_steps.reshape(-1)[0]),
+        )
 
     def evaluate(self):
         return {"success": torch.tensor([bool(self.task_spec.success(self.sim_state()))])}
@@ -368,13 +437,12 @@ class SphinxLabEnv(BaseEnv):
     def _get_obs_extra(self, info: dict):
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if self.obs_mode_struct.use_state:  # privileged state, as ManiSkill's tasks do: the scene's poses
-            obs["obj_pose"] = {b.name: self.bodies[b.name].pose.raw_pose
-                               for b in self.scene_spec.bodies if b.kind != "static"}
+            obs["obj_pose"] = {b.name: self.bodies[b.name].pose.raw_pose for b in self.scene_spec.bodies if b.kind != "static"}
             if self.scene_spec.articulations:
-                obs["articulation_pose"] = {a.name: self.articulations[a.name].root.pose.raw_pose
-                                            for a in self.scene_spec.articulations}
-                obs["articulation_qpos"] = {a.name: self.articulations[a.name].get_qpos()
-                                            for a in self.scene_spec.articulations}
+                obs["articulation_pose"] = {
+                    a.name: self.articulations[a.name].root.pose.raw_pose for a in self.scene_spec.articulations
+                }
+                obs["articulation_qpos"] = {a.name: self.articulations[a.name].get_qpos() for a in self.scene_spec.articulations}
         return obs
 
     def compute_dense_reward(self, obs, action, info):
@@ -404,8 +472,11 @@ def _register_env(task_cls) -> None:
     task = task_cls.name
     if task in ENV_IDS:
         return
-    cls = type(f"SphinxLab{_camel(task)}Env", (SphinxLabEnv,),
-               {"task_name": task, "__doc__": f"The sphinx-lab '{task}' task ({task_cls.__module__}.{task_cls.__qualname__})."})
+    cls = type(
+        f"SphinxLab{_camel(task)}Env",
+        (SphinxLabEnv,),
+        {"task_name": task, "__doc__": f"The sphinx-lab '{task}' task ({task_cls.__module__}.{task_cls.__qualname__})."},
+    )
     ENV_CLASSES[task] = register_env(env_id(task), max_episode_steps=int(task_cls.max_steps))(cls)
     ENV_IDS[task] = env_id(task)
 
@@ -434,9 +505,14 @@ class ManiSkillBackend(SimBackend):
         if c.sim_freq % c.control_freq:
             raise ValueError(f"sim_freq ({c.sim_freq}) must be a multiple of control_freq ({c.control_freq})")
         self.env = SphinxLabEnv(
-            spec=spec, obs_mode="none", reward_mode="none", control_mode="pd_ee_pose",
-            sim_backend=_DEVICE.sim_backend, render_backend=_DEVICE.render_backend,
-            camera_size=c.camera_size, wrist_size=c.wrist_size,
+            spec=spec,
+            obs_mode="none",
+            reward_mode="none",
+            control_mode="pd_ee_pose",
+            sim_backend=_DEVICE.sim_backend,
+            render_backend=_DEVICE.render_backend,
+            camera_size=c.camera_size,
+            wrist_size=c.wrist_size,
             sim_config=dict(sim_freq=c.sim_freq, control_freq=c.control_freq),
         )
         self._scene = self.spec.scene()
@@ -475,9 +551,11 @@ class ManiSkillBackend(SimBackend):
         self._grip_cmd = float(gripper)
         info = self._ik_check(ee_target)
         if not info.ik_ok and self.cfg.raise_on_ik_failure:
-            raise IKError(f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()} "
-                          f"q={np.round(ee_target.qa, 4).tolist()} (error {info.ik_error:.4f} m); the target is out of "
-                          "the arm's reach or in collision with its joint limits: move it closer to the robot")
+            raise IKError(
+                f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()} "
+                f"q={np.round(ee_target.qa, 4).tolist()} (error {info.ik_error:.4f} m); the target is out of "
+                "the arm's reach or in collision with its joint limits: move it closer to the robot"
+            )
         return info
 
     def _ik_check(self, ee_target: Pose) -> StepInfo:
@@ -523,7 +601,9 @@ class ManiSkillBackend(SimBackend):
         count = int(len(xyz))
         n = self.cfg.num_points
         if count == 0:
-            raise BackendError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras")
+            raise BackendError(
+                f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras"
+            )
         idx = fps(xyz, n, rng=self._fps_rng)
         if self._wrist:
             w = sensors[self._wrist].get_obs(rgb=True, depth=False, position=False, segmentation=False)
@@ -531,8 +611,15 @@ class ManiSkillBackend(SimBackend):
         else:
             wrist = np.zeros((self.cfg.wrist_size, self.cfg.wrist_size, 3), np.uint8)
         st = self.get_state()
-        return Observation(points_xyz=xyz[idx].astype(np.float32), points_rgb=rgb[idx], points_count=count,
-                           wrist_rgb=wrist, ee_pos=st.ee_pose.pa.copy(), ee_quat=st.ee_pose.qa.copy(), gripper=st.gripper)
+        return Observation(
+            points_xyz=xyz[idx].astype(np.float32),
+            points_rgb=rgb[idx],
+            points_count=count,
+            wrist_rgb=wrist,
+            ee_pos=st.ee_pose.pa.copy(),
+            ee_quat=st.ee_pose.qa.copy(),
+            gripper=st.gripper,
+        )
 
     def camera_info(self) -> Dict[str, Any]:
         out = {}
@@ -541,9 +628,13 @@ class ManiSkillBackend(SimBackend):
             gl = p["cam2world_gl"][0].cpu().numpy().astype(np.float64)
             cv = gl.copy()
             cv[:3, 1:3] *= -1  # OpenGL (y up, z back) -> OpenCV (y down, z forward)
-            out[uid] = {"intrinsic": p["intrinsic_cv"][0].cpu().numpy().tolist(), "cam2world_cv": cv.tolist(),
-                        "width": int(s.config.width), "height": int(s.config.height),
-                        "mount": "hand" if uid == self._wrist else "world"}
+            out[uid] = {
+                "intrinsic": p["intrinsic_cv"][0].cpu().numpy().tolist(),
+                "cam2world_cv": cv.tolist(),
+                "width": int(s.config.width),
+                "height": int(s.config.height),
+                "mount": "hand" if uid == self._wrist else "world",
+            }
         return out
 
     def render_rgb(self, camera: str) -> np.ndarray:
@@ -554,7 +645,9 @@ class ManiSkillBackend(SimBackend):
         env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         s = env.scene.sensors[camera]
         s.capture()
-        return s.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"][0].cpu().numpy()[..., :3].astype(np.uint8)
+        return (
+            s.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"][0].cpu().numpy()[..., :3].astype(np.uint8)
+        )
 
     def close(self) -> None:
         if getattr(self, "env", None) is not None:

@@ -46,6 +46,7 @@ backend" and "Measured facts") and how they are handled here:
   neither add a point to the cropped cloud nor hide one (the table, the robot base): the cloud is
   unchanged and each view costs ~40 % less.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -152,8 +153,9 @@ class PyBulletBackend(SimBackend):
         self._scene = spec.scene()
         self._home = tuple(float(x) for x in spec.home_qpos)
         if len(self._home) != 9:
-            raise ValueError(f"{type(spec).__name__}.home_qpos must have 9 entries (7 arm + 2 finger joints), "
-                             f"got {len(self._home)}")
+            raise ValueError(
+                f"{type(spec).__name__}.home_qpos must have 9 entries (7 arm + 2 finger joints), got {len(self._home)}"
+            )
         self._tmp = tempfile.mkdtemp(prefix="sphinx_pybullet_")
         self._urdf = self._write_lowpoly_urdf(os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf"))
         self._mesh_files: Dict[tuple, str] = {}
@@ -228,8 +230,16 @@ class PyBulletBackend(SimBackend):
     def _shape_arrays(self, shapes: Sequence):
         """Collision + visual shape ids for a compound (one or more shapes, poses in the body frame)."""
         p, cid = self.p, self._cid
-        kw_c: Dict[str, list] = dict(shapeTypes=[], halfExtents=[], radii=[], lengths=[], fileNames=[], meshScales=[],
-                                     collisionFramePositions=[], collisionFrameOrientations=[])
+        kw_c: Dict[str, list] = dict(
+            shapeTypes=[],
+            halfExtents=[],
+            radii=[],
+            lengths=[],
+            fileNames=[],
+            meshScales=[],
+            collisionFramePositions=[],
+            collisionFrameOrientations=[],
+        )
         for s in shapes:
             he, rad, ln, fn = [0.0, 0.0, 0.0], 0.0, 0.0, ""
             if isinstance(s, Box):
@@ -250,9 +260,12 @@ class PyBulletBackend(SimBackend):
             kw_c["collisionFrameOrientations"].append(_xyzw(s.pose.q))
         col = p.createCollisionShapeArray(physicsClientId=cid, **kw_c)
         kw_v = {k: v for k, v in kw_c.items() if not k.startswith("collisionFrame")}
-        vis = p.createVisualShapeArray(visualFramePositions=kw_c["collisionFramePositions"],
-                                       visualFrameOrientations=kw_c["collisionFrameOrientations"],
-                                       physicsClientId=cid, **kw_v)
+        vis = p.createVisualShapeArray(
+            visualFramePositions=kw_c["collisionFramePositions"],
+            visualFrameOrientations=kw_c["collisionFrameOrientations"],
+            physicsClientId=cid,
+            **kw_v,
+        )
         return col, vis
 
     def _color_shapes(self, body_id: int, link: int, shapes: Sequence) -> None:
@@ -263,18 +276,32 @@ class PyBulletBackend(SimBackend):
         p, cid, prm = self.p, self._cid, self.params
         init = self.spec.initial_state(seed)
         p.resetSimulation(physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.cfg.sim_freq, numSubSteps=prm.substeps,
-                                    numSolverIterations=prm.solver_iterations, deterministicOverlappingPairs=1,
-                                    physicsClientId=cid)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=1.0 / self.cfg.sim_freq,
+            numSubSteps=prm.substeps,
+            numSolverIterations=prm.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=cid,
+        )
         p.setGravity(0, 0, prm.gravity, physicsClientId=cid)
 
         # robot
-        self.robot = p.loadURDF(self._urdf, ROBOT_BASE_POS, useFixedBase=True,
-                                flags=p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES, physicsClientId=cid)
+        self.robot = p.loadURDF(
+            self._urdf, ROBOT_BASE_POS, useFixedBase=True, flags=p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES, physicsClientId=cid
+        )
         for j, q in zip(ARM_JOINTS + FINGER_JOINTS, self._home):
             p.resetJointState(self.robot, j, q, 0.0, physicsClientId=cid)
-        gear = p.createConstraint(self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1], p.JOINT_GEAR, [1, 0, 0],
-                                  [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        gear = p.createConstraint(
+            self.robot,
+            FINGER_JOINTS[0],
+            self.robot,
+            FINGER_JOINTS[1],
+            p.JOINT_GEAR,
+            [1, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            physicsClientId=cid,
+        )
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=prm.gear_force, physicsClientId=cid)
         for j in FINGER_JOINTS:
             p.changeDynamics(self.robot, j, lateralFriction=prm.finger_friction, physicsClientId=cid)
@@ -296,8 +323,9 @@ class PyBulletBackend(SimBackend):
         # articulations
         self.arts: Dict[str, Tuple[int, PrismaticArticulation]] = {}
         for a in self._scene.articulations:
-            self._make_articulation(a, init.articulation_poses.get(a.name, a.pose),
-                                    float(init.joint_positions.get(a.joint_name, 0.0)))
+            self._make_articulation(
+                a, init.articulation_poses.get(a.name, a.pose), float(init.joint_positions.get(a.joint_name, 0.0))
+            )
         self._step = 0
         self._built = True
         self._render_items = self._visual_items()
@@ -313,10 +341,16 @@ class PyBulletBackend(SimBackend):
             mass, com, inertia, iq = compound_mass_props(b.shapes, b.mass, b.density)
         # createMultiBody places the body (link) frame; getBasePositionAndOrientation reports the
         # inertial frame (body frame * (com, iq)), which get_state converts back.
-        bid = p.createMultiBody(baseMass=mass, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
-                                basePosition=list(pose.p), baseOrientation=_xyzw(pose.q),
-                                baseInertialFramePosition=list(com), baseInertialFrameOrientation=_xyzw(iq),
-                                physicsClientId=cid)
+        bid = p.createMultiBody(
+            baseMass=mass,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=list(pose.p),
+            baseOrientation=_xyzw(pose.q),
+            baseInertialFramePosition=list(com),
+            baseInertialFrameOrientation=_xyzw(iq),
+            physicsClientId=cid,
+        )
         kw = dict(lateralFriction=b.friction, restitution=b.restitution, physicsClientId=cid)
         if not static:
             kw.update(localInertiaDiagonal=list(inertia), spinningFriction=self.params.spinning_friction)
@@ -334,22 +368,43 @@ class PyBulletBackend(SimBackend):
         lcol, lvis = self._shape_arrays(a.link_shapes)
         _, com, inertia, iq = compound_mass_props(a.link_shapes, a.link_mass, 1000.0)
         aid = p.createMultiBody(
-            baseMass=0.0, baseCollisionShapeIndex=bcol, baseVisualShapeIndex=bvis,
-            basePosition=[float(x) for x in pose.p], baseOrientation=_xyzw(pose.q),
-            linkMasses=[a.link_mass], linkCollisionShapeIndices=[lcol], linkVisualShapeIndices=[lvis],
-            linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]],
-            linkInertialFramePositions=[list(com)], linkInertialFrameOrientations=[_xyzw(iq)],
-            linkParentIndices=[0], linkJointTypes=[p.JOINT_PRISMATIC], linkJointAxis=[list(axis)],
-            physicsClientId=cid)
-        p.changeDynamics(aid, 0, jointLowerLimit=0.0, jointUpperLimit=float(a.limit), jointLimitForce=1e4,
-                         jointDamping=float(a.damping), localInertiaDiagonal=list(inertia),
-                         lateralFriction=a.friction, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+            baseMass=0.0,
+            baseCollisionShapeIndex=bcol,
+            baseVisualShapeIndex=bvis,
+            basePosition=[float(x) for x in pose.p],
+            baseOrientation=_xyzw(pose.q),
+            linkMasses=[a.link_mass],
+            linkCollisionShapeIndices=[lcol],
+            linkVisualShapeIndices=[lvis],
+            linkPositions=[[0, 0, 0]],
+            linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[list(com)],
+            linkInertialFrameOrientations=[_xyzw(iq)],
+            linkParentIndices=[0],
+            linkJointTypes=[p.JOINT_PRISMATIC],
+            linkJointAxis=[list(axis)],
+            physicsClientId=cid,
+        )
+        p.changeDynamics(
+            aid,
+            0,
+            jointLowerLimit=0.0,
+            jointUpperLimit=float(a.limit),
+            jointLimitForce=1e4,
+            jointDamping=float(a.damping),
+            localInertiaDiagonal=list(inertia),
+            lateralFriction=a.friction,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=cid,
+        )
         p.changeDynamics(aid, -1, lateralFriction=a.friction, physicsClientId=cid)
         self._color_shapes(aid, -1, a.base_shapes)
         self._color_shapes(aid, 0, a.link_shapes)
         # replace the default velocity motor (which holds the joint) by joint friction
-        p.setJointMotorControl2(aid, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=float(a.joint_friction),
-                                physicsClientId=cid)
+        p.setJointMotorControl2(
+            aid, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=float(a.joint_friction), physicsClientId=cid
+        )
         p.resetJointState(aid, 0, q0, 0.0, physicsClientId=cid)
         self.arts[a.name] = (aid, a)
 
@@ -366,14 +421,27 @@ class PyBulletBackend(SimBackend):
 
     def _motors(self) -> None:
         p, prm = self.p, self.params
-        p.setJointMotorControlArray(self.robot, list(ARM_JOINTS), p.POSITION_CONTROL,
-                                    targetPositions=list(self._q_target), targetVelocities=[0.0] * 7,
-                                    forces=list(ARM_FORCES), positionGains=[prm.arm_position_gain] * 7,
-                                    velocityGains=[prm.arm_velocity_gain] * 7, physicsClientId=self._cid)
+        p.setJointMotorControlArray(
+            self.robot,
+            list(ARM_JOINTS),
+            p.POSITION_CONTROL,
+            targetPositions=list(self._q_target),
+            targetVelocities=[0.0] * 7,
+            forces=list(ARM_FORCES),
+            positionGains=[prm.arm_position_gain] * 7,
+            velocityGains=[prm.arm_velocity_gain] * 7,
+            physicsClientId=self._cid,
+        )
         g = float(np.clip(self._g_cmd, 0.0, 1.0)) * FINGER_MAX
-        p.setJointMotorControlArray(self.robot, list(FINGER_JOINTS), p.POSITION_CONTROL, targetPositions=[g, g],
-                                    forces=[prm.grip_force] * 2, positionGains=[prm.finger_position_gain] * 2,
-                                    physicsClientId=self._cid)
+        p.setJointMotorControlArray(
+            self.robot,
+            list(FINGER_JOINTS),
+            p.POSITION_CONTROL,
+            targetPositions=[g, g],
+            forces=[prm.grip_force] * 2,
+            positionGains=[prm.finger_position_gain] * 2,
+            physicsClientId=self._cid,
+        )
 
     def _joint_positions(self) -> np.ndarray:
         st = self.p.getJointStates(self.robot, list(ARM_JOINTS + FINGER_JOINTS), physicsClientId=self._cid)
@@ -408,9 +476,18 @@ class PyBulletBackend(SimBackend):
         link = self._link11_from_tcp(target)
         # 1) null-space IK (joint limits, pulled towards the rest pose) picks the arm configuration
         sol = p.calculateInverseKinematics(
-            r, TCP_LINK, list(link.p), _xyzw(link.q),
-            lowerLimits=list(self._lo), upperLimits=list(self._hi), jointRanges=list(self._range),
-            restPoses=list(self._home), maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
+            r,
+            TCP_LINK,
+            list(link.p),
+            _xyzw(link.q),
+            lowerLimits=list(self._lo),
+            upperLimits=list(self._hi),
+            jointRanges=list(self._range),
+            restPoses=list(self._home),
+            maxNumIterations=100,
+            residualThreshold=1e-5,
+            physicsClientId=cid,
+        )
         sol = np.clip(np.asarray(sol[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
         # 2) the rest-pose pull leaves a 1-5 mm bias, and PyBullet's default joint damping (0.1)
         #    stalls near a folded elbow; plain solves with light damping (1e-3), seeded from the
@@ -422,8 +499,16 @@ class PyBulletBackend(SimBackend):
             ang = float(G.quat_angle(reached.qa, target.qa))
             if (err < 1e-4 and ang < 1e-3) or it == 3:
                 break
-            ref = p.calculateInverseKinematics(r, TCP_LINK, list(link.p), _xyzw(link.q), jointDamping=[1e-3] * 9,
-                                               maxNumIterations=100, residualThreshold=1e-5, physicsClientId=cid)
+            ref = p.calculateInverseKinematics(
+                r,
+                TCP_LINK,
+                list(link.p),
+                _xyzw(link.q),
+                jointDamping=[1e-3] * 9,
+                maxNumIterations=100,
+                residualThreshold=1e-5,
+                physicsClientId=cid,
+            )
             ref = np.clip(np.asarray(ref[:7], dtype=np.float64), self._lo[:7], self._hi[:7])
             if np.max(np.abs(ref - sol)) > 1.0:  # a jump to another configuration: keep the first one
                 break
@@ -460,8 +545,14 @@ class PyBulletBackend(SimBackend):
         ls = p.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid)
         fingers = self._joint_positions()[7:]
         gripper = float(np.clip(fingers.sum() / (2 * FINGER_MAX), 0.0, 1.0))
-        return SimState(object_poses=poses, joint_positions=joints, articulation_poses=art_poses,
-                        ee_pose=self._tcp_from_link11(ls[4], ls[5]), gripper=gripper, step=self._step)
+        return SimState(
+            object_poses=poses,
+            joint_positions=joints,
+            articulation_poses=art_poses,
+            ee_pose=self._tcp_from_link11(ls[4], ls[5]),
+            gripper=gripper,
+            step=self._step,
+        )
 
     def apply(self, ee_target: Pose, gripper: float) -> StepInfo:
         self._need_built()
@@ -485,9 +576,11 @@ class PyBulletBackend(SimBackend):
             self.p.stepSimulation(physicsClientId=self._cid)
         self._step += 1
         if not ok and self.cfg.raise_on_ik_failure:
-            raise IKError(f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()}: the best solution misses "
-                          f"by {err * 1000:.1f} mm (> ik_tol {self.cfg.ik_tol * 1000:.1f} mm); the target is probably "
-                          f"out of the Panda's reach")
+            raise IKError(
+                f"IK failed for TCP target p={np.round(ee_target.pa, 4).tolist()}: the best solution misses "
+                f"by {err * 1000:.1f} mm (> ik_tol {self.cfg.ik_tol * 1000:.1f} mm); the target is probably "
+                f"out of the Panda's reach"
+            )
         return StepInfo(ik_ok=bool(ok), ik_error=float(err))
 
     # -- cameras --------------------------------------------------------------------------------
@@ -503,9 +596,14 @@ class PyBulletBackend(SimBackend):
         K = cam.intrinsic()
         T = self._cam2world(cam)
         _, _, rgba, zbuf, _ = p.getCameraImage(
-            cam.width, cam.height, viewMatrix=gl_view_matrix(T),
+            cam.width,
+            cam.height,
+            viewMatrix=gl_view_matrix(T),
             projectionMatrix=gl_projection_matrix(K, cam.width, cam.height, cam.near, cam.far),
-            renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._cid)
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._cid,
+        )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
         depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cam.height, cam.width), cam.near, cam.far)
         return rgb, depth, T
@@ -516,8 +614,9 @@ class PyBulletBackend(SimBackend):
         for cam in self._cameras:
             if cam.name == camera:
                 return np.ascontiguousarray(self.render(cam)[0])
-        raise KeyError(f"task '{self.spec.name}' has no camera '{camera}'; its cameras: "
-                       f"{', '.join(c.name for c in self._cameras)}")
+        raise KeyError(
+            f"task '{self.spec.name}' has no camera '{camera}'; its cameras: {', '.join(c.name for c in self._cameras)}"
+        )
 
     def capture_cloud(self) -> Tuple[np.ndarray, np.ndarray]:
         """The fused, cropped cloud of the external cameras before FPS: xyz (M, 3), rgb (M, 3)."""
@@ -576,8 +675,9 @@ class PyBulletBackend(SimBackend):
         xyz, rgb = self.capture_cloud()  # (M, 3), (M, 3)
         n = self.cfg.num_points
         if len(xyz) == 0:
-            raise BackendError(f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box "
-                               "and cameras")
+            raise BackendError(
+                f"task '{self.spec.name}': the cropped point cloud is empty; check the spec's crop box and cameras"
+            )
         idx = G.fps(xyz, n, rng=self._fps_rng)  # (N,) random start, a per-episode stream as on ManiSkill
         xyz_n, rgb_n = xyz[idx], rgb[idx]
         wrist = self._scene.wrist_camera()
@@ -588,9 +688,15 @@ class PyBulletBackend(SimBackend):
             s = self.cfg.wrist_size
             wrist_rgb = np.zeros((s, s, 3), np.uint8)
         st = self.get_state()
-        return Observation(points_xyz=xyz_n.astype(np.float32), points_rgb=rgb_n.astype(np.uint8),
-                           points_count=int(len(xyz)), wrist_rgb=np.ascontiguousarray(wrist_rgb),
-                           ee_pos=st.ee_pose.pa, ee_quat=st.ee_pose.qa, gripper=st.gripper)
+        return Observation(
+            points_xyz=xyz_n.astype(np.float32),
+            points_rgb=rgb_n.astype(np.uint8),
+            points_count=int(len(xyz)),
+            wrist_rgb=np.ascontiguousarray(wrist_rgb),
+            ee_pos=st.ee_pose.pa,
+            ee_quat=st.ee_pose.qa,
+            gripper=st.gripper,
+        )
 
     def camera_info(self) -> Dict[str, Any]:
         """Per camera: ``intrinsic`` (3x3), ``cam2world_cv`` (4x4, now; the wrist camera moves),
@@ -598,8 +704,13 @@ class PyBulletBackend(SimBackend):
         out = {}
         for cam in self._cameras:
             T = self._cam2world(cam) if self._built else cam.cam2world_cv() if cam.mount == "world" else None
-            out[cam.name] = {"intrinsic": cam.intrinsic().tolist(), "cam2world_cv": None if T is None else T.tolist(),
-                             "width": cam.width, "height": cam.height, "mount": cam.mount}
+            out[cam.name] = {
+                "intrinsic": cam.intrinsic().tolist(),
+                "cam2world_cv": None if T is None else T.tolist(),
+                "width": cam.width,
+                "height": cam.height,
+                "mount": cam.mount,
+            }
         return out
 
     def close(self) -> None:

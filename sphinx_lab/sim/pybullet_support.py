@@ -2,6 +2,7 @@
 matrices and TinyRenderer's depth back-projection, compound-body mass properties, and grafting
 ManiSkill's Panda links into PyBullet's URDF. :mod:`sphinx_lab.sim.pybullet` uses them.
 """
+
 from __future__ import annotations
 
 import os
@@ -70,8 +71,9 @@ def backproject_tiny(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray) ->
     return G.backproject_depth(depth, K, cam2world, pixel_offset=0.0)
 
 
-def cropped_points(depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam2world: np.ndarray, crop_min, crop_max
-                   ) -> Tuple[np.ndarray, np.ndarray]:
+def cropped_points(
+    depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam2world: np.ndarray, crop_min, crop_max
+) -> Tuple[np.ndarray, np.ndarray]:
     """World points (M, 3) float32 and colours (M, 3) uint8 of one view inside the crop box.
 
     The same result as :func:`backproject_tiny` followed by :func:`sphinx_lab.geometry.fuse_and_crop`
@@ -169,7 +171,7 @@ def _graft_link(dst: str, src: str, link: str, inertial: bool, collisions: bool)
         if cols:
             block = re.sub(r"\s*<collision>.*?</collision>", "", block, flags=re.S)
             block = block.replace("</link>", "\n    " + "\n    ".join(cols) + "\n  </link>")
-    return dst[:d.start()] + block + dst[d.end():]
+    return dst[: d.start()] + block + dst[d.end() :]
 
 
 def _inverse(T: Pose) -> Pose:

@@ -3,6 +3,7 @@
 :func:`configure` must run before ``sapien`` is imported. It never overrides a
 ``VK_ICD_FILENAMES`` (or ``VK_DRIVER_FILES``) that the user has set.
 """
+
 from __future__ import annotations
 
 import glob
@@ -55,8 +56,9 @@ def _icds():
 
 
 def _nvidia_present() -> bool:
-    return os.path.exists("/dev/nvidia0") or (shutil.which("nvidia-smi") is not None and
-                                              subprocess.run(["nvidia-smi", "-L"], capture_output=True).returncode == 0)
+    return os.path.exists("/dev/nvidia0") or (
+        shutil.which("nvidia-smi") is not None and subprocess.run(["nvidia-smi", "-L"], capture_output=True).returncode == 0
+    )
 
 
 def _mesa_version() -> Optional[str]:
