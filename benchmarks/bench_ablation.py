@@ -1,13 +1,14 @@
-"""Benchmark: ``python -m ablations.run temporal_aug --budget teach`` end to end, from an empty
+"""Benchmark: ``python -m ablations.run <ablation> --budget <budget>`` end to end, from an empty
 dataset cache, and the wall time broken into generation / training / evaluation.
 
-    .venv/bin/python benchmarks/bench_ablation_teach.py [--workers 2] [--resume]
+    .venv/bin/python benchmarks/bench_ablation.py --budget teach [--workers 2] [--resume]
+    .venv/bin/python benchmarks/bench_ablation.py --budget demo --tasks can     # what `make demo` runs
 
-Writes ``benchmarks/results/ablation_teach.json``: total wall time, the per-phase sums (seconds
+Writes ``benchmarks/results/ablation_<budget>.json``: total wall time, the per-phase sums (seconds
 of work summed over worker processes) and the phases' wall spans, every cell's numbers, the
-ordering checks, and the machine. The target (issue 6) is <= 30 min on 2 CPU cores with >= 50
-evaluation episodes per cell. ``--resume`` continues an interrupted benchmark instead of starting
-from scratch (its wall time then covers all invocations).
+ordering checks, and the machine; and copies the report (``report.md``, ``summary.csv``,
+``results.csv``, plots) to ``benchmarks/results/<ablation>_<budget>/``. ``--resume`` continues an
+interrupted benchmark instead of starting from scratch (its wall time then covers all invocations).
 """
 
 from __future__ import annotations
@@ -24,21 +25,29 @@ from pathlib import Path
 
 import tyro
 
+from sphinx_lab import io
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass
 class BenchConfig:
-    """The teach-budget benchmark of the temporal_aug ablation."""
+    """An ablation run at one budget, measured."""
 
+    ablation: str = "temporal_aug"
+    """The ablation to run."""
+    budget: str = "teach"
+    """Its budget (smoke, demo, teach, teach_steps, paper)."""
+    tasks: str = "can,square"
+    """Comma-separated tasks (--tasks of ablations.run)."""
     workers: int = 2
     """Parallel cell processes."""
     backend: str = "pybullet"
     """Simulator backend."""
-    work: str = "runs/bench/ablation_teach"
-    """Scratch folder (its own dataset cache, so generation is measured)."""
-    result: str = "benchmarks/results/ablation_teach.json"
-    """Where the measured numbers go."""
+    work: str = ""
+    """Scratch folder (its own dataset cache, so generation is measured; default runs/bench/ablation_<budget>)."""
+    result: str = ""
+    """Where the measured numbers go (default benchmarks/results/ablation_<budget>.json)."""
     resume: bool = False
     """Continue an interrupted run instead of starting from an empty folder."""
     target_s: float = 1800.0
@@ -56,7 +65,7 @@ def main(cfg: BenchConfig) -> dict:
     import ablations
     from sphinx_lab import ablation as ab
 
-    work = ROOT / cfg.work
+    work = ROOT / (cfg.work or f"runs/bench/ablation_{cfg.budget}")
     out, data = work / "out", work / "datasets"
     if work.exists() and not cfg.resume and not cfg.collect_only:
         shutil.rmtree(work)
@@ -65,11 +74,11 @@ def main(cfg: BenchConfig) -> dict:
         sys.executable,
         "-m",
         "ablations.run",
-        "temporal_aug",
+        cfg.ablation,
         "--budget",
-        "teach",
+        cfg.budget,
         "--tasks",
-        "can,square",
+        cfg.tasks,
         "--workers",
         str(cfg.workers),
         "--backend",
@@ -87,10 +96,10 @@ def main(cfg: BenchConfig) -> dict:
         with open(work / "run.log", "a") as log:
             rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     wall_this = time.time() - t0
-    abl = ablations.get("temporal_aug")
-    sweep = ab.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+    abl = ablations.get(cfg.ablation)
+    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
     if cfg.collect_only:  # a run in progress has not written its session yet: time it from the log
-        marks = [ab.read_json(p) for p in data.glob("*.done.json")]
+        marks = [io.read_json(p) for p in data.glob("*.done.json")]
         started = min((_ts(m["finished"]) - m["gen_s"] for m in marks), default=time.time())
         sweep["sessions"].append(
             {
@@ -100,10 +109,10 @@ def main(cfg: BenchConfig) -> dict:
             }
         )
     results = ab.collect(abl, out)
-    gens = [ab.read_json(p) for p in data.glob("*.done.json")]
+    gens = [io.read_json(p) for p in data.glob("*.done.json")]
     cells = []
     for p in sorted(out.glob("cells/*/seed*/eval.json")):
-        e = ab.read_json(p)
+        e = io.read_json(p)
         cells.append(
             {
                 "cell": p.parent.parent.name,
@@ -112,7 +121,8 @@ def main(cfg: BenchConfig) -> dict:
                 "episodes": e["num_episodes"],
                 "train_s": e["timing"]["train_s"],
                 "eval_s": e["timing"]["eval_s"],
-                "finished": ab.read_json(p.parent / "done")["finished"],
+                "finished": io.read_json(p.parent / "done")["finished"],
+                "train_steps": e.get("train_result", {}).get("steps"),
             }
         )
     sessions = sweep["sessions"]
@@ -150,8 +160,14 @@ def main(cfg: BenchConfig) -> dict:
         "note": "the 2 cores are shared with other sessions' jobs; a load average above 2 means contention",
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    dest = ROOT / cfg.result
-    ab.write_json_atomic(dest, res)
+    dest = ROOT / (cfg.result or f"benchmarks/results/ablation_{cfg.budget}.json")
+    io.write_json(dest, res)
+    copy = ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}"
+    if (out / "report.md").exists():
+        copy.mkdir(parents=True, exist_ok=True)
+        for f in ["report.md", "summary.csv", "results.csv", *[p.name for p in out.glob("*.png")]]:
+            if (out / f).exists():
+                shutil.copy(out / f, copy / f)
     print(json.dumps({k: res[k] for k in ("rc", "wall_s", "meets_target", "work_s", "generation_wall_span_s")}, indent=2))
     print(f"report: {out / 'report.md'}; numbers: {dest}")
     return res
