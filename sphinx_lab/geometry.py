@@ -234,11 +234,7 @@ def backproject_depth(depth, K, cam2world, pixel_offset: float = 0.5) -> np.ndar
     return pw
 
 
-def fuse_and_crop(
-    views: Sequence[Tuple[np.ndarray, np.ndarray]],
-    crop_min,
-    crop_max,
-) -> Tuple[np.ndarray, np.ndarray]:
+def fuse_and_crop(views: Sequence[Tuple[np.ndarray, np.ndarray]], crop_min, crop_max) -> Tuple[np.ndarray, np.ndarray]:
     """Fuse several views of (world xyz (H,W,3) or (M,3), rgb uint8 same leading shape) and keep the
     finite points inside the axis-aligned crop box. Returns xyz (M,3) float32, rgb (M,3) uint8."""
     lo = np.asarray(crop_min, dtype=np.float64)

@@ -154,11 +154,7 @@ def test_sync_repairs_and_is_idempotent(nb_copy):
     py.write_text(py.read_text() + "\n# %%\nx = 1\n")
     before = json.loads(_ipynb(nb_copy, "05_waypoint_transformer").read_text())
     changed = cn.sync(nb_copy, force=True)
-    assert sorted(p.name for p in changed) == [
-        "01_tour.ipynb",
-        "04_salient_points.ipynb",
-        "05_waypoint_transformer.ipynb",
-    ]
+    assert sorted(p.name for p in changed) == ["01_tour.ipynb", "04_salient_points.ipynb", "05_waypoint_transformer.ipynb"]
     assert cn.check(nb_copy) == []
     assert cn.sync(nb_copy) == []  # nothing left to write
     after = json.loads(_ipynb(nb_copy, "05_waypoint_transformer").read_text())

@@ -49,15 +49,7 @@ from mani_skill.utils.structs.types import SimConfig as MSSimConfig  # noqa: E40
 
 from sphinx_lab import tasks as _tasks  # noqa: E402  (importing it registers the task files)
 from sphinx_lab.geometry import fps, fuse_and_crop, matrix_to_quat, quat_to_matrix  # noqa: E402
-from sphinx_lab.sim.base import (
-    BackendError,
-    IKError,
-    Observation,
-    SimBackend,
-    SimConfig,
-    StepInfo,
-    register_backend,
-)
+from sphinx_lab.sim.base import BackendError, IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend
 from sphinx_lab.spec import (
     ROBOT_BASE_POS,
     Body,
