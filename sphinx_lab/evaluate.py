@@ -25,15 +25,13 @@ plot of the cloud with the predicted salient points and waypoints.
 from __future__ import annotations
 
 import contextlib
-import glob
-import hashlib
 import math
 import numbers
 import os
 import sys
 import time
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
@@ -42,17 +40,20 @@ from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.data.format import MODE_DENSE, MODE_NAMES, MODE_TERMINATE
 from sphinx_lab.errors import CheckpointError, ConfigError, SphinxLabError
+from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, eval_key are re-exported)
+    KEY_FILE,
+    _episode_key,
+    _prepare_out,
+    _remove_created,
+    _reusable,
+    checkpoint_hash,
+    eval_key,
+    results_dir,
+)
 from sphinx_lab.policies.waypoint import WaypointPolicy
 from sphinx_lab.spec import Pose, WaypointSegment
 from sphinx_lab.stats import wilson
 from sphinx_lab.train import load_checkpoint, policy_from_checkpoint
-
-KEY_FILE = "eval_key.json"
-"""The file in a results folder that names the eval config its episodes belong to."""
-
-NOT_IN_KEY = ("ckpt", "out", "episodes", "resume", "progress", "device", "threads", "gif", "plot")
-"""EvalConfig fields that do not change an episode's result, so they are not part of the key
-(``ckpt`` is replaced by the hash of the checkpoint's weights; ``gif`` is keyed per episode)."""
 
 
 @dataclass
@@ -361,131 +362,6 @@ def _policy(ckpt: dict, cfg: EvalConfig) -> WaypointPolicy:
                 f"--device {cfg.device} is not usable here ({str(e).strip().splitlines()[0][:120]}); use --device cpu"
             ) from None
     return policy
-
-
-def checkpoint_hash(ckpt: dict) -> str:
-    """sha256 of a checkpoint's weights (model and EMA), policy config and recorded controller:
-    what decides its behaviour, not its path, step counter or file bytes."""
-    h = hashlib.sha256()
-    h.update(io.dumps({"policy_config": ckpt.get("policy_config"), "controller": ckpt.get("controller")}).encode())
-    for part in ("model", "ema"):
-        sd = ckpt.get(part) or {}
-        h.update(f"[{part}]".encode())
-        for k in sorted(sd):
-            t = sd[k]
-            if torch.is_tensor(t):
-                t = t.detach().cpu().contiguous().reshape(-1)
-                h.update(f"{k}|{t.dtype}|{tuple(sd[k].shape)}|".encode())
-                h.update(t.view(torch.uint8).numpy().tobytes())
-            else:
-                h.update(f"{k}|{t!r}|".encode())
-    return h.hexdigest()
-
-
-def eval_key(cfg: EvalConfig, ckpt_sha256: str, task: str, max_steps: int, num_points: int) -> Dict[str, Any]:
-    """The fields an episode's result depends on (defaults resolved) and their hash, ``hash``."""
-    conf = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name not in NOT_IN_KEY}
-    conf.update(task=task, max_steps=int(max_steps), num_points=int(num_points), speed=float(cfg.speed))
-    conf["ckpt_sha256"] = ckpt_sha256
-    return {"config": conf, "hash": hashlib.sha256(io.dumps(conf).encode()).hexdigest()}
-
-
-def _key_diff(old: Optional[dict], new: dict) -> str:
-    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
-        return "results of an unknown config (written before eval keys)"
-    a, b = old["config"], new["config"]
-    parts = []
-    for k in sorted(set(a) | set(b)):
-        if a.get(k) != b.get(k):
-            parts.append("the checkpoint's weights" if k == "ckpt_sha256" else f"{k} {a.get(k)!r} -> {b.get(k)!r}")
-    return "another config (" + ", ".join(parts or ["its key"]) + ")"
-
-
-def _read_key(folder: str) -> Tuple[bool, Optional[dict]]:
-    path = os.path.join(folder, KEY_FILE)
-    if not os.path.exists(path):
-        return False, None
-    try:
-        return True, io.read_json(path)
-    except (OSError, ValueError):
-        return True, None
-
-
-def _has_results(folder: str) -> bool:
-    return bool(glob.glob(os.path.join(folder, "episodes", "ep_*.json"))) or os.path.exists(os.path.join(folder, "summary.json"))
-
-
-def results_dir(base: str, key: Dict[str, Any]) -> str:
-    """The folder for the results of ``key``: ``base`` when it is new, empty or holds the same key,
-    else ``base/config_<hash[:12]>`` (a stderr note says why). Creates and claims nothing."""
-    has_key, old = _read_key(base)
-    if has_key and isinstance(old, dict) and old.get("hash") == key["hash"]:
-        return base
-    if not has_key and not _has_results(base):
-        return base
-    sub = os.path.join(base, f"config_{key['hash'][:12]}")
-    has_sub, sub_old = _read_key(sub)
-    if (has_sub and not (isinstance(sub_old, dict) and sub_old.get("hash") == key["hash"])) or (
-        not has_sub and _has_results(sub)
-    ):
-        raise ConfigError(f"{sub} holds results of {_key_diff(sub_old, key)}; pass another --out")
-    print(f"note: {base} holds {_key_diff(old, key)}; these results go to {sub}", file=sys.stderr)
-    return sub
-
-
-def _prepare_out(out: str) -> List[str]:
-    """Create ``out/episodes`` and check that it is writable; returns the folders it created
-    (deepest last). A folder that cannot be made or written is a :class:`ConfigError`."""
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise ConfigError(f"--out {out} is a file, not a folder; pass a folder")
-    created: List[str] = []
-    d = os.path.abspath(os.path.join(out, "episodes"))
-    todo = []
-    while not os.path.exists(d):
-        todo.append(d)
-        parent = os.path.dirname(d)
-        if parent == d:
-            break
-        d = parent
-    try:
-        for d in reversed(todo):
-            os.mkdir(d)
-            created.append(d)
-        probe = os.path.join(out, "episodes", f".write_probe{os.getpid()}")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.unlink(probe)
-    except OSError as e:
-        _remove_created(created)
-        raise ConfigError(f"cannot write the results to --out {out} ({e.strerror or e}); pass a writable folder") from None
-    return created
-
-
-def _remove_created(created: List[str], files: Tuple[str, ...] = ()) -> None:
-    """Undo a run that wrote no episode: remove ``files``, then the (empty) folders it created."""
-    for f in files:
-        with contextlib.suppress(OSError):
-            os.unlink(f)
-    for d in reversed(created):
-        with contextlib.suppress(OSError):
-            os.rmdir(d)  # only an empty folder goes
-
-
-def _episode_key(key_hash: str, with_gif: bool) -> str:
-    return key_hash + ("+gif" if with_gif else "")
-
-
-def _reusable(path: str, seed: int, ep_key: str) -> Optional[dict]:
-    """The record at ``path`` if it belongs to this episode and key, else None."""
-    if not os.path.exists(path):
-        return None
-    try:
-        rec = io.read_json(path)
-    except (OSError, ValueError):
-        return None
-    if isinstance(rec, dict) and rec.get("eval_key") == ep_key and rec.get("seed") == seed:
-        return rec
-    return None
 
 
 def run(cfg: EvalConfig) -> dict:
