@@ -3,7 +3,7 @@
 
 >>> import ablations
 >>> ablations.names()
-['alpha_sweep', 'temporal_aug', 'waypoint']
+['alpha_sweep', 'spatial', 'temporal_aug', 'waypoint']
 >>> ab = ablations.get("temporal_aug")
 
 Run one with ``python -m ablations.run <name>`` (see ``docs/ablations.md``).
@@ -21,6 +21,7 @@ _MODULES: Dict[str, str] = {
     "temporal_aug": "ablations.temporal_aug",
     "alpha_sweep": "ablations.alpha_sweep",
     "waypoint": "ablations.waypoint",
+    "spatial": "ablations.spatial",
 }
 
 
@@ -51,6 +52,8 @@ from sphinx_lab.ablation import setter  # noqa: E402
 
 CAN = setter("can", {"task": "can", "demos": 20}, label="Can (20 demos)")
 """Can with the paper's 20 demos."""
+CAN_WIDE = setter("can_wide", {"task": "can_wide", "demos": 20}, label="Can, wide (20 demos)")
+"""Can on the wide distribution (can anywhere on 22 x 22 cm, target bin moved too) with 20 demos."""
 SQUARE = setter("square", {"task": "square", "demos": 50}, label="Square (50 demos)")
 """Square with the paper's 50 demos."""
 DRAWER = setter("drawer", {"task": "drawer", "demos": 20}, label="Drawer (20 demos)")

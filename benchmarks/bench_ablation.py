@@ -4,7 +4,7 @@ dataset cache, and the wall time broken into generation / training / evaluation.
     .venv/bin/python benchmarks/bench_ablation.py --budget teach [--workers 2] [--resume]
     .venv/bin/python benchmarks/bench_ablation.py --budget demo --tasks can     # what `make demo` runs
 
-Writes ``benchmarks/results/ablation_<budget>.json``: total wall time, the per-phase sums (seconds
+Writes ``benchmarks/results/ablation_<ablation>_<budget>.json``: total wall time, the per-phase sums (seconds
 of work summed over worker processes) and the phases' wall spans, every cell's numbers, the
 ordering checks, and the machine; and copies the report (``report.md``, ``summary.csv``,
 ``results.csv``, plots) to ``benchmarks/results/<ablation>_<budget>/``. ``--resume`` continues an
@@ -45,9 +45,9 @@ class BenchConfig:
     backend: str = "pybullet"
     """Simulator backend."""
     work: str = ""
-    """Scratch folder (its own dataset cache, so generation is measured; default runs/bench/ablation_<budget>)."""
+    """Scratch folder (its own dataset cache, so generation is measured; default runs/bench/<ablation>_<budget>)."""
     result: str = ""
-    """Where the measured numbers go (default benchmarks/results/ablation_<budget>.json)."""
+    """Where the measured numbers go (default benchmarks/results/ablation_<ablation>_<budget>.json)."""
     resume: bool = False
     """Continue an interrupted run instead of starting from an empty folder."""
     target_s: float = 1800.0
@@ -65,7 +65,7 @@ def main(cfg: BenchConfig) -> dict:
     import ablations
     from sphinx_lab import ablation as ab
 
-    work = ROOT / (cfg.work or f"runs/bench/ablation_{cfg.budget}")
+    work = ROOT / (cfg.work or f"runs/bench/{cfg.ablation}_{cfg.budget}")
     out, data = work / "out", work / "datasets"
     if work.exists() and not cfg.resume and not cfg.collect_only:
         shutil.rmtree(work)
@@ -160,7 +160,7 @@ def main(cfg: BenchConfig) -> dict:
         "note": "the 2 cores are shared with other sessions' jobs; a load average above 2 means contention",
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    dest = ROOT / (cfg.result or f"benchmarks/results/ablation_{cfg.budget}.json")
+    dest = ROOT / (cfg.result or f"benchmarks/results/ablation_{cfg.ablation}_{cfg.budget}.json")
     io.write_json(dest, res)
     copy = ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}"
     if (out / "report.md").exists():

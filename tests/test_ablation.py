@@ -425,7 +425,7 @@ def test_ordering_checks_are_honest(tmp_path):
     # a check whose cells never ran says so
     (out / "cells" / "square-vanilla-ta").rename(out / "gone")
     order = dict(ab.check_results(abl, ab.collect(abl, out)))["Square (w/ TA): SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla"]
-    assert "not run: square-vanilla-ta" in order
+    assert order.startswith("holds (significant) (not run: square-vanilla-ta): square-sphinx-ta 52.0 ≥ ")
 
 
 def test_protocol_states_seeds_per_cell_and_all_generation_time(tmp_path):

@@ -56,7 +56,7 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: flo
         for big, small in c.pairs:
             a, b = results[big], results[small]
             if not a.episodes or not b.episodes:
-                missing.append(big if not a.episodes else small)
+                missing += [n for n, r in ((big, a), (small, b)) if not r.episodes]
                 continue
             v = order_verdict(a.successes, a.episodes, b.successes, b.episodes, alpha)
             _, p = two_proportion_test(a.successes, a.episodes, b.successes, b.episodes)
@@ -66,7 +66,7 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: flo
         if worst is None:
             status = "not enough data"
         else:
-            status = worst if not missing else f"{worst} where run; not run: {', '.join(sorted(set(missing)))}"
+            status = worst if not missing else f"{worst} (not run: {', '.join(sorted(set(missing)))})"
         out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
     return out
 
