@@ -25,14 +25,7 @@ import transforms3d
 
 from sphinx_lab.geometry import fps, fuse_and_crop, quat_to_matrix
 from sphinx_lab.sim.base import BackendError, IKError, Observation, SimBackend, SimConfig, StepInfo, register_backend
-from sphinx_lab.sim.maniskill_env import (  # noqa: F401 (it configures the render device; env names re-exported)
-    _DEVICE,
-    ENV_CLASSES,
-    ENV_IDS,
-    SphinxLabEnv,
-    _from_ms,
-    env_id,
-)
+from sphinx_lab.sim.maniskill_env import _DEVICE, ENV_CLASSES, ENV_IDS, SphinxLabEnv, _from_ms, env_id  # noqa: F401 (it configures the render device; env names re-exported)
 from sphinx_lab.spec import Pose, SimState, TaskSpec
 
 # ----------------------------------------------------------------------------------------------

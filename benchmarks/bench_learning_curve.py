@@ -1,0 +1,161 @@
+"""Benchmark: where does success saturate against training length? A learning curve per method.
+
+    .venv/bin/python benchmarks/bench_learning_curve.py --task square --demos 50 --steps 3000 \\
+        --snapshots 500 1000 2000 3000 --episodes 30
+
+Generates the dataset (scripted demos, PyBullet), then trains each method once with the `teach`
+preset for ``--steps`` optimizer steps (one cosine schedule over the whole run), in parallel
+processes of one torch thread each. The run is cut into slices at the snapshot steps (a resumed
+run is bit-identical to an uninterrupted one), and the EMA checkpoint of each slice is evaluated
+in closed loop on the same evaluation seeds. Writes ``benchmarks/results/learning_curve_<task>.json``:
+per method and snapshot, the step, the epoch, the successes and the Wilson interval, the time.
+The budgets of ``sphinx_lab/ablation/grid.py`` are sized from these curves (docs/ablations.md).
+
+A snapshot before the end is a model mid-schedule (its learning rate has not decayed to 0), so the
+curve is a lower bound on what a run of that length alone would reach.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List
+
+import tyro
+
+from sphinx_lab import io
+from sphinx_lab.stats import wilson
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class CurveConfig:
+    """A learning curve of the waypoint methods on one task."""
+
+    task: str = "square"
+    """Task (its scripted demonstrator makes the data)."""
+    demos: int = 50
+    """Demonstrations (the paper: Can 20, Square 50)."""
+    methods: List[str] = field(default_factory=lambda: ["sphinx", "vanilla"])
+    """Waypoint methods to train (one process each)."""
+    alpha: float = 0.2
+    """Temporal augmentation alpha."""
+    steps: int = 3000
+    """Optimizer steps of the whole run (the cosine schedule's length)."""
+    snapshots: List[int] = field(default_factory=lambda: [500, 1000, 2000, 3000])
+    """Steps at which the EMA model is evaluated."""
+    episodes: int = 30
+    """Evaluation episodes per snapshot."""
+    backend: str = "pybullet"
+    """Simulator backend for generation and evaluation."""
+    seed: int = 0
+    """Training seed."""
+    work: str = "runs/bench/learning_curve"
+    """Scratch folder (dataset, runs, evaluations)."""
+    result: str = ""
+    """Output file (default benchmarks/results/learning_curve_<task>.json)."""
+
+
+def _train_and_eval(cfg: CurveConfig, method: str, data: str, out: str) -> dict:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    from sphinx_lab import evaluate, train
+
+    points = []
+    done = 0
+    t0 = time.time()
+    for snap in sorted(cfg.snapshots):
+        tcfg = train.preset(
+            "teach",
+            dataset=data,
+            out=os.path.join(out, "train"),
+            seed=cfg.seed,
+            progress=False,
+            threads=1,
+            stop_after=snap - done,
+            **{"policy.method": method, "data.alpha": cfg.alpha, "optim.steps": cfg.steps},
+        )
+        res = train.run(tcfg)
+        done = res["steps"]
+        snap_dir = os.path.join(out, f"step{done}")
+        os.makedirs(snap_dir, exist_ok=True)
+        shutil.copy(os.path.join(out, "train", "ckpt.pt"), os.path.join(snap_dir, "ckpt.pt"))
+        t_train = time.time() - t0
+        ev = evaluate.run(
+            evaluate.EvalConfig(
+                ckpt=snap_dir,
+                episodes=cfg.episodes,
+                backend=cfg.backend,
+                task=cfg.task,
+                out=os.path.join(snap_dir, "eval"),
+                progress=False,
+                threads=1,
+                max_decisions=15,
+            )
+        )
+        k, n = int(ev["successes"]), int(ev["episodes"])
+        lo, hi = wilson(k, n)
+        points.append(
+            {
+                "step": done,
+                "epoch": done / res["steps_per_epoch"],
+                "successes": k,
+                "episodes": n,
+                "success_rate": k / n,
+                "wilson_95": [lo, hi],
+                "train_s_so_far": t_train,
+                "final_loss": res["final"].get("loss"),
+            }
+        )
+        print(f"[curve] {method} step {done} ({done / res['steps_per_epoch']:.0f} epochs): {k}/{n}", flush=True)
+    return {"method": method, "steps_per_epoch": res["steps_per_epoch"], "points": points, "wall_s": time.time() - t0}
+
+
+def main(cfg: CurveConfig) -> dict:
+    from sphinx_lab import generate
+
+    work = ROOT / cfg.work / cfg.task
+    work.mkdir(parents=True, exist_ok=True)
+    data = str(work / f"{cfg.task}_{cfg.demos}.h5")
+    t0 = time.time()
+    gen = generate.run(
+        generate.GenerateConfig(
+            task=cfg.task, backend=cfg.backend, episodes=cfg.demos, seed=0, out=data, workers=2, progress=False
+        )
+    )
+    gen_s = time.time() - t0
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(len(cfg.methods)) as pool:
+        jobs = [pool.apply_async(_train_and_eval, (cfg, m, data, str(work / m))) for m in cfg.methods]
+        curves = [j.get() for j in jobs]
+    res = {
+        "task": cfg.task,
+        "demos": cfg.demos,
+        "alpha": cfg.alpha,
+        "preset": "teach",
+        "schedule_steps": cfg.steps,
+        "backend": cfg.backend,
+        "eval_episodes": cfg.episodes,
+        "generation": {"wall_s": gen_s, "summary": gen},
+        "curves": curves,
+        "wall_s": time.time() - t0,
+        "argv": sys.argv,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "load_average_1_5_15_after": os.getloadavg(),
+    }
+    dest = ROOT / (cfg.result or f"benchmarks/results/learning_curve_{cfg.task}.json")
+    io.write_json(dest, res)
+    print(f"wrote {dest}")
+    return res
+
+
+if __name__ == "__main__":
+    main(tyro.cli(CurveConfig))
