@@ -29,6 +29,8 @@ commands:
   generate          record scripted hybrid demonstrations into a dataset
   train POLICY      train a registered policy (waypoint: SPHINX / Vanilla / Vanilla+AuxSP)
   eval              evaluate a trained policy in closed loop in simulation
+  export lerobot    write a hybrid dataset as a LeRobot v3.0 dataset folder (docs/export.md)
+  import lerobot    rebuild a hybrid dataset (.h5) from a `sphinx-lab export lerobot --with-cloud` folder
 
 run `sphinx-lab <command> --help` for the options of a command.
 """
@@ -201,6 +203,8 @@ COMMANDS: Dict[str, Callable[[List[str]], int]] = {
     "generate": _tyro_command("sphinx_lab.generate", "GenerateConfig", "run", "sphinx-lab generate"),
     "train": cmd_train,
     "eval": _tyro_command("sphinx_lab.evaluate", "EvalConfig", "run", "sphinx-lab eval"),
+    "export": lambda argv: __import__("sphinx_lab.export", fromlist=["cmd_export"]).cmd_export(argv),
+    "import": lambda argv: __import__("sphinx_lab.export", fromlist=["cmd_import"]).cmd_import(argv),
 }
 
 
