@@ -149,7 +149,13 @@ def main(cfg: BenchConfig) -> dict:
         "workers": cfg.workers,
         "budget": sweep.get("budget"),
         "table": {
-            n: {"mean": r.mean, "std": r.std, "seeds": len(r.rates), "episodes": r.episodes, "paper": r.paper}
+            n: {
+                "mean": r.mean if r.rates else None,
+                "std": r.std if r.rates else None,
+                "seeds": len(r.rates),
+                "episodes": r.episodes,
+                "paper": r.paper,
+            }
             for n, r in results.items()
         },
         "checks": ab.check_results(abl, results),
