@@ -148,7 +148,7 @@ print(f"untrained model, this batch: eq. 3 (mask) {float(l_mask):.4f} · authors
 # %% [markdown]
 # The two weightings differ: eq. 3 gives every labelled point the same weight, the authors' code
 # weights each point by its soft label, so points next to the click dominate. The kit trains with
-# the authors' weighting by default (`TrainConfig.offset_weighting="soft"`); `"mask"` is eq. 3.
+# the authors' weighting by default (`--policy.offset-weighting soft`); `"mask"` is eq. 3.
 #
 # ## Exercise 2: the top-k read-out
 #
