@@ -4,6 +4,7 @@
     python -m ablations.run temporal_aug --budget smoke
     python -m ablations.run temporal_aug --budget teach --tasks can,square --seeds 2 --workers 2
     python -m ablations.run temporal_aug --budget teach --report-only
+    python -m ablations.run temporal_aug --budget paper --executor ray --ray-address auto --cpus-per-cell 4 --gpus-per-cell 0.25
 
 Before it starts it prints the grid (every cell x seed, done or to do) and an estimated cost.
 Re-running the same command skips finished cells, so an interrupted sweep resumes. The report
@@ -17,13 +18,14 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import List, Literal, Optional
 
 import tyro
 
 import ablations
 from sphinx_lab import ablation as ab
-from sphinx_lab.errors import SphinxLabError
+from sphinx_lab.ablation.executors import Executor, PoolExecutor, RayExecutor
+from sphinx_lab.errors import ConfigError, SphinxLabError
 
 
 @dataclass
@@ -40,7 +42,20 @@ class RunArgs:
     seeds: Optional[int] = None
     """Training seeds per grid point (default: the budget's)."""
     workers: Optional[int] = None
-    """Cells run in parallel in this many processes (default: the number of CPU cores; 1 = in this process)."""
+    """Cells run in parallel in this many processes (default: the number of CPU cores; 1 = in this process).
+    With `--executor ray` it only sets the dataset generator's processes (Ray's resources pace the cells)."""
+    executor: Literal["pool", "ray"] = "pool"
+    """What schedules the cells: pool (a local process pool of --workers processes) or ray (one Ray core task
+    per cell, on a local instance or the cluster at --ray-address; needs `pip install -e .[ray]`). Done markers,
+    resume, locks and the report are the same with both; docs/scale.md."""
+    ray_address: Optional[str] = None
+    """With --executor ray: the cluster to join (`auto`, `host:6379`, `ray://host:10001`); default: start a local
+    Ray instance with the machine's cores and a 200 MB object store, shut down at the end."""
+    cpus_per_cell: Optional[float] = None
+    """With --executor ray: CPUs each cell's task asks for (default 1); torch runs floor(this) threads in it."""
+    gpus_per_cell: Optional[float] = None
+    """With --executor ray: GPUs each cell's task asks for (default 0; a fraction below 1, e.g. 0.25, puts
+    several cells on one GPU; above 1 it must be whole)."""
     backend: str = "pybullet"
     """Simulator backend for generation and evaluation (pybullet or maniskill)."""
     out: Optional[str] = None
@@ -59,6 +74,21 @@ class RunArgs:
 
 def resolve_out(args: RunArgs) -> str:
     return args.out or os.path.join("runs", "ablations", args.name, args.budget)
+
+
+def make_executor(args: RunArgs, workers: int) -> Executor:
+    """The executor the options ask for (checked before anything runs: a missing Ray is a one-line error)."""
+    if args.executor == "pool":
+        ray_only = ("ray_address", "cpus_per_cell", "gpus_per_cell")
+        given = [f"--{n.replace('_', '-')}" for n in ray_only if getattr(args, n) is not None]
+        if given:
+            raise ConfigError(f"{', '.join(given)} only apply with --executor ray")
+        return PoolExecutor(workers)
+    return RayExecutor(
+        address=args.ray_address,
+        cpus_per_cell=1.0 if args.cpus_per_cell is None else args.cpus_per_cell,
+        gpus_per_cell=0.0 if args.gpus_per_cell is None else args.gpus_per_cell,
+    )
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -89,11 +119,12 @@ def _main(args: RunArgs) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ab.AblationError(f"--workers must be >= 1 (got {workers})")
+    executor = make_executor(args, workers)
     plan = ab.make_plan(abl, budget, out, args.datasets, seeds=args.seeds, tasks=tasks, base={"backend": args.backend})
     print(ab.describe_plan(plan, workers), flush=True)
     if args.dry_run:
         return 0
-    res = ab.run_sweep(plan, workers=workers, progress=args.progress)
+    res = ab.run_sweep(plan, workers=workers, progress=args.progress, executor=executor)
     rep = ab.write_report(abl, out)
     print(
         f"\n[ablation] ran {len(res['ran'])} cell(s), skipped {res['skipped']} finished, "

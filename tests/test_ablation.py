@@ -156,7 +156,7 @@ def test_ablation_definition_errors():
 
 
 def test_registry_unknown_name_and_list(capsys):
-    assert ablations.names() == ["alpha_sweep", "temporal_aug", "waypoint"]
+    assert ablations.names() == ["alpha_sweep", "spatial", "temporal_aug", "waypoint"]
     with pytest.raises(ablations.UnknownAblationError) as e:
         ablations.get("temporal")
     assert all(n in str(e.value) for n in ablations.names())

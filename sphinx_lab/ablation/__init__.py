@@ -7,7 +7,8 @@ The package is split along its seams (each module imports only the ones above it
                            :class:`Axis`, :class:`Budget`, :class:`Table`, :class:`Check`,
                            :class:`Bars`, :class:`Curve`, :class:`Ablation`, :func:`expand`
 ``datasets``               the dataset cache: content key, fingerprint, generate-once
-``sweep``                  one cell (train -> evaluate), the plan and its cost estimate, the executors
+``sweep``                  one cell (train -> evaluate), the plan and its cost estimate, ``run_sweep``
+``executors``              where the cells run: a local process pool, or Ray core tasks
 ``results``                :class:`CellResult`, :func:`collect` (read back from the cell folders)
 ``plots``                  bar and curve plots
 ``report``                 the table, the paper's orderings, the CSVs, the protocol, ``report.md``

@@ -6,7 +6,8 @@ A cell (one grid point and one seed) runs: dataset (generated once, cached and s
 (written first), the training run (``train/``, with its log), ``eval.json`` and finally the
 ``done`` marker, written last and atomically. A re-run skips every cell with a ``done`` marker,
 so a killed sweep resumes and loses nothing; an unfinished cell resumes from its training
-checkpoint. Cells run in parallel in a local process pool (``workers`` processes).
+checkpoint. The cells are scheduled by an executor (:mod:`sphinx_lab.ablation.executors`): a local
+process pool of ``workers`` processes (the default) or Ray core tasks; it only schedules.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import platform
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -26,6 +26,7 @@ import numpy as np
 
 from sphinx_lab import io
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_job, dataset_path, generate_dataset, task_fingerprint
+from sphinx_lab.ablation.executors import Executor, Job, PoolExecutor
 from sphinx_lab.ablation.grid import Ablation, Budget, Cell, CellConfig, expand
 
 # ------------------------------------------------------------------------------------------------
@@ -107,19 +108,6 @@ def cell_job(cfg_dict: Dict[str, Any], cell_dir: str, dataset: str, cell_fn: Cal
         io.write_json(d / "eval.json", res)
         io.write_json(d / "done", {"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
         return res
-
-
-def worker_init(threads: int) -> None:
-    """Pool worker set-up: die with the parent (Linux), and share the cores fairly."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    _set_threads(threads)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -289,17 +277,20 @@ def run_sweep(
     dataset_fn: Callable = generate_dataset,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    executor: Optional[Executor] = None,
 ) -> Dict[str, Any]:
     """Run every pending cell of ``plan``: first the missing datasets (each once, in this process,
-    the generator using ``workers`` processes), then the cells in a pool of ``workers`` processes
-    (1 = in this process). Finished cells are skipped.
+    the generator using ``workers`` processes), then the cells through ``executor`` (default
+    :class:`~sphinx_lab.ablation.executors.PoolExecutor`: a pool of ``workers`` processes, 1 = in
+    this process; or a :class:`~sphinx_lab.ablation.executors.RayExecutor`). Finished cells are skipped.
 
     ``cell_fn(cfg, cell_dir, dataset) -> dict`` and ``dataset_fn(request, path, workers) -> dict``
     default to the real generate/train/evaluate pieces; tests may pass small real functions
-    (they must be importable top-level functions when ``workers > 1``).
+    (they must be importable top-level functions when the cells run in other processes).
     Returns a summary: cells run, failed, skipped, wall time."""
     from tqdm import tqdm
 
+    executor = executor if executor is not None else PoolExecutor(workers)
     out = plan.out
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
@@ -307,7 +298,8 @@ def run_sweep(
     ran: List[str] = []
     with io.file_lock(out / ".sweep.lock", f"output folder {out}"):
         todo = [c for c in plan.cells if c.cfg.runnable and not plan.done(c)]
-        session = _record_session(plan, workers, t_start, ran, failed, status="running")  # a killed run still counts
+        ex = executor.describe()
+        session = _record_session(plan, workers, t_start, ran, failed, status="running", executor=ex)  # a killed run still counts
         # 1. datasets, each once, in this process; the generator parallelises over episodes itself
         bad_data: Dict[str, str] = {}
         for p in sorted({plan.cell_dataset[c.key] for c in todo}):
@@ -323,10 +315,9 @@ def run_sweep(
         for c in todo:
             if plan.cell_dataset[c.key] in bad_data:
                 failed[c.key] = bad_data[plan.cell_dataset[c.key]]
-        # 2. cells, in a process pool (or here when workers == 1)
+        # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = [c for c in todo if c.key not in failed]
         bar = tqdm(total=len(jobs), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
-        threads = max(1, (os.cpu_count() or 1) // max(1, min(workers, max(1, len(jobs)))))
 
         def finished(cell: Cell, result=None, error: Optional[BaseException] = None, tb: str = ""):
             bar.update(1)
@@ -336,60 +327,31 @@ def run_sweep(
                 log(f"[ablation] cell {cell.key} FAILED: {type(error).__name__}: {error}")
             else:
                 ran.append(cell.key)
-                _record_session(plan, workers, t_start, ran, failed, status="running", index=session)
+                _record_session(plan, workers, t_start, ran, failed, status="running", index=session, executor=ex)
                 bar.set_postfix_str(f"{cell.key}: {100 * float(result.get('success_rate', float('nan'))):.0f}%")
 
-        def args(c: Cell):
-            return (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn)
-
         try:
-            if workers <= 1 or len(jobs) <= 1:
-                _set_threads(threads)
-                for c in jobs:
-                    try:
-                        finished(c, cell_job(*args(c)))
-                    except Exception as e:  # noqa: BLE001 - one bad cell must not stop the sweep
-                        finished(c, error=e, tb=traceback.format_exc())
-            elif jobs:
-                import multiprocessing as mp
-
-                with ProcessPoolExecutor(
-                    max_workers=min(workers, len(jobs)),
-                    mp_context=mp.get_context("spawn"),
-                    initializer=worker_init,
-                    initargs=(threads,),
-                ) as pool:
-                    futures = {pool.submit(cell_job, *args(c)): c for c in jobs}
-                    pending = set(futures)
-                    while pending:
-                        done_set, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in done_set:
-                            try:
-                                finished(futures[fut], fut.result())
-                            except Exception as e:  # noqa: BLE001
-                                finished(
-                                    futures[fut], error=e, tb="".join(traceback.format_exception(type(e), e, e.__traceback__))
-                                )
+            executor.run(
+                [Job(c, cell_job, (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn)) for c in jobs], finished
+            )
         finally:
             bar.close()
         wall = time.time() - t_start
-        _record_session(plan, workers, t_start, ran, failed, status="finished", index=session)
+        _record_session(plan, workers, t_start, ran, failed, status="finished", index=session, executor=ex)
     return {"ran": ran, "failed": failed, "skipped": len(plan.cells) - len(todo), "wall_s": wall}
 
 
-def _set_threads(threads: int) -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(threads)
-    except Exception:
-        pass
-
-
 def _record_session(
-    plan: Plan, workers: int, t_start: float, ran: List[str], failed: Dict[str, str], status: str, index: Optional[int] = None
+    plan: Plan,
+    workers: int,
+    t_start: float,
+    ran: List[str],
+    failed: Dict[str, str],
+    status: str,
+    index: Optional[int] = None,
+    executor: Optional[Dict[str, Any]] = None,
 ) -> int:
-    """Record this invocation in ``<out>/sweep.json`` (budget, workers, wall time so far, machine):
+    """Record this invocation in ``<out>/sweep.json`` (budget, workers, executor, wall time so far, machine):
     appended when it starts (``index`` None), then updated in place after each cell and at the end,
     so an invocation that was killed still counts, with the wall time up to its last finished cell.
     Returns the session's index."""
@@ -401,6 +363,7 @@ def _record_session(
         "status": status,
         "budget": plan.budget.name,
         "workers": workers,
+        "executor": executor or {"kind": "pool", "workers": workers},
         "ran": list(ran),
         "failed": dict(failed),
         "machine": machine_info(),
