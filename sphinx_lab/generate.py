@@ -64,6 +64,12 @@ class GenerateConfig:
     """Override the external cameras' resolution (pixels per side); default: the task's."""
     wrist_size: int = 96
     """Wrist camera image side (pixels)."""
+    store_external_rgb: bool = False
+    """Also store each external camera's RGB image per step (optional fields ``rgb_cam_left``,
+    ``rgb_cam_right``: (T, H, W, 3) uint8 at the camera's resolution, see --camera-size), taken from
+    the renders the cloud is built from (no extra render; on PyBullet those renders then draw the
+    whole scene: ~2x the capture time). Off: the dataset is exactly as before. PyBullet Can, 192 px:
+    the file is ~1.3x larger (gzip)."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     """The linear waypoint controller that executes the demonstrator's waypoints."""
     progress: bool = True
@@ -233,6 +239,12 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
     attempts = _load_attempts(out, spec_hash)  # {} unless resuming an existing file
     ds = HybridDataset(out)
     committed = {int(m["seed"]): bool(m["success"]) for m in ds.meta}
+    has_rgb = {bool(x) for x in ds.extra_fields}
+    if has_rgb and has_rgb != {bool(cfg.store_external_rgb)}:
+        how = "with" if True in has_rgb else "without"
+        raise ConfigError(
+            f"--out {out} was generated {how} --store-external-rgb; resume it with the same setting, or choose another --out"
+        )
     # a seed marked committed in the side file but missing from the dataset is tried again
     attempts = {s: v for s, v in attempts.items() if not v.get("committed") or s in committed}
     for s, ok in committed.items():
@@ -257,6 +269,8 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
     seeds = seed_iter()
     n_attempts = sum(1 for s in attempts if s >= cfg.seed)
     sim_cfg = dict(num_points=cfg.num_points, wrist_size=cfg.wrist_size, camera_size=cfg.camera_size)
+    if cfg.store_external_rgb:
+        sim_cfg["external_rgb"] = True
     ctl = asdict(cfg.controller)
     t0 = time.time()
     bar = tqdm(

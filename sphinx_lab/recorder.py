@@ -13,7 +13,9 @@ Per step it fills every field of :data:`sphinx_lab.data.format.STEP_FIELDS`:
 * ``waypoint`` = the segment's target: position (3), ``geometry.tool_euler`` (3), gripper (1);
   for dense steps the commanded action in the same layout;
 * ``salient`` = the demonstrator's click (NaN on dense steps, which have none);
-* ``segment_id`` / ``segment_start`` (t') / ``segment_len`` (k_t' = the controller's ``k``).
+* ``segment_id`` / ``segment_start`` (t') / ``segment_len`` (k_t' = the controller's ``k``);
+* and, when the backend returns them (``SimConfig.external_rgb``), the optional ``rgb_<camera>``
+  images of the external cameras.
 
 IK failures and waypoints the controller did not reach are never ignored: they end the episode,
 are listed in ``info`` and make ``success`` False.
@@ -26,7 +28,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from sphinx_lab.controller import ControllerConfig, WaypointController
-from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, Episode
+from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, Episode, external_rgb_field
 from sphinx_lab.geometry import tool_euler
 from sphinx_lab.sim.base import SimBackend
 from sphinx_lab.spec import DenseSegment, Pose, TaskSpec, WaypointSegment, check_segments
@@ -72,6 +74,9 @@ class _Buffer:
             r["ee_pos"].append(obs.ee_pos)
             r["ee_quat"].append(obs.ee_quat)
             r["gripper"].append(obs.gripper)
+            if obs.external_rgb is not None:  # the optional rgb_<camera> fields (every step has the same cameras)
+                for cam, img in obs.external_rgb.items():
+                    r.setdefault(external_rgb_field(cam), []).append(img)
         r["action"].append(np.concatenate([cmd.pa, cmd.qa, [grip_cmd]]))
         r["mode"].append(mode)
         r["waypoint"].append(waypoint)
@@ -89,7 +94,9 @@ class _Buffer:
 
     def arrays(self) -> Dict[str, np.ndarray]:
         r = self.rows
+        extra = {k: np.stack(v).astype(np.uint8) for k, v in r.items() if k.startswith("rgb_")}  # (T, H, W, 3)
         return {
+            **extra,
             "points_xyz": np.stack(r["points_xyz"]).astype(np.float32),  # (T, N, 3)
             "points_rgb": np.stack(r["points_rgb"]).astype(np.uint8),  # (T, N, 3)
             "points_count": np.asarray(r["points_count"], np.int32),  # (T,)

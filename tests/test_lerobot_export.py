@@ -282,3 +282,54 @@ def test_an_odd_image_side_is_coded_in_444(tmp_path):
     lr.import_lerobot(lr.ImportConfig(path=str(tmp_path / "exp"), out=str(tmp_path / "back.h5")))
     a, b = HybridDataset(src).load(0)["wrist_rgb"], HybridDataset(str(tmp_path / "back.h5")).load(0)["wrist_rgb"]
     assert a.shape == b.shape and np.abs(a.astype(int) - b.astype(int)).mean() < WRIST_MAE
+
+
+CAMERAS = {"cam_left": (16, 16), "cam_right": (12, 20)}
+
+
+def test_external_cameras_export_as_videos_and_import_back(tmp_path):
+    """A dataset that stores `rgb_<camera>` images (generate --store-external-rgb) exports each as an
+    `observation.images.<camera>` video, as the wrist; import reads them back within the tolerance."""
+    w = DatasetWriter(str(tmp_path / "src.h5"), task="synthetic", task_spec_hash="syn", backend="synthetic")
+    for i in range(3):
+        e = synthetic_episode(60 + i, num_points=24, seg_len=3 + i, settle=1, dense_len=i, wrist=16, seed=60 + i)
+        e.steps["wrist_rgb"] = smooth_frames(e.num_steps, 16, phase=i)
+        for j, (cam, (h, w_)) in enumerate(CAMERAS.items()):
+            e.steps[f"rgb_{cam}"] = smooth_frames(e.num_steps, max(h, w_), phase=10 * j + i)[:, :h, :w_]
+        w.append(e)
+    src, out, back = str(tmp_path / "src.h5"), tmp_path / "exp", tmp_path / "back.h5"
+    # small video files: episodes roll over to new files, per camera
+    info = lr.export_lerobot(lr.ExportConfig(path=src, out=str(out), fps=FPS, with_cloud=True, video_files_size_in_mb=0.001))
+    keys = [f"observation.images.{c}" for c in ("wrist", *CAMERAS)]
+    for key, (h, w_) in zip(keys, [(16, 16), *CAMERAS.values()]):
+        ft = info["features"][key]
+        assert ft["dtype"] == "video" and ft["shape"] == [h, w_, 3] and ft["names"] == ["height", "width", "channels"]
+        assert (ft["info"]["video.height"], ft["info"]["video.width"]) == (h, w_)
+        assert len(list(out.glob(f"videos/{key}/chunk-*/file-*.mp4"))) >= 2
+    rows = sorted(pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist(), key=lambda r: r["episode_index"])
+    stats = json.loads((out / "meta" / "stats.json").read_text())
+    for key in keys:
+        spans = [r[f"videos/{key}/to_timestamp"] - r[f"videos/{key}/from_timestamp"] for r in rows]
+        assert spans == pytest.approx([r["length"] / FPS for r in rows])
+        assert np.asarray(stats[key]["mean"]).shape == (3, 1, 1)
+    assert lr.import_lerobot(lr.ImportConfig(path=str(out), out=str(back))) == 3
+    a, b = HybridDataset(src), HybridDataset(str(back))
+    b.validate()
+    assert b.extra_fields == a.extra_fields == [["rgb_cam_left", "rgb_cam_right"]] * 3
+    for i in range(3):
+        ea, eb = a.load(i), b.load(i)
+        for k in STEP_FIELDS:
+            if k != "wrist_rgb":
+                assert np.array_equal(ea[k], eb[k], equal_nan=True), (i, k)
+        for k in ("wrist_rgb", "rgb_cam_left", "rgb_cam_right"):
+            assert eb[k].shape == ea[k].shape and eb[k].dtype == np.uint8, k
+            mae = np.abs(ea[k].astype(int) - eb[k].astype(int)).mean()
+            assert 0 < mae < WRIST_MAE, (i, k, mae)
+
+
+def test_a_dataset_without_external_images_exports_no_camera_video(exported):
+    _, out, back = exported
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert [k for k, f in info["features"].items() if f["dtype"] == "video"] == ["observation.images.wrist"]
+    assert sorted(p.name for p in (out / "videos").iterdir()) == ["observation.images.wrist"]
+    assert HybridDataset(back).extra_fields == [[]] * 3

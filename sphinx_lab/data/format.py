@@ -21,6 +21,8 @@ See ``docs/dataset_format.md`` for the full layout. In short::
         segment_start(T,)   int32        t' (first step of the segment)
         segment_len  (T,)   int32        k_t' (controller steps of the segment)
         salient      (T, 3) float32      z_t': demonstrator's salient point (world)
+      optional (validated when present; ``sphinx-lab generate --store-external-rgb``):
+        rgb_<camera> (T, H, W, 3) uint8  an external camera's image (e.g. rgb_cam_left)
 
 Crash safety: an episode is assembled in memory and committed in one short write: it is written
 to ``/episodes/.pending`` and then moved to its final name, and the root attribute ``committed``
@@ -39,6 +41,7 @@ the reader :class:`sphinx_lab.data.reader.HybridDataset`; both import this modul
 from __future__ import annotations
 
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional, Sequence
@@ -70,6 +73,27 @@ STEP_FIELDS: Dict[str, tuple] = {
     "segment_len": (np.int32, ()),
     "salient": (np.float32, (3,)),
 }
+EXTERNAL_RGB_PREFIX = "rgb_"
+"""Optional per-step fields ``rgb_<camera>`` (T, H, W, 3) uint8: an external camera's RGB image.
+Old files without them stay valid (same schema version); present ones are validated."""
+_CAMERA_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_]*")
+
+
+def external_rgb_field(camera: str) -> str:
+    """The optional field of camera ``camera``'s images: ``rgb_<camera>``."""
+    return EXTERNAL_RGB_PREFIX + camera
+
+
+def optional_fields(keys) -> list:
+    """The optional per-step fields among ``keys`` (the ``rgb_<camera>`` ones), sorted."""
+    return sorted(k for k in keys if isinstance(k, str) and k.startswith(EXTERNAL_RGB_PREFIX))
+
+
+def camera_of(field_name: str) -> str:
+    """``rgb_cam_left`` -> ``cam_left``."""
+    return field_name[len(EXTERNAL_RGB_PREFIX):]
+
+
 EPISODE_ATTRS = ("seed", "success", "task", "backend", "demonstrator", "demonstrator_version", "controller", "cameras", "num_steps")
 ROOT_ATTRS = ("format", "schema_version", "created", "task", "task_spec_hash", "package_versions", "committed")
 
@@ -154,9 +178,19 @@ def _check_structure(arrays: Dict[str, Any], path, episode, strict_dtype: bool) 
         raise DatasetError(path, f"shape {xyz}, expected (T, N, 3) with N > 0", episode, "points_xyz")
     if tuple(arrays["points_rgb"].shape) != xyz:
         raise DatasetError(path, f"shape {tuple(arrays['points_rgb'].shape)} != points_xyz {xyz}", episode, "points_rgb")
-    w = tuple(arrays["wrist_rgb"].shape)
-    if len(w) != 4 or w[3] != 3 or w[1] == 0 or w[2] == 0:
-        raise DatasetError(path, f"shape {w}, expected (T, H, W, 3)", episode, "wrist_rgb")
+    for k in ["wrist_rgb"] + optional_fields(arrays):
+        w = tuple(arrays[k].shape)
+        if k != "wrist_rgb":
+            if not _CAMERA_NAME.fullmatch(camera_of(k)):
+                raise DatasetError(path, "is not a valid optional field name (rgb_<camera>, letters, digits and _)",
+                                   episode, k)
+            if not w or w[0] != T:
+                raise DatasetError(path, f"has shape {w}, expected {T} steps (the length of 'mode')", episode, k)
+            if strict_dtype and np.dtype(arrays[k].dtype) != np.uint8:
+                raise DatasetError(path, f"dtype {np.dtype(arrays[k].dtype)}, expected uint8", episode, k,
+                                   hint="the file was written by an incompatible tool or edited; regenerate it")
+        if len(w) != 4 or w[3] != 3 or w[1] == 0 or w[2] == 0:
+            raise DatasetError(path, f"shape {w}, expected (T, H, W, 3)", episode, k)
     return T
 
 
@@ -225,7 +259,8 @@ def _check_big_values(steps: Dict[str, np.ndarray], path, episode) -> None:
 
 def validate_episode_arrays(steps: Dict[str, np.ndarray], path="<memory>", episode: Optional[str] = None,
                             strict_dtype: bool = False) -> None:
-    """Check an episode's per-step arrays: every field present, one length, per-step shapes,
+    """Check an episode's per-step arrays (the optional ``rgb_<camera>`` ones where present):
+    every field present, one length, per-step shapes,
     dtypes (``strict_dtype``: exactly the schema's, as on read), finite values (``salient`` may be
     NaN where no click exists: dense and terminate steps), mode values, unit quaternions, non-empty
     clouds and the segment bookkeeping (``segment_start``/``segment_len`` constant over each run of
@@ -240,14 +275,20 @@ def _coerce_steps(steps: Dict[str, np.ndarray], path, episode) -> Dict[str, np.n
     """The arrays in the schema's dtypes; a lossy cast (a float with fractional, NaN or Inf values
     into an integer field) is a :class:`DatasetError`."""
     out = {}
-    for k, (dt, _) in STEP_FIELDS.items():
+    dtypes = [(k, dt) for k, (dt, _) in STEP_FIELDS.items()] + [(k, np.uint8) for k in optional_fields(steps)]
+    for k, dt in dtypes:
         if k not in steps:
             continue
         a = np.asarray(steps[k])
         if np.dtype(dt).kind in "iu" and a.dtype.kind not in "iub":
             if a.dtype.kind != "f" or not np.isfinite(a).all() or (a != np.round(a)).any():
                 raise DatasetError(path, f"dtype {a.dtype} with non-integer values, expected {np.dtype(dt)}", episode, k)
-        out[k] = np.ascontiguousarray(a, dtype=dt)
+        if k in STEP_FIELDS or a.dtype == np.uint8:
+            out[k] = np.ascontiguousarray(a, dtype=dt)
+        elif a.size and (a.min() < 0 or a.max() > 255):
+            raise DatasetError(path, f"values {a.min()}..{a.max()} outside 0..255 of a uint8 image", episode, k)
+        else:
+            out[k] = np.ascontiguousarray(a, dtype=dt)
     return out
 
 

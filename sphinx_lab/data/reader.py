@@ -11,8 +11,8 @@ import numpy as np
 
 from sphinx_lab.data.format import (BIG_FIELDS, EPISODE_ATTRS, FORMAT_NAME, MODE_NAMES, MODE_WAYPOINT, ROOT_ATTRS,
                                     SCHEMA_VERSION, STEP_FIELDS, Episode, _check_big_values, _check_small_values,
-                                    _check_structure, _decode, _int_attr, _json_attr, _open_read,
-                                    check_duplicate_seeds, validate_episode_arrays)
+                                    _check_structure, _decode, _int_attr, _json_attr, _open_read, camera_of,
+                                    check_duplicate_seeds, optional_fields, validate_episode_arrays)
 from sphinx_lab.errors import DatasetError
 
 
@@ -58,6 +58,8 @@ class HybridDataset:
             if "episodes" not in f:
                 raise DatasetError(self.path, "missing group", field="episodes")
             self.meta: List[Dict[str, Any]] = []
+            self.extra_fields: List[List[str]] = []
+            """Per episode, its optional fields (the ``rgb_<camera>`` images), sorted."""
             for n in self.names:
                 if n not in f["episodes"]:
                     raise DatasetError(self.path, "listed as committed but missing", episode=n)
@@ -76,6 +78,7 @@ class HybridDataset:
                 m["num_steps"] = _int_attr(self.path, m["num_steps"], "num_steps", n)
                 m["name"] = n
                 self.meta.append(m)
+                self.extra_fields.append(optional_fields(g.keys()))
 
     def __len__(self) -> int:
         return len(self.names)
@@ -114,9 +117,10 @@ class HybridDataset:
         return steps
 
     def load(self, i: int, fields: Optional[Sequence[str]] = None) -> Episode:
-        """Load episode ``i`` (optionally only some fields; validation then covers those)."""
+        """Load episode ``i``: every field (the optional ``rgb_<camera>`` ones it has included), or
+        only ``fields`` (validation then covers those)."""
         n = self.names[i]
-        keys = list(STEP_FIELDS) if fields is None else list(fields)
+        keys = list(STEP_FIELDS) + self.extra_fields[i] if fields is None else list(fields)
         steps = self._read(i, keys)
         m = self.meta[i]
         if fields is None:
@@ -134,11 +138,16 @@ class HybridDataset:
             raise DatasetError(self.path, f"num_steps {self.meta[i]['num_steps']} but the arrays hold {T} steps",
                                self.names[i], "num_steps")
 
+    def external_cameras(self, i: int) -> List[str]:
+        """The external cameras whose images episode ``i`` stores (``rgb_<camera>`` fields)."""
+        return [camera_of(k) for k in self.extra_fields[i]]
+
     def check_episode(self, i: int) -> None:
-        """The light check of episode ``i``: shapes and dtypes of every field, the values of the
-        small per-step arrays, one step of each cloud/image field."""
+        """The light check of episode ``i``: shapes and dtypes of every field (optional ones
+        included), the values of the small per-step arrays, one step of each cloud/image field."""
         n = self.names[i]
-        steps = self._read(i, list(STEP_FIELDS), first_step_only=BIG_FIELDS)
+        extra = self.extra_fields[i]
+        steps = self._read(i, list(STEP_FIELDS) + extra, first_step_only=tuple(BIG_FIELDS) + tuple(extra))
         _check_structure(steps, self.path, n, strict_dtype=True)
         _check_small_values(steps, self.path, n)
         self._check_num_steps(i, steps)

@@ -20,7 +20,8 @@ import numpy as np
 
 from sphinx_lab import io
 from sphinx_lab.data.format import (BIG_FIELDS, FORMAT_NAME, SCHEMA_VERSION, STEP_FIELDS, Episode, _coerce_steps, _decode,
-                                    _h5, _is_busy, _open_read, package_versions, validate_episode_arrays)
+                                    _h5, _is_busy, _open_read, optional_fields, package_versions,
+                                    validate_episode_arrays)
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.errors import DatasetError, DiskFullError, LockError
 
@@ -114,7 +115,7 @@ def _episode_bytes(steps: Dict[str, np.ndarray]) -> int:
     """An upper bound of the bytes one episode adds to a file (raw data + HDF5 metadata)."""
     raw = sum(int(np.asarray(a).nbytes) for a in steps.values())
     T = len(steps["mode"])
-    return int(raw * 1.02) + 64 * T * len(BIG_FIELDS) + 256 * 1024
+    return int(raw * 1.02) + 64 * T * (len(BIG_FIELDS) + len(optional_fields(steps))) + 256 * 1024
 
 
 def check_compatible(path: str, task: str, task_spec_hash: str) -> "HybridDataset":
@@ -324,7 +325,7 @@ class DatasetWriter:
             if n in eps:  # a leftover of an interrupted commit (normally dropped on open)
                 del eps[n]
         g = eps.create_group(".pending")
-        for k, (dt, _) in STEP_FIELDS.items():
+        for k in list(STEP_FIELDS) + optional_fields(steps):  # the optional rgb_<camera> images where present
             a = steps[k]
             kw = {}
             if a.ndim >= 2 and a.nbytes > 4096:

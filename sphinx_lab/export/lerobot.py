@@ -13,6 +13,8 @@ video tolerance::
     meta/sphinx.json                             what LeRobot has no place for (seeds, success, cameras, ...)
     data/chunk-XXX/file-XXX.parquet              one row per frame, episodes concatenated
     videos/observation.images.wrist/chunk-XXX/file-XXX.mp4   the wrist frames, episodes concatenated
+    videos/observation.images.<camera>/...       an external camera's frames, where the dataset stores
+                                                 them (``rgb_<camera>``, ``generate --store-external-rgb``)
 
 A write goes to a hidden temp folder (or file) beside ``--out`` and is renamed into place at the
 end: a failed or killed export leaves no half-made dataset behind.
@@ -33,7 +35,7 @@ import numpy as np
 import tyro
 
 from sphinx_lab import io
-from sphinx_lab.data.format import STEP_FIELDS, Episode
+from sphinx_lab.data.format import STEP_FIELDS, Episode, camera_of, optional_fields
 from sphinx_lab.errors import ConfigError, DatasetError, DiskFullError
 from sphinx_lab.export import _media
 
@@ -48,7 +50,8 @@ EPISODES_PATH = "meta/episodes/" + CHUNK_FILE + ".parquet"
 INFO_PATH, STATS_PATH, TASKS_PATH, SPHINX_PATH = "meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/sphinx.json"
 SPHINX_FORMAT = "sphinx-lab-lerobot-export"
 
-WRIST = "observation.images.wrist"
+IMAGES = "observation.images."
+WRIST = IMAGES + "wrist"
 CLOUD, CLOUD_COUNT = "observation.point_cloud", "observation.point_cloud_count"
 DEFAULT_FEATURES = {
     k: {"dtype": dt, "shape": [1], "names": None}
@@ -117,16 +120,27 @@ class ExportConfig:
                 raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
 
 
-def features(height: int, width: int, fps: int, pix_fmt: str, cloud_points: Optional[int] = None) -> Dict[str, dict]:
-    """The ``features`` of ``meta/info.json``."""
-    out = {
-        WRIST: {
-            "dtype": "video",
-            "shape": [height, width, 3],
-            "names": ["height", "width", "channels"],
-            "info": _media.video_info(height, width, fps, pix_fmt),
-        }
+def _video_feature(height: int, width: int, fps: int, pix_fmt: str) -> dict:
+    return {
+        "dtype": "video",
+        "shape": [height, width, 3],
+        "names": ["height", "width", "channels"],
+        "info": _media.video_info(height, width, fps, pix_fmt),
     }
+
+
+def features(
+    height: int,
+    width: int,
+    fps: int,
+    pix_fmt: str,
+    cloud_points: Optional[int] = None,
+    cameras: Optional[Dict[str, Tuple[int, int]]] = None,
+) -> Dict[str, dict]:
+    """The ``features`` of ``meta/info.json``; ``cameras``: external camera name -> (H, W) of its images."""
+    out = {WRIST: _video_feature(height, width, fps, pix_fmt)}
+    for cam, (h, w) in (cameras or {}).items():
+        out[IMAGES + cam] = _video_feature(h, w, fps, _media.pick_pix_fmt(h, w, "yuv420p"))
     out.update({k: {"dtype": dt, "shape": list(shape), "names": names} for k, (dt, shape, names, _) in COLUMNS.items()})
     if cloud_points is not None:
         out[CLOUD] = {"dtype": "float32", "shape": [int(cloud_points), 6], "names": ["points", ["x", "y", "z", "r", "g", "b"]]}
@@ -185,7 +199,8 @@ class _Writer:
         self.tasks: Dict[str, int] = {}
         self.index = 0
         self.data_at, self.data_tables, self.data_mb = (0, 0), [], 0.0
-        self.video_at, self.video = (0, 0), None
+        self.video_at: Dict[str, Tuple[int, int]] = {}  # per video key: the (chunk, file) being written
+        self.videos: Dict[str, _media.VideoFile] = {}
         self.feats: Optional[Dict[str, dict]] = None
 
     def _path(self, template: str, at: Tuple[int, int], **kw) -> Path:
@@ -196,14 +211,18 @@ class _Writer:
         T, (H, W) = len(s["mode"]), s["wrist_rgb"].shape[1:3]
         N = s["points_xyz"].shape[1] if cfg.with_cloud else None
         pix_fmt = _media.pick_pix_fmt(H, W, "yuv420p")
-        feats = features(H, W, cfg.fps, pix_fmt, N)
+        images = {WRIST: s["wrist_rgb"], **{IMAGES + camera_of(k): s[k] for k in optional_fields(s)}}  # video key -> frames
+        if len(images) != 1 + len(optional_fields(s)):
+            raise DatasetError(cfg.path, "an external camera named 'wrist' clashes with observation.images.wrist", ep.name)
+        cams = {k[len(IMAGES) :]: v.shape[1:3] for k, v in images.items() if k != WRIST}
+        feats = features(H, W, cfg.fps, pix_fmt, N, cams)
         if self.feats is None:
             self.feats = feats
         elif feats != self.feats:
             raise DatasetError(
                 cfg.path,
-                f"wrist image {H}x{W} / cloud size {N} differ from the first episode's; "
-                "one LeRobot dataset holds one shape per feature",
+                f"wrist image {H}x{W} / external camera images {cams} / cloud size {N} differ from the first "
+                "episode's; one LeRobot dataset holds one shape per feature",
                 ep.name,
             )
         task_index = self.tasks.setdefault(ep.task, len(self.tasks))
@@ -224,19 +243,9 @@ class _Writer:
             self.data_at = _step_chunk(*self.data_at, cfg.chunks_size)
         self.data_tables.append(table)
         self.data_mb += mb
-        # the video: roll over to a new file when this episode would take the current one over the limit
-        if self.video is not None and self.video.frames:
-            est = self.video.bytes / self.video.frames * T / 2**20
-            if self.video.bytes / 2**20 + est > cfg.video_files_size_in_mb:
-                self.video.close()
-                self.video, self.video_at = None, _step_chunk(*self.video_at, cfg.chunks_size)
-        if self.video is None:
-            self.video = _media.VideoFile(
-                str(self._path(VIDEO_PATH, self.video_at, video_key=WRIST)), cfg.fps, H, W, cfg.crf, cfg.gop, pix_fmt
-            )
-        t0, t1 = self.video.append(s["wrist_rgb"])
+        spans = {key: self._add_video(key, frames) for key, frames in images.items()}
         stats = {k: _media.feature_stats(v, point_axis=(k == CLOUD)) for k, v in cols.items()}
-        stats[WRIST] = _media.feature_stats(s["wrist_rgb"], image=True)
+        stats.update({key: _media.feature_stats(frames, image=True) for key, frames in images.items()})
         self.ep_stats.append(stats)
         row = {
             "episode_index": ep_index,
@@ -246,16 +255,37 @@ class _Writer:
             "data/file_index": self.data_at[1],
             "dataset_from_index": self.index,
             "dataset_to_index": self.index + T,
-            f"videos/{WRIST}/chunk_index": self.video_at[0],
-            f"videos/{WRIST}/file_index": self.video_at[1],
-            f"videos/{WRIST}/from_timestamp": t0,
-            f"videos/{WRIST}/to_timestamp": t1,
-            "meta/episodes/chunk_index": 0,
-            "meta/episodes/file_index": 0,
         }
+        for key, (at, t0, t1) in spans.items():
+            row.update(
+                {
+                    f"videos/{key}/chunk_index": at[0],
+                    f"videos/{key}/file_index": at[1],
+                    f"videos/{key}/from_timestamp": t0,
+                    f"videos/{key}/to_timestamp": t1,
+                }
+            )
+        row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
         row.update(_media.stats_columns(stats))
         self.rows.append(row)
         self.index += T
+
+    def _add_video(self, key: str, frames: np.ndarray) -> Tuple[Tuple[int, int], float, float]:
+        """Append an episode's frames to the video of ``key``: ((chunk, file), from_timestamp, to_timestamp).
+        A new file begins when this episode would take the current one over the size limit."""
+        cfg, v, at = self.cfg, self.videos.get(key), self.video_at.get(key, (0, 0))
+        if v is not None and v.frames:
+            est = v.bytes / v.frames * len(frames) / 2**20
+            if v.bytes / 2**20 + est > cfg.video_files_size_in_mb:
+                v.close()
+                v, at = None, _step_chunk(*at, cfg.chunks_size)
+        if v is None:
+            H, W = frames.shape[1:3]
+            pix_fmt = _media.pick_pix_fmt(H, W, "yuv420p")
+            v = _media.VideoFile(str(self._path(VIDEO_PATH, at, video_key=key)), cfg.fps, H, W, cfg.crf, cfg.gop, pix_fmt)
+        self.videos[key], self.video_at[key] = v, at
+        t0, t1 = v.append(frames)
+        return at, t0, t1
 
     def _flush_data(self) -> None:
         path = self._path(DATA_PATH, self.data_at)
@@ -266,7 +296,8 @@ class _Writer:
     def finish(self, sphinx_meta: Dict[str, Any]) -> Dict[str, Any]:
         pa, pq, cfg = self.pa, self.pq, self.cfg
         self._flush_data()
-        self.video.close()
+        for v in self.videos.values():
+            v.close()
         ep_path = self._path(EPISODES_PATH, (0, 0))
         ep_path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(self.rows), ep_path, compression="snappy")
@@ -361,12 +392,12 @@ def export_lerobot(cfg: ExportConfig) -> Dict[str, Any]:
     _out_ok(out, cfg.overwrite, "it")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out} is a file; --out names the dataset folder to write")
-    fields = [k for k in STEP_FIELDS if cfg.with_cloud or k not in CLOUD_FIELDS]
+    fields = [k for k in STEP_FIELDS if cfg.with_cloud or k not in CLOUD_FIELDS]  # + each episode's rgb_<camera>
     tmp = _staged_dir(out)
     try:
         w = _Writer(tmp, cfg)
         for i in range(len(ds)):
-            w.add(i, ds.load(i, fields=fields))
+            w.add(i, ds.load(i, fields=fields + ds.extra_fields[i]))
         eps = [
             {
                 k: m[k]

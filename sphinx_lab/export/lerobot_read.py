@@ -2,7 +2,8 @@
 
 Reads a folder written by ``sphinx-lab export lerobot --with-cloud`` (the layout is described in
 :mod:`sphinx_lab.export.lerobot` and ``docs/export.md``) back into a hybrid dataset: every
-non-video field exactly, the wrist images as the H.264 video decodes them. The counts, indices,
+non-video field exactly, the wrist images (and the external cameras' ``rgb_<camera>`` images, where
+exported) as the H.264 video decodes them. The counts, indices,
 timestamps and video spans are checked on the way; a mismatch is one :class:`DatasetError`.
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 import tyro
 
 from sphinx_lab import io
-from sphinx_lab.data.format import STEP_FIELDS, Episode
+from sphinx_lab.data.format import STEP_FIELDS, Episode, external_rgb_field
 from sphinx_lab.errors import ConfigError, DatasetError
 from sphinx_lab.export import _media
 from sphinx_lab.export.lerobot import (
@@ -25,6 +26,7 @@ from sphinx_lab.export.lerobot import (
     CODEBASE_VERSION,
     COLUMNS,
     DEFAULT_FEATURES,
+    IMAGES,
     INFO_PATH,
     SPHINX_FORMAT,
     SPHINX_PATH,
@@ -118,8 +120,13 @@ class LeRobotReader:
                 f"{len(self.episodes)} episode rows, but info.json says {info.get('total_episodes')} "
                 f"and {SPHINX_PATH} lists {len(self.sphinx['episodes'])}",
             )
+        # the video features: the wrist and any external camera's (observation.images.<camera>)
+        self.video_keys = [WRIST] + [k for k, f in self.feats.items() if f.get("dtype") == "video" and k != WRIST]
+        bad = [k for k in self.video_keys if not k.startswith(IMAGES)]
+        if bad:
+            raise DatasetError(root, f"video feature {bad[0]!r} is not an observation.images.<camera> of a sphinx-lab export")
         self._data: Dict[Tuple[int, int], Any] = {}
-        self._video: Tuple[Any, Optional[Dict[int, np.ndarray]]] = (None, None)
+        self._video: Dict[str, Tuple[Any, Optional[Dict[int, np.ndarray]]]] = {}
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -132,13 +139,33 @@ class LeRobotReader:
             self._data = {at: self.pq.read_table(p)}  # one file in memory at a time
         return self._data[at]
 
-    def _frames(self, at: Tuple[int, int]) -> Dict[int, np.ndarray]:
-        if self._video[0] != at:
-            p = self.root / self.info["video_path"].format(video_key=WRIST, chunk_index=at[0], file_index=at[1])
+    def _frames(self, key: str, at: Tuple[int, int]) -> Dict[int, np.ndarray]:
+        """The decoded frames of video file ``at`` of ``key`` (one file per key in memory at a time)."""
+        if self._video.get(key, (None,))[0] != at:
+            p = self.root / self.info["video_path"].format(video_key=key, chunk_index=at[0], file_index=at[1])
             if not p.is_file():
                 raise DatasetError(self.root, f"missing video file {p.relative_to(self.root)}")
-            self._video = (at, _media.read_video(str(p), self.fps)[0])
-        return self._video[1]
+            self._video[key] = (at, _media.read_video(str(p), self.fps)[0])
+        return self._video[key][1]
+
+    def _episode_frames(self, row: Dict[str, Any], key: str, T: int, name: str) -> np.ndarray:
+        """An episode's (T, H, W, 3) frames of video ``key``, its span checked against its length."""
+        f0, f1 = (float(row[f"videos/{key}/{k}_timestamp"]) * self.fps for k in ("from", "to"))
+        if abs(f1 - f0 - T) > 1e-3 or abs(f0 - round(f0)) > 1e-3:
+            raise DatasetError(
+                self.root,
+                f"video span {f0 / self.fps:.4f}..{f1 / self.fps:.4f} s does not hold {T} frames at {self.fps} fps",
+                name,
+                key,
+            )
+        frames = self._frames(key, (row[f"videos/{key}/chunk_index"], row[f"videos/{key}/file_index"]))
+        idx = range(int(round(f0)), int(round(f0)) + T)
+        lost = [j for j in idx if j not in frames]
+        if lost:
+            raise DatasetError(
+                self.root, f"the video file lacks {len(lost)} of the episode's {T} frames (first: {lost[0]})", name, key
+            )
+        return np.stack([frames[j] for j in idx])
 
     def load(self, i: int) -> Episode:
         row, meta, root = self.episodes[i], self.sphinx["episodes"][i], self.root
@@ -157,21 +184,7 @@ class LeRobotReader:
             raise DatasetError(root, "index column disagrees with dataset_from_index/dataset_to_index", name, "index")
         if not np.allclose(cols["timestamp"], np.arange(T) / self.fps, atol=1e-4):
             raise DatasetError(root, f"timestamps are not frame_index / fps ({self.fps})", name, "timestamp")
-        f0, f1 = (float(row[f"videos/{WRIST}/{k}_timestamp"]) * self.fps for k in ("from", "to"))
-        if abs(f1 - f0 - T) > 1e-3 or abs(f0 - round(f0)) > 1e-3:
-            raise DatasetError(
-                root,
-                f"video span {f0 / self.fps:.4f}..{f1 / self.fps:.4f} s does not hold {T} frames at {self.fps} fps",
-                name,
-                WRIST,
-            )
-        frames = self._frames((row[f"videos/{WRIST}/chunk_index"], row[f"videos/{WRIST}/file_index"]))
-        idx = range(int(round(f0)), int(round(f0)) + T)
-        lost = [j for j in idx if j not in frames]
-        if lost:
-            raise DatasetError(
-                root, f"the video file lacks {len(lost)} of the episode's {T} frames (first: {lost[0]})", name, WRIST
-            )
+        images = {key: self._episode_frames(row, key, T, name) for key in self.video_keys}
         st = cols["observation.state"]
         cloud = cols[CLOUD]
         steps = {
@@ -188,9 +201,10 @@ class LeRobotReader:
             "points_xyz": cloud[..., :3],
             "points_rgb": cloud[..., 3:],
             "points_count": cols[CLOUD_COUNT],
-            "wrist_rgb": np.stack([frames[j] for j in idx]),
+            "wrist_rgb": images[WRIST],
         }
         steps = {k: np.ascontiguousarray(steps[k], dtype=dt) for k, (dt, _) in STEP_FIELDS.items()}
+        steps.update({external_rgb_field(k[len(IMAGES) :]): v for k, v in images.items() if k != WRIST})
         return Episode(
             steps=steps,
             seed=int(meta["seed"]),

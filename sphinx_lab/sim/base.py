@@ -7,6 +7,7 @@ simulator API::
     sim = make_backend("maniskill", tasks.get("can"), SimConfig())
     state = sim.reset(seed)                  # SimState: object poses, joints, ee pose, gripper
     obs = sim.capture()                      # Observation, rendered only when asked for
+                                             # (+ obs.external_rgb with SimConfig(external_rgb=True))
     info = sim.apply(ee_target, gripper)     # one control step (absolute TCP target, world frame)
     rgb = sim.render_rgb("cam_left")         # one camera's RGB image now (docs, notebooks, debugging)
     sim.camera_info()                        # intrinsics + extrinsics of every camera
@@ -68,6 +69,10 @@ class SimConfig:
     """An ee target whose IK solution misses by more than this (metres) is an IK failure."""
     raise_on_ik_failure: bool = False
     """Raise :class:`IKError` on an IK failure instead of only flagging it in :class:`StepInfo`."""
+    external_rgb: bool = False
+    """Also return each external camera's RGB image in :attr:`Observation.external_rgb`: the images
+    :meth:`SimBackend.capture` renders for the cloud anyway (no second render), each equal to
+    :meth:`SimBackend.render_rgb` of that camera. Off by default: no image is kept or copied."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -84,6 +89,9 @@ class Observation:
     ee_pos: np.ndarray  # (3,)
     ee_quat: np.ndarray  # (4,) wxyz
     gripper: float  # 1 open .. 0 closed
+    external_rgb: Optional[Dict[str, np.ndarray]] = None
+    """Only with ``SimConfig.external_rgb``: camera name -> its (H, W, 3) uint8 image, for every
+    external (world-mounted) camera, at the camera's resolution (``SimConfig.camera_size`` included)."""
 
     def proprio(self) -> np.ndarray:
         """(8,) ee pos, ee quat wxyz, gripper."""
@@ -118,7 +126,8 @@ class SimBackend(ABC):
 
     @abstractmethod
     def capture(self) -> Observation:
-        """Render the external cameras + wrist camera now; fused, cropped, FPS'd to N points."""
+        """Render the external cameras + wrist camera now; fused, cropped, FPS'd to N points (and,
+        with ``SimConfig.external_rgb``, the external cameras' images from the same renders)."""
 
     @abstractmethod
     def camera_info(self) -> Dict[str, Any]:

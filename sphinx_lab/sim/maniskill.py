@@ -131,6 +131,7 @@ class ManiSkillBackend(SimBackend):
         for uid in self._ext + ([self._wrist] if self._wrist else []):
             sensors[uid].capture()
         views = []
+        ext: Optional[Dict[str, np.ndarray]] = {} if self.cfg.external_rgb else None
         for uid in self._ext:
             s = sensors[uid]
             o = s.get_obs(rgb=True, depth=False, position=True, segmentation=False)
@@ -141,6 +142,8 @@ class ManiSkillBackend(SimBackend):
             xyz = pos @ M[:3, :3].T + M[:3, 3]
             xyz[~valid] = np.nan
             views.append((xyz, rgb))
+            if ext is not None:  # the image the cloud is built from (a fresh array: astype copied it)
+                ext[uid] = rgb
         xyz, rgb = fuse_and_crop(views, self._scene.crop_min, self._scene.crop_max)  # (M, 3)
         count = int(len(xyz))
         n = self.cfg.num_points
@@ -163,6 +166,7 @@ class ManiSkillBackend(SimBackend):
             ee_pos=st.ee_pose.pa.copy(),
             ee_quat=st.ee_pose.qa.copy(),
             gripper=st.gripper,
+            external_rgb=ext,
         )
 
     def camera_info(self) -> Dict[str, Any]:

@@ -618,19 +618,26 @@ class PyBulletBackend(SimBackend):
             f"task '{self.spec.name}' has no camera '{camera}'; its cameras: {', '.join(c.name for c in self._cameras)}"
         )
 
-    def capture_cloud(self) -> Tuple[np.ndarray, np.ndarray]:
-        """The fused, cropped cloud of the external cameras before FPS: xyz (M, 3), rgb (M, 3)."""
+    def capture_cloud(self, images: Optional[Dict[str, np.ndarray]] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """The fused, cropped cloud of the external cameras before FPS: xyz (M, 3), rgb (M, 3).
+
+        Given a dict ``images``, it also fills it with each external camera's RGB image (H, W, 3)
+        from the same render. That render then draws the whole scene, the links that cannot touch
+        the cloud included (an image without the table would be no camera's view), so each image
+        equals :meth:`render_rgb` and the cloud is the same as without ``images``."""
         self._need_built()
         views = []
         for cam in self._cameras:
             if cam.mount != "world":
                 continue
-            hidden = self._out_of_view(cam)
+            hidden = self._out_of_view(cam) if images is None else []
             self._set_visible(hidden, False)
             try:
                 rgb, depth, T = self.render(cam)
             finally:
                 self._set_visible(hidden, True)
+            if images is not None:
+                images[cam.name] = np.ascontiguousarray(rgb)
             views.append(cropped_points(depth, rgb, cam.intrinsic(), T, self._scene.crop_min, self._scene.crop_max))
         xyz = np.concatenate([v[0] for v in views], 0) if views else np.zeros((0, 3), np.float32)
         rgb = np.concatenate([v[1] for v in views], 0) if views else np.zeros((0, 3), np.uint8)
@@ -672,7 +679,8 @@ class PyBulletBackend(SimBackend):
 
     def capture(self) -> Observation:
         self._need_built()
-        xyz, rgb = self.capture_cloud()  # (M, 3), (M, 3)
+        ext: Optional[Dict[str, np.ndarray]] = {} if self.cfg.external_rgb else None
+        xyz, rgb = self.capture_cloud(ext)  # (M, 3), (M, 3)
         n = self.cfg.num_points
         if len(xyz) == 0:
             raise BackendError(
@@ -696,6 +704,7 @@ class PyBulletBackend(SimBackend):
             ee_pos=st.ee_pose.pa,
             ee_quat=st.ee_pose.qa,
             gripper=st.gripper,
+            external_rgb=ext,
         )
 
     def camera_info(self) -> Dict[str, Any]:
