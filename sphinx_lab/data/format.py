@@ -38,6 +38,7 @@ This module holds the schema (names, dtypes, shapes, the mode constants), the :c
 record and the validation of its arrays. The writer is :class:`sphinx_lab.data.writer.DatasetWriter`,
 the reader :class:`sphinx_lab.data.reader.HybridDataset`; both import this module, never the reverse.
 """
+
 from __future__ import annotations
 
 import json
@@ -91,10 +92,20 @@ def optional_fields(keys) -> list:
 
 def camera_of(field_name: str) -> str:
     """``rgb_cam_left`` -> ``cam_left``."""
-    return field_name[len(EXTERNAL_RGB_PREFIX):]
+    return field_name[len(EXTERNAL_RGB_PREFIX) :]
 
 
-EPISODE_ATTRS = ("seed", "success", "task", "backend", "demonstrator", "demonstrator_version", "controller", "cameras", "num_steps")
+EPISODE_ATTRS = (
+    "seed",
+    "success",
+    "task",
+    "backend",
+    "demonstrator",
+    "demonstrator_version",
+    "controller",
+    "cameras",
+    "num_steps",
+)
 ROOT_ATTRS = ("format", "schema_version", "created", "task", "task_spec_hash", "package_versions", "committed")
 
 
@@ -158,8 +169,13 @@ def _check_structure(arrays: Dict[str, Any], path, episode, strict_dtype: bool) 
     h5py datasets (only ``.shape`` / ``.dtype`` are read). Returns T."""
     missing = [k for k in STEP_FIELDS if k not in arrays]
     if missing:
-        raise DatasetError(path, f"missing field(s) {missing}", episode, missing[0],
-                           hint="the file was written by an incompatible tool; regenerate it with `sphinx-lab generate`")
+        raise DatasetError(
+            path,
+            f"missing field(s) {missing}",
+            episode,
+            missing[0],
+            hint="the file was written by an incompatible tool; regenerate it with `sphinx-lab generate`",
+        )
     T = int(arrays["mode"].shape[0]) if len(arrays["mode"].shape) else 0
     if T == 0:
         raise DatasetError(path, "episode has no steps", episode, "mode")
@@ -171,8 +187,13 @@ def _check_structure(arrays: Dict[str, Any], path, episode, strict_dtype: bool) 
         if tail is not None and shape[1:] != tail:
             raise DatasetError(path, f"per-step shape {shape[1:]}, expected {tail}", episode, k)
         if strict_dtype and np.dtype(a.dtype) != np.dtype(dt):
-            raise DatasetError(path, f"dtype {np.dtype(a.dtype)}, expected {np.dtype(dt)}", episode, k,
-                               hint="the file was written by an incompatible tool or edited; regenerate it")
+            raise DatasetError(
+                path,
+                f"dtype {np.dtype(a.dtype)}, expected {np.dtype(dt)}",
+                episode,
+                k,
+                hint="the file was written by an incompatible tool or edited; regenerate it",
+            )
     xyz = tuple(arrays["points_xyz"].shape)
     if len(xyz) != 3 or xyz[2] != 3 or xyz[1] == 0:
         raise DatasetError(path, f"shape {xyz}, expected (T, N, 3) with N > 0", episode, "points_xyz")
@@ -182,13 +203,17 @@ def _check_structure(arrays: Dict[str, Any], path, episode, strict_dtype: bool) 
         w = tuple(arrays[k].shape)
         if k != "wrist_rgb":
             if not _CAMERA_NAME.fullmatch(camera_of(k)):
-                raise DatasetError(path, "is not a valid optional field name (rgb_<camera>, letters, digits and _)",
-                                   episode, k)
+                raise DatasetError(path, "is not a valid optional field name (rgb_<camera>, letters, digits and _)", episode, k)
             if not w or w[0] != T:
                 raise DatasetError(path, f"has shape {w}, expected {T} steps (the length of 'mode')", episode, k)
             if strict_dtype and np.dtype(arrays[k].dtype) != np.uint8:
-                raise DatasetError(path, f"dtype {np.dtype(arrays[k].dtype)}, expected uint8", episode, k,
-                                   hint="the file was written by an incompatible tool or edited; regenerate it")
+                raise DatasetError(
+                    path,
+                    f"dtype {np.dtype(arrays[k].dtype)}, expected uint8",
+                    episode,
+                    k,
+                    hint="the file was written by an incompatible tool or edited; regenerate it",
+                )
         if len(w) != 4 or w[3] != 3 or w[1] == 0 or w[2] == 0:
             raise DatasetError(path, f"shape {w}, expected (T, H, W, 3)", episode, k)
     return T
@@ -201,12 +226,14 @@ def _check_small_values(steps: Dict[str, np.ndarray], path, episode) -> None:
     bad = ~np.isin(m, (MODE_WAYPOINT, MODE_DENSE, MODE_TERMINATE))
     if bad.any():
         t = int(np.argmax(bad))
-        raise DatasetError(path, f"invalid mode value {m[t].item()!r} at step {t} (0 waypoint, 1 dense, 2 terminate)",
-                           episode, "mode")
+        raise DatasetError(
+            path, f"invalid mode value {m[t].item()!r} at step {t} (0 waypoint, 1 dense, 2 terminate)", episode, "mode"
+        )
     if m[-1] != MODE_TERMINATE or (m[:-1] == MODE_TERMINATE).any():
         t = int(np.argmax(m == MODE_TERMINATE)) if (m[:-1] == MODE_TERMINATE).any() else len(m) - 1
-        raise DatasetError(path, f"an episode ends with exactly one terminate step (mode 2); step {t} breaks that",
-                           episode, "mode")
+        raise DatasetError(
+            path, f"an episode ends with exactly one terminate step (mode 2); step {t} breaks that", episode, "mode"
+        )
     for k in _FLOAT_FIELDS:
         if k in BIG_FIELDS:
             continue
@@ -217,19 +244,26 @@ def _check_small_values(steps: Dict[str, np.ndarray], path, episode) -> None:
         if not fin.all():
             t = _first_bad_step(fin)
             what = "NaN or Inf" + (" on a waypoint step" if k == "salient" else "")
-            raise DatasetError(path, f"{what} at step {t}", episode, k,
-                               hint="the file is corrupt or was written by a broken tool; regenerate it")
+            raise DatasetError(
+                path, f"{what} at step {t}", episode, k, hint="the file is corrupt or was written by a broken tool; regenerate it"
+            )
     for k, cols in (("ee_quat", slice(0, 4)), ("action", slice(3, 7))):
         q = np.asarray(steps[k], np.float64)[:, cols]
         ok = np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-2
         if not ok.all():
             t = _first_bad_step(ok)
-            raise DatasetError(path, f"quaternion of norm {np.linalg.norm(q[t]):.4f} at step {t} (expected a unit quaternion)",
-                               episode, k)
+            raise DatasetError(
+                path, f"quaternion of norm {np.linalg.norm(q[t]):.4f} at step {t} (expected a unit quaternion)", episode, k
+            )
     pc = np.asarray(steps["points_count"])
     if (pc <= 0).any():
-        raise DatasetError(path, f"empty point cloud after cropping at step {int(np.argmax(pc <= 0))}", episode, "points_xyz",
-                           hint="the crop box misses the scene or the cameras see nothing; check the task's crop box and camera poses")
+        raise DatasetError(
+            path,
+            f"empty point cloud after cropping at step {int(np.argmax(pc <= 0))}",
+            episode,
+            "points_xyz",
+            hint="the crop box misses the scene or the cameras see nothing; check the task's crop box and camera poses",
+        )
     # segment bookkeeping: contiguous runs of one segment_id, each with one mode, start and length
     sid, start, slen = (np.asarray(steps[k]).astype(np.int64) for k in ("segment_id", "segment_start", "segment_len"))
     if (sid < 0).any() or (np.diff(sid) < 0).any():
@@ -240,14 +274,24 @@ def _check_small_values(steps: Dict[str, np.ndarray], path, episode) -> None:
         a, b = int(a), int(b)
         if (start[a:b] != a).any():
             t = a + int(np.argmax(start[a:b] != a))
-            raise DatasetError(path, f"step {t} of segment {sid[a]} has segment_start {start[t]}, the segment starts at step {a}",
-                               episode, "segment_start")
+            raise DatasetError(
+                path,
+                f"step {t} of segment {sid[a]} has segment_start {start[t]}, the segment starts at step {a}",
+                episode,
+                "segment_start",
+            )
         if (slen[a:b] != slen[a]).any() or slen[a] < b - a:
-            raise DatasetError(path, f"segment {sid[a]} (steps {a}..{b - 1}) has segment_len {sorted(set(slen[a:b].tolist()))}, "
-                               f"expected one value >= its {b - a} steps", episode, "segment_len")
+            raise DatasetError(
+                path,
+                f"segment {sid[a]} (steps {a}..{b - 1}) has segment_len {sorted(set(slen[a:b].tolist()))}, "
+                f"expected one value >= its {b - a} steps",
+                episode,
+                "segment_len",
+            )
         if (m[a:b] != m[a]).any():
-            raise DatasetError(path, f"segment {sid[a]} (steps {a}..{b - 1}) mixes modes {sorted(set(m[a:b].tolist()))}",
-                               episode, "mode")
+            raise DatasetError(
+                path, f"segment {sid[a]} (steps {a}..{b - 1}) mixes modes {sorted(set(m[a:b].tolist()))}", episode, "mode"
+            )
 
 
 def _check_big_values(steps: Dict[str, np.ndarray], path, episode) -> None:
@@ -257,8 +301,9 @@ def _check_big_values(steps: Dict[str, np.ndarray], path, episode) -> None:
         raise DatasetError(path, f"NaN or Inf in points at step {bad}", episode, "points_xyz")
 
 
-def validate_episode_arrays(steps: Dict[str, np.ndarray], path="<memory>", episode: Optional[str] = None,
-                            strict_dtype: bool = False) -> None:
+def validate_episode_arrays(
+    steps: Dict[str, np.ndarray], path="<memory>", episode: Optional[str] = None, strict_dtype: bool = False
+) -> None:
     """Check an episode's per-step arrays (the optional ``rgb_<camera>`` ones where present):
     every field present, one length, per-step shapes,
     dtypes (``strict_dtype``: exactly the schema's, as on read), finite values (``salient`` may be
@@ -300,8 +345,13 @@ def _json_attr(path, attrs, key, episode=None):
     try:
         return json.loads(_decode(attrs[key]))
     except (ValueError, TypeError):
-        raise DatasetError(path, "attribute is not valid JSON (the file is corrupt or was edited)", episode, key,
-                           hint="regenerate the dataset, or restore it from a copy") from None
+        raise DatasetError(
+            path,
+            "attribute is not valid JSON (the file is corrupt or was edited)",
+            episode,
+            key,
+            hint="regenerate the dataset, or restore it from a copy",
+        ) from None
 
 
 def _int_attr(path, value, key, episode=None) -> int:
@@ -311,17 +361,26 @@ def _int_attr(path, value, key, episode=None) -> int:
             raise ValueError
         return int(f)
     except (ValueError, TypeError):
-        raise DatasetError(path, f"attribute {_decode(value)!r} is not an integer", episode, key,
-                           hint="the file is corrupt or was edited; regenerate it") from None
+        raise DatasetError(
+            path,
+            f"attribute {_decode(value)!r} is not an integer",
+            episode,
+            key,
+            hint="the file is corrupt or was edited; regenerate it",
+        ) from None
 
 
 def check_duplicate_seeds(path, names: Sequence[str], seeds: Sequence[int]) -> None:
     first: Dict[int, str] = {}
     for n, s in zip(names, seeds):
         if s in first:
-            raise DatasetError(path, f"seed {s} is stored twice (also in {first[s]})", n, "seed",
-                               hint="two writers appended to the file at once; regenerate it "
-                                    "(one `sphinx-lab generate` per file)")
+            raise DatasetError(
+                path,
+                f"seed {s} is stored twice (also in {first[s]})",
+                n,
+                "seed",
+                hint="two writers appended to the file at once; regenerate it (one `sphinx-lab generate` per file)",
+            )
         first[s] = n
 
 
@@ -337,7 +396,6 @@ def _is_busy(e: BaseException) -> bool:
     return isinstance(e, BlockingIOError) or "unable to lock file" in str(e)
 
 
-
 def _open_read(path: str, timeout: float = 60.0):
     """``h5py.File(path, "r")``, waiting while a writer holds the file for a commit."""
     h5py = _h5()
@@ -349,6 +407,9 @@ def _open_read(path: str, timeout: float = 60.0):
             if not _is_busy(e):
                 raise
             if time.time() - t0 > timeout:
-                raise DatasetError(path, f"is held open for writing by another process for over {timeout:.0f} s",
-                                   hint="wait for the writer (`sphinx-lab generate`) to commit, or stop it") from None
+                raise DatasetError(
+                    path,
+                    f"is held open for writing by another process for over {timeout:.0f} s",
+                    hint="wait for the writer (`sphinx-lab generate`) to commit, or stop it",
+                ) from None
             time.sleep(0.05)

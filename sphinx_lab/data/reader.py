@@ -2,6 +2,7 @@
 
 The layout is described in :mod:`sphinx_lab.data.format` and ``docs/dataset_format.md``.
 """
+
 from __future__ import annotations
 
 import os
@@ -9,10 +10,28 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 
-from sphinx_lab.data.format import (BIG_FIELDS, EPISODE_ATTRS, FORMAT_NAME, MODE_NAMES, MODE_WAYPOINT, ROOT_ATTRS,
-                                    SCHEMA_VERSION, STEP_FIELDS, Episode, _check_big_values, _check_small_values,
-                                    _check_structure, _decode, _int_attr, _json_attr, _open_read, camera_of,
-                                    check_duplicate_seeds, optional_fields, validate_episode_arrays)
+from sphinx_lab.data.format import (
+    BIG_FIELDS,
+    EPISODE_ATTRS,
+    FORMAT_NAME,
+    MODE_NAMES,
+    MODE_WAYPOINT,
+    ROOT_ATTRS,
+    SCHEMA_VERSION,
+    STEP_FIELDS,
+    Episode,
+    _check_big_values,
+    _check_small_values,
+    _check_structure,
+    _decode,
+    _int_attr,
+    _json_attr,
+    _open_read,
+    camera_of,
+    check_duplicate_seeds,
+    optional_fields,
+    validate_episode_arrays,
+)
 from sphinx_lab.errors import DatasetError
 
 
@@ -28,30 +47,39 @@ class HybridDataset:
     def __init__(self, path: str):
         self.path = str(path)
         if not os.path.exists(self.path):
-            raise DatasetError(self.path, "file not found",
-                               hint="generate one with `sphinx-lab generate --task can --out data/can.h5`")
+            raise DatasetError(
+                self.path, "file not found", hint="generate one with `sphinx-lab generate --task can --out data/can.h5`"
+            )
         if os.path.isdir(self.path):
             raise DatasetError(self.path, "is a folder, not a dataset file")
         try:
             f = _open_read(self.path)
         except OSError as e:
-            raise DatasetError(self.path, f"cannot be opened as HDF5 ({e.__class__.__name__}: {e}); the file is truncated or corrupt",
-                               hint="regenerate it, or restore it from a copy") from None
+            raise DatasetError(
+                self.path,
+                f"cannot be opened as HDF5 ({e.__class__.__name__}: {e}); the file is truncated or corrupt",
+                hint="regenerate it, or restore it from a copy",
+            ) from None
         with f:
             attrs = {k: _decode(v) for k, v in f.attrs.items()}
             if attrs.get("format") != FORMAT_NAME:
                 raise DatasetError(self.path, f"is not a {FORMAT_NAME} dataset (format={attrs.get('format')!r})")
             ver = attrs.get("schema_version")
             if ver is None or _int_attr(self.path, ver, "schema_version") != SCHEMA_VERSION:
-                raise DatasetError(self.path, f"has schema version {ver}, this sphinx-lab reads version {SCHEMA_VERSION}",
-                                   field="schema_version", hint="regenerate the dataset with this version of sphinx-lab")
+                raise DatasetError(
+                    self.path,
+                    f"has schema version {ver}, this sphinx-lab reads version {SCHEMA_VERSION}",
+                    field="schema_version",
+                    hint="regenerate the dataset with this version of sphinx-lab",
+                )
             for k in ROOT_ATTRS:
                 if k not in attrs:
                     raise DatasetError(self.path, "missing root attribute", field=k)
             names = _json_attr(self.path, attrs, "committed")
             if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
-                raise DatasetError(self.path, "corrupt episode index (expected a list of distinct episode names)",
-                                   field="committed")
+                raise DatasetError(
+                    self.path, "corrupt episode index (expected a list of distinct episode names)", field="committed"
+                )
             self.names: List[str] = names
             self.attrs = attrs
             self.package_versions = _json_attr(self.path, attrs, "package_versions")
@@ -69,8 +97,13 @@ class HybridDataset:
                         raise DatasetError(self.path, "missing episode attribute", episode=n, field=k)
                 for k in STEP_FIELDS:
                     if k not in g:
-                        raise DatasetError(self.path, "missing field", episode=n, field=k,
-                                           hint="the file is incomplete or from an incompatible writer; regenerate it")
+                        raise DatasetError(
+                            self.path,
+                            "missing field",
+                            episode=n,
+                            field=k,
+                            hint="the file is incomplete or from an incompatible writer; regenerate it",
+                        )
                 m = {k: _decode(v) for k, v in g.attrs.items()}
                 m["controller"] = _json_attr(self.path, g.attrs, "controller", n)
                 m["cameras"] = _json_attr(self.path, g.attrs, "cameras", n)
@@ -110,8 +143,13 @@ class HybridDataset:
                     except KeyError:
                         raise DatasetError(self.path, "missing field", episode=n, field=k) from None
                     except (OSError, RuntimeError, ValueError) as e:
-                        raise DatasetError(self.path, f"unreadable data ({e})", episode=n, field=k,
-                                           hint="the file is truncated or corrupt; regenerate it") from None
+                        raise DatasetError(
+                            self.path,
+                            f"unreadable data ({e})",
+                            episode=n,
+                            field=k,
+                            hint="the file is truncated or corrupt; regenerate it",
+                        ) from None
         except OSError as e:
             raise DatasetError(self.path, f"cannot be read ({e})", episode=n) from None
         return steps
@@ -128,15 +166,25 @@ class HybridDataset:
             self._check_num_steps(i, steps)
         elif "points_xyz" in steps:
             _check_big_values(steps, self.path, n)
-        return Episode(steps=steps, seed=int(m["seed"]), success=bool(m["success"]), task=m["task"], backend=m["backend"],
-                       demonstrator=m["demonstrator"], demonstrator_version=m["demonstrator_version"],
-                       controller=m["controller"], cameras=m["cameras"], name=n)
+        return Episode(
+            steps=steps,
+            seed=int(m["seed"]),
+            success=bool(m["success"]),
+            task=m["task"],
+            backend=m["backend"],
+            demonstrator=m["demonstrator"],
+            demonstrator_version=m["demonstrator_version"],
+            controller=m["controller"],
+            cameras=m["cameras"],
+            name=n,
+        )
 
     def _check_num_steps(self, i: int, steps: Dict[str, Any]) -> None:
         T = int(steps["mode"].shape[0])
         if self.meta[i]["num_steps"] != T:
-            raise DatasetError(self.path, f"num_steps {self.meta[i]['num_steps']} but the arrays hold {T} steps",
-                               self.names[i], "num_steps")
+            raise DatasetError(
+                self.path, f"num_steps {self.meta[i]['num_steps']} but the arrays hold {T} steps", self.names[i], "num_steps"
+            )
 
     def external_cameras(self, i: int) -> List[str]:
         """The external cameras whose images episode ``i`` stores (``rgb_<camera>`` fields)."""
@@ -187,7 +235,11 @@ class HybridDataset:
             "episodes": len(self),
             "steps": steps,
             "steps_per_mode": dict(zip(MODE_NAMES, per_mode)),
-            "waypoints_per_episode": (float(np.mean(wps)) if wps else 0.0, int(min(wps)) if wps else 0, int(max(wps)) if wps else 0),
+            "waypoints_per_episode": (
+                float(np.mean(wps)) if wps else 0.0,
+                int(min(wps)) if wps else 0,
+                int(max(wps)) if wps else 0,
+            ),
             "success_rate": float(np.mean(succ)) if succ else float("nan"),
             "size_mb": os.path.getsize(self.path) / 2**20,
         }

@@ -19,6 +19,7 @@ lengths (no settle steps; the plan above repeated as needed), so an episode has
 The randomness comes from ``rng``: an int seed (the same seed gives the same episode) or a
 ``numpy`` Generator (successive calls give different episodes).
 """
+
 from __future__ import annotations
 
 import os
@@ -31,9 +32,17 @@ from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, Ep
 from sphinx_lab.data.writer import DatasetWriter
 
 
-def synthetic_episode(rng: Union[int, np.random.Generator] = 0, num_points: int = 512, seg_len: int = 10, settle: int = 3,
-                      seg_lens: Optional[Sequence[int]] = None, dense_len: int = 0, wrist: int = 8,
-                      seed: Optional[int] = None, task: str = "synthetic") -> Episode:
+def synthetic_episode(
+    rng: Union[int, np.random.Generator] = 0,
+    num_points: int = 512,
+    seg_len: int = 10,
+    settle: int = 3,
+    seg_lens: Optional[Sequence[int]] = None,
+    dense_len: int = 0,
+    wrist: int = 8,
+    seed: Optional[int] = None,
+    task: str = "synthetic",
+) -> Episode:
     """One synthetic episode (see the module docstring).
 
     Args:
@@ -58,8 +67,9 @@ def synthetic_episode(rng: Union[int, np.random.Generator] = 0, num_points: int 
     cube_pts0 = rng.uniform(-0.02, 0.02, size=(n_cube, 3))  # relative to the cube centre
     pad_pts = pad + np.c_[rng.uniform(-0.05, 0.05, size=(n_pad, 2)), np.zeros(n_pad)]
     rest = np.c_[rng.uniform(-0.3, 0.3, size=(n_rest, 2)), rng.uniform(0.005, 0.01, size=n_rest)]
-    col = np.concatenate([np.tile([200, 30, 30], (n_cube, 1)), np.tile([30, 30, 200], (n_pad, 1)),
-                          np.tile([120, 120, 120], (n_rest, 1))]).astype(np.uint8)
+    col = np.concatenate(
+        [np.tile([200, 30, 30], (n_cube, 1)), np.tile([30, 30, 200], (n_pad, 1)), np.tile([120, 120, 120], (n_rest, 1))]
+    ).astype(np.uint8)
     q_top = geometry.top_down_quat(yaw)
     euler = geometry.tool_euler(q_top)
     home = np.array([-0.2, 0.0, 0.3])
@@ -72,8 +82,22 @@ def synthetic_episode(rng: Union[int, np.random.Generator] = 0, num_points: int 
         (pad + [0, 0, 0.06], 1.0, pad, True),
     ]
     n_seg = len(plan) if seg_lens is None else len(seg_lens)
-    steps: Dict[str, list] = {k: [] for k in ("points_xyz", "ee_pos", "ee_quat", "gripper", "mode", "waypoint",
-                                              "segment_id", "segment_start", "segment_len", "salient", "action")}
+    steps: Dict[str, list] = {
+        k: []
+        for k in (
+            "points_xyz",
+            "ee_pos",
+            "ee_quat",
+            "gripper",
+            "mode",
+            "waypoint",
+            "segment_id",
+            "segment_start",
+            "segment_len",
+            "salient",
+            "action",
+        )
+    }
     ee, grip, obj = home.copy(), 1.0, cube.copy()
     t = 0
 
@@ -133,12 +157,20 @@ def synthetic_episode(rng: Union[int, np.random.Generator] = 0, num_points: int 
         "segment_len": np.asarray(steps["segment_len"], np.int32),
         "salient": np.stack(steps["salient"]).astype(np.float32),
     }
-    return Episode(steps=arr, seed=seed, success=True, task=task, backend="synthetic", demonstrator="synthetic",
-                   demonstrator_version="1", controller={"delta": 0.01}, cameras={"front": {"K": np.eye(3).tolist()}})
+    return Episode(
+        steps=arr,
+        seed=seed,
+        success=True,
+        task=task,
+        backend="synthetic",
+        demonstrator="synthetic",
+        demonstrator_version="1",
+        controller={"delta": 0.01},
+        cameras={"front": {"K": np.eye(3).tolist()}},
+    )
 
 
-def write_synthetic_dataset(path: str, episodes: int = 4, num_points: int = 512, seg_len: int = 10, seed: int = 0,
-                            **kw) -> str:
+def write_synthetic_dataset(path: str, episodes: int = 4, num_points: int = 512, seg_len: int = 10, seed: int = 0, **kw) -> str:
     """Write ``episodes`` :func:`synthetic_episode` s (seeds ``seed, seed+1, ...``; ``kw`` passed on)
     to a new hybrid dataset at ``path``; returns the path."""
     if os.path.exists(path):

@@ -25,6 +25,7 @@ Per sample (each time it is drawn):
 
 There is no coordinate normalisation (as in the authors' code).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,14 +36,24 @@ import torch
 from torch.utils.data import Dataset
 
 from sphinx_lab import geometry
-from sphinx_lab.errors import ConfigError
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError
 from sphinx_lab.data.reader import HybridDataset
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.policies import processor
 
-
-NEEDED_FIELDS = ("points_xyz", "points_rgb", "points_count", "ee_pos", "ee_quat", "gripper", "mode", "waypoint",
-                 "segment_start", "segment_len", "salient")
+NEEDED_FIELDS = (
+    "points_xyz",
+    "points_rgb",
+    "points_count",
+    "ee_pos",
+    "ee_quat",
+    "gripper",
+    "mode",
+    "waypoint",
+    "segment_start",
+    "segment_len",
+    "salient",
+)
 """The only per-step fields the waypoint dataset loads (no wrist images)."""
 
 
@@ -98,8 +109,9 @@ def soft_salient_target_np(xyz: np.ndarray, click: np.ndarray, radius: float, fa
     """
     xyz, click = np.asarray(xyz), np.asarray(click)
     if xyz.ndim < 2 or xyz.shape[-1] != 3 or click.shape != xyz.shape[:-2] + (3,):
-        raise ValueError(f"soft_salient_target expects xyz (M,3) or (B,M,3) and click (3,) or (B,3); "
-                         f"got {xyz.shape}, {click.shape}")
+        raise ValueError(
+            f"soft_salient_target expects xyz (M,3) or (B,M,3) and click (3,) or (B,3); got {xyz.shape}, {click.shape}"
+        )
     if radius <= 0:
         raise ValueError(f"radius must be > 0 metres, got {radius}")
     d = np.linalg.norm(xyz.astype(np.float64) - click.astype(np.float64)[..., None, :], axis=-1)  # (..., M)
@@ -182,8 +194,13 @@ class WaypointDataset(Dataset):
                 sel += [(t, 0, "dense") for t in de] + [(t, 0, "term") for t in te]
             for t, v, kd in sel:
                 if v and not np.isfinite(s["salient"][t]).all():
-                    raise DatasetError(self.path, f"waypoint step {t} has no finite salient click", ep.name, "salient",
-                                       hint="every waypoint segment needs a salient point; regenerate the dataset")
+                    raise DatasetError(
+                        self.path,
+                        f"waypoint step {t} has no finite salient click",
+                        ep.name,
+                        "salient",
+                        hint="every waypoint segment needs a salient point; regenerate the dataset",
+                    )
                 c = int(s["points_count"][t])
                 xyz.append(s["points_xyz"][t][:c].astype(np.float32))
                 rgb.append(s["points_rgb"][t][:c])
@@ -198,8 +215,11 @@ class WaypointDataset(Dataset):
                 kind.append(kd)
                 episode.append(e)
         if not xyz:
-            raise DatasetError(self.path, f"no waypoint or mode samples at alpha={self.cfg.alpha}",
-                               hint="the episodes have no waypoint segments; is this a dense-only dataset?")
+            raise DatasetError(
+                self.path,
+                f"no waypoint or mode samples at alpha={self.cfg.alpha}",
+                hint="the episodes have no waypoint segments; is this a dense-only dataset?",
+            )
         self._xyz, self._rgb = xyz, rgb
         self._ee_pos, self._ee_quat, self._gripper = np.stack(ee_pos), np.stack(ee_quat), np.asarray(grip)  # (S,3), (S,4), (S,)
         self._wp = np.stack(wp)  # (S, 7)
@@ -210,8 +230,10 @@ class WaypointDataset(Dataset):
         self._episode = np.asarray(episode, np.int64)  # (S,)
         self.episode_names = [hd.names[e] for e in range(n_eps)]
         # Soft salient labels on the stored clouds (before FPS), once.
-        self._label = [soft_salient_target_np(x, z, self.cfg.radius) if v else np.zeros(len(x), np.float32)
-                       for x, z, v in zip(xyz, self._click, valid)]
+        self._label = [
+            soft_salient_target_np(x, z, self.cfg.radius) if v else np.zeros(len(x), np.float32)
+            for x, z, v in zip(xyz, self._click, valid)
+        ]
 
     # -- bookkeeping ---------------------------------------------------------------------------
 
@@ -225,8 +247,14 @@ class WaypointDataset(Dataset):
 
     def describe(self) -> Dict[str, object]:
         """Sample counts: episodes, waypoint steps t', temporal-augmentation steps, mode-only samples, total."""
-        return {**self.counts, "alpha": self.cfg.alpha, "waypoint_samples": self.num_waypoint_samples,
-                "total": len(self), "path": self.path, "task": self.task}
+        return {
+            **self.counts,
+            "alpha": self.cfg.alpha,
+            "waypoint_samples": self.num_waypoint_samples,
+            "total": len(self),
+            "path": self.path,
+            "task": self.task,
+        }
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)

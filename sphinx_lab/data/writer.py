@@ -6,6 +6,7 @@ fails at once, naming the holder's pid), waits while a reader holds the file, dr
 groups on open (by repacking), and reserves a commit's room first, so a full disk or a file-size
 limit stops it with one :class:`~sphinx_lab.errors.DiskFullError` line.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -19,9 +20,21 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from sphinx_lab import io
-from sphinx_lab.data.format import (BIG_FIELDS, FORMAT_NAME, SCHEMA_VERSION, STEP_FIELDS, Episode, _coerce_steps, _decode,
-                                    _h5, _is_busy, _open_read, optional_fields, package_versions,
-                                    validate_episode_arrays)
+from sphinx_lab.data.format import (
+    BIG_FIELDS,
+    FORMAT_NAME,
+    SCHEMA_VERSION,
+    STEP_FIELDS,
+    Episode,
+    _coerce_steps,
+    _decode,
+    _h5,
+    _is_busy,
+    _open_read,
+    optional_fields,
+    package_versions,
+    validate_episode_arrays,
+)
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.errors import DatasetError, DiskFullError, LockError
 
@@ -57,13 +70,17 @@ def ensure_space(path: str, need: int, what: str, committed: int = 0) -> None:
     limit = file_size_limit()
     kept = f"the {committed} committed episode(s) are safe; " if committed else ""
     if limit is not None and cur + need > limit:
-        raise DiskFullError(f"{path}: the file-size limit (ulimit -f, {limit / 2**20:.1f} MiB) leaves no room for {what} "
-                            f"(~{need / 2**20:.1f} MiB more); {kept}raise the limit and re-run the same command to resume")
+        raise DiskFullError(
+            f"{path}: the file-size limit (ulimit -f, {limit / 2**20:.1f} MiB) leaves no room for {what} "
+            f"(~{need / 2**20:.1f} MiB more); {kept}raise the limit and re-run the same command to resume"
+        )
     st = os.statvfs(os.path.dirname(os.path.abspath(path)))
     free = st.f_bavail * st.f_frsize
     if free < need:
-        raise DiskFullError(f"{path}: the disk is full ({free / 2**20:.1f} MiB free, {what} needs ~{need / 2**20:.1f} MiB); "
-                            f"{kept}free some space and re-run the same command to resume")
+        raise DiskFullError(
+            f"{path}: the disk is full ({free / 2**20:.1f} MiB free, {what} needs ~{need / 2**20:.1f} MiB); "
+            f"{kept}free some space and re-run the same command to resume"
+        )
 
 
 def reserve_space(path: str, need: int, what: str, committed: int = 0) -> None:
@@ -82,8 +99,10 @@ def reserve_space(path: str, need: int, what: str, committed: int = 0) -> None:
             os.ftruncate(fd, size)
             if e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
                 kept = f"the {committed} committed episode(s) are safe; " if committed else ""
-                raise DiskFullError(f"{path}: no room for {what} (~{need / 2**20:.1f} MiB: {e.strerror}); {kept}free space "
-                                    "(or raise `ulimit -f`) and re-run the same command to resume") from None
+                raise DiskFullError(
+                    f"{path}: no room for {what} (~{need / 2**20:.1f} MiB: {e.strerror}); {kept}free space "
+                    "(or raise `ulimit -f`) and re-run the same command to resume"
+                ) from None
             if e.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
                 raise
     finally:
@@ -122,11 +141,15 @@ def check_compatible(path: str, task: str, task_spec_hash: str) -> "HybridDatase
     """Open the existing dataset ``path`` and check that a writer for ``task`` may append to it."""
     ds = HybridDataset(path)  # validates schema
     if ds.attrs.get("task") != task:
-        raise DatasetError(path, f"holds task '{ds.attrs.get('task')}', not '{task}'",
-                           hint="choose another --out path or delete the file")
+        raise DatasetError(
+            path, f"holds task '{ds.attrs.get('task')}', not '{task}'", hint="choose another --out path or delete the file"
+        )
     if ds.attrs.get("task_spec_hash") != task_spec_hash:
-        raise DatasetError(path, "was generated from a different version of the task spec",
-                           hint="choose another --out path or delete the file to regenerate")
+        raise DatasetError(
+            path,
+            "was generated from a different version of the task spec",
+            hint="choose another --out path or delete the file to regenerate",
+        )
     return ds
 
 
@@ -158,8 +181,17 @@ class DatasetWriter:
     limit, then :class:`~sphinx_lab.errors.LockError`).
     """
 
-    def __init__(self, path: str, task: str, task_spec_hash: str, backend: str, compression: str = "gzip",
-                 lock: bool = False, wait_timeout: Optional[float] = None, poll_s: float = 0.5):
+    def __init__(
+        self,
+        path: str,
+        task: str,
+        task_spec_hash: str,
+        backend: str,
+        compression: str = "gzip",
+        lock: bool = False,
+        wait_timeout: Optional[float] = None,
+        poll_s: float = 0.5,
+    ):
         self.path = str(path)
         self.lock_path = writer_lock_path(self.path)
         self.compression = compression
@@ -191,8 +223,10 @@ class DatasetWriter:
                     except (OSError, RuntimeError) as e:
                         if _disk_full_errno(e) is None:
                             raise
-                        raise DiskFullError(f"{self.path}: disk full or file-size limit reached while creating the file; "
-                                            "free some space and re-run") from None
+                        raise DiskFullError(
+                            f"{self.path}: disk full or file-size limit reached while creating the file; "
+                            "free some space and re-run"
+                        ) from None
         except BaseException:
             self.close()
             raise
@@ -232,12 +266,18 @@ class DatasetWriter:
                     raise
             now = time.time()
             if not told or now - last >= 60:
-                print(f"waiting: {self.path} is open in another process (an h5py.File in a notebook?); close it there "
-                      "and the episode in memory is committed as soon as the file is free", file=sys.stderr, flush=True)
+                print(
+                    f"waiting: {self.path} is open in another process (an h5py.File in a notebook?); close it there "
+                    "and the episode in memory is committed as soon as the file is free",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 told, last = True, now
             if self.wait_timeout is not None and now - t0 > self.wait_timeout:
-                raise LockError(f"{self.path} is held open by another process for over {self.wait_timeout:.0f} s; close it "
-                                "(e.g. the notebook's h5py.File) and re-run the same command to resume")
+                raise LockError(
+                    f"{self.path} is held open by another process for over {self.wait_timeout:.0f} s; close it "
+                    "(e.g. the notebook's h5py.File) and re-run the same command to resume"
+                )
             time.sleep(self.poll_s)
 
     # -- recovery -----------------------------------------------------------------------------
@@ -249,8 +289,12 @@ class DatasetWriter:
             committed = json.loads(_decode(f.attrs["committed"]))
             leftovers = [n for n in f["episodes"] if n not in committed]
         if leftovers:
-            print(f"recovering {self.path}: dropping uncommitted {leftovers} from an interrupted commit "
-                  f"(repacking its {len(committed)} committed episodes)", file=sys.stderr, flush=True)
+            print(
+                f"recovering {self.path}: dropping uncommitted {leftovers} from an interrupted commit "
+                f"(repacking its {len(committed)} committed episodes)",
+                file=sys.stderr,
+                flush=True,
+            )
             self.repack()
 
     def repack(self) -> None:
@@ -270,8 +314,10 @@ class DatasetWriter:
         except (OSError, RuntimeError) as e:
             if _disk_full_errno(e) is None:
                 raise
-            raise DiskFullError(f"{self.path}: disk full or file-size limit reached while repacking; the file is unchanged, "
-                                "free some space and re-run") from None
+            raise DiskFullError(
+                f"{self.path}: disk full or file-size limit reached while repacking; the file is unchanged, "
+                "free some space and re-run"
+            ) from None
 
     # -- reading ------------------------------------------------------------------------------
 
@@ -308,9 +354,11 @@ class DatasetWriter:
                 _close_quietly(f, e)
                 if code is not None:
                     what = "the disk is full" if code != errno.EFBIG else "the file-size limit (ulimit -f) was reached"
-                    raise DiskFullError(f"{self.path}: {what} while committing an episode; the {n_before} committed "
-                                        "episode(s) are safe, and the next run drops the partial one: free space (or raise "
-                                        "the limit) and re-run the same command to resume") from None
+                    raise DiskFullError(
+                        f"{self.path}: {what} while committing an episode; the {n_before} committed "
+                        "episode(s) are safe, and the next run drops the partial one: free space (or raise "
+                        "the limit) and re-run the same command to resume"
+                    ) from None
                 raise
             finally:
                 sys.unraisablehook = hook
