@@ -19,7 +19,7 @@ from sphinx_lab.geometry import tool_euler
 from sphinx_lab.recorder import record_episode
 from sphinx_lab.sim import render_device
 from sphinx_lab.sim.base import IKError, SimConfig, make_backend
-from sphinx_lab.spec import Pose, WaypointSegment
+from sphinx_lab.spec import ROBOT_BASE_POS, Pose, WaypointSegment
 
 pytestmark = pytest.mark.sim
 
@@ -249,7 +249,7 @@ def test_registered_env_works_with_gym_make():
         )
         a = env.action_space.sample() * 0
         tcp = base.agent.tcp.pose.raw_pose[0].numpy()
-        a[:3] = tcp[:3] - np.asarray(ms.ROBOT_BASE_POS)
+        a[:3] = tcp[:3] - np.asarray(ROBOT_BASE_POS)
         a[3:6] = np.array([np.pi, 0.0, 0.0])
         a[6] = 1.0
         obs, rew, term, trunc, info = env.step(a)
