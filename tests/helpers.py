@@ -1,4 +1,11 @@
-"""Small helpers shared by test modules (import as ``from helpers import ...``; pytest puts tests/ on sys.path)."""
+"""Small helpers shared by test modules (import as ``from helpers import ...``; pytest puts tests/ on sys.path).
+
+The injected ablation steps are top-level functions, so a spawn process pool or a Ray worker can
+import them (both get the driver's sys.path)."""
+
+import json
+import os
+from pathlib import Path
 
 
 class Lazy(dict):
@@ -11,3 +18,34 @@ class Lazy(dict):
     def __missing__(self, key):
         self[key] = v = self.make(key)
         return v
+
+
+def fake_dataset(request, path, workers):
+    """Writes a small file at ``path`` and counts its calls in ``<datasets>/calls.txt``."""
+    Path(path).write_text(json.dumps(request))
+    with open(Path(path).parent / "calls.txt", "a") as f:
+        f.write(Path(path).name + "\n")
+    return {"episodes": request["demos"]}
+
+
+def fake_cell(cfg, cell_dir, dataset):
+    """A deterministic 'evaluation': success depends on the method, alpha and seed. Appends one line
+    ``<pid> <torch threads>`` per run to ``<cell>/runs.txt`` (a run counter that names the process)."""
+    import torch
+
+    from sphinx_lab import ablation as ab
+
+    assert Path(dataset).exists(), "the cell ran before its dataset existed"
+    with open(Path(cell_dir) / "runs.txt", "a") as f:
+        f.write(f"{os.getpid()} {torch.get_num_threads()}\n")
+    n = cfg.eval.episodes
+    base = {"vanilla": 0.2, "vanilla_auxsp": 0.5, "sphinx": 0.7}[cfg.method] + cfg.alpha + 0.05 * cfg.seed
+    k = min(n, int(round(base * n)))
+    return ab.normalise_eval({"episodes": [{"success": i < k} for i in range(n)]}, train_s=1.0, eval_s=0.5 * n)
+
+
+def failing_cell(cfg, cell_dir, dataset):
+    """Like :func:`fake_cell`, but the ``vanilla`` / alpha 0 cell raises."""
+    if cfg.method == "vanilla" and cfg.alpha == 0.0:
+        raise RuntimeError("boom on purpose")
+    return fake_cell(cfg, cell_dir, dataset)

@@ -12,6 +12,7 @@ import statistics
 from pathlib import Path
 
 import pytest
+from helpers import failing_cell, fake_cell, fake_dataset
 
 import ablations
 from ablations import run as run_cli
@@ -24,32 +25,6 @@ FP = lambda task: "fixed-fingerprint"  # noqa: E731 - task fingerprint without i
 
 
 # ---- injected steps (top-level, so a spawn process pool can import them) ----------------------
-
-
-def fake_dataset(request, path, workers):
-    """Writes a small file at ``path`` and counts its calls in ``<datasets>/calls.txt``."""
-    Path(path).write_text(json.dumps(request))
-    with open(Path(path).parent / "calls.txt", "a") as f:
-        f.write(Path(path).name + "\n")
-    return {"episodes": request["demos"]}
-
-
-def fake_cell(cfg, cell_dir, dataset):
-    """A deterministic 'evaluation': success depends on the method, alpha and seed.
-    Appends to ``<cell>/runs.txt`` (a run counter)."""
-    assert Path(dataset).exists(), "the cell ran before its dataset existed"
-    with open(Path(cell_dir) / "runs.txt", "a") as f:
-        f.write("run\n")
-    n = cfg.eval.episodes
-    base = {"vanilla": 0.2, "vanilla_auxsp": 0.5, "sphinx": 0.7}[cfg.method] + cfg.alpha + 0.05 * cfg.seed
-    k = min(n, int(round(base * n)))
-    return ab.normalise_eval({"episodes": [{"success": i < k} for i in range(n)]}, train_s=1.0, eval_s=0.5 * n)
-
-
-def failing_cell(cfg, cell_dir, dataset):
-    if cfg.method == "vanilla" and cfg.alpha == 0.0:
-        raise RuntimeError("boom on purpose")
-    return fake_cell(cfg, cell_dir, dataset)
 
 
 def _plan(tmp_path, name="temporal_aug", budget="smoke", **kw):
@@ -191,7 +166,9 @@ def test_datasets_shared_by_content_key(tmp_path):
 
 
 def _runs(out):
-    return {str(p.parent.relative_to(out / "cells")): len(p.read_text().split()) for p in (out / "cells").glob("*/*/runs.txt")}
+    return {
+        str(p.parent.relative_to(out / "cells")): len(p.read_text().splitlines()) for p in (out / "cells").glob("*/*/runs.txt")
+    }
 
 
 def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):

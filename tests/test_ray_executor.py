@@ -14,7 +14,6 @@ clean-up finds exactly the processes these tests started (by that variable) and 
 from __future__ import annotations
 
 import csv
-import json
 import os
 import shutil
 import signal
@@ -25,6 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import failing_cell, fake_cell, fake_dataset
 
 import ablations
 from ablations import run as run_cli
@@ -82,30 +82,6 @@ def ray_tmp(monkeypatch):
 
 
 # ---- injected steps (top-level: the Ray worker imports this module by the driver's sys.path) ----
-
-
-def fake_dataset(request, path, workers):
-    Path(path).write_text(json.dumps(request))
-    return {"episodes": request["demos"]}
-
-
-def fake_cell(cfg, cell_dir, dataset):
-    """Deterministic: success depends on method, alpha and seed; records its process and threads."""
-    import torch
-
-    assert Path(dataset).exists(), "the cell ran before its dataset existed"
-    with open(Path(cell_dir) / "runs.txt", "a") as f:
-        f.write(f"{os.getpid()} {torch.get_num_threads()}\n")
-    n = cfg.eval.episodes
-    base = {"vanilla": 0.2, "vanilla_auxsp": 0.5, "sphinx": 0.7}[cfg.method] + cfg.alpha + 0.05 * cfg.seed
-    k = min(n, int(round(base * n)))
-    return ab.normalise_eval({"episodes": [{"success": i < k} for i in range(n)]}, train_s=1.0, eval_s=0.5 * n)
-
-
-def failing_cell(cfg, cell_dir, dataset):
-    if cfg.method == "vanilla" and cfg.alpha == 0.0:
-        raise RuntimeError("boom on purpose")
-    return fake_cell(cfg, cell_dir, dataset)
 
 
 def _plan(root, budget="smoke", **kw):

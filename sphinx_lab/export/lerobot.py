@@ -35,7 +35,7 @@ import numpy as np
 import tyro
 
 from sphinx_lab import io
-from sphinx_lab.data.format import STEP_FIELDS, Episode, camera_of, optional_fields
+from sphinx_lab.data.format import EPISODE_ATTRS, STEP_FIELDS, Episode, camera_of, optional_fields
 from sphinx_lab.errors import ConfigError, DatasetError, DiskFullError
 from sphinx_lab.export import _media
 
@@ -398,23 +398,7 @@ def export_lerobot(cfg: ExportConfig) -> Dict[str, Any]:
         w = _Writer(tmp, cfg)
         for i in range(len(ds)):
             w.add(i, ds.load(i, fields=fields + ds.extra_fields[i]))
-        eps = [
-            {
-                k: m[k]
-                for k in (
-                    "name",
-                    "seed",
-                    "success",
-                    "task",
-                    "backend",
-                    "demonstrator",
-                    "demonstrator_version",
-                    "controller",
-                    "cameras",
-                )
-            }
-            for m in ds.meta
-        ]
+        eps = [{k: m[k] for k in ("name", *(a for a in EPISODE_ATTRS if a != "num_steps"))} for m in ds.meta]
         root = {k: ds.attrs.get(k) for k in ("task", "task_spec_hash", "backend", "created")}
         root["package_versions"] = ds.package_versions
         info = w.finish(
