@@ -3,7 +3,7 @@
 
 >>> import ablations
 >>> ablations.names()
-['alpha_sweep', 'spatial', 'temporal_aug', 'waypoint']
+['alpha_sweep', 'hybrid', 'loss_weight', 'spatial', 'temporal_aug', 'waypoint']
 >>> ab = ablations.get("temporal_aug")
 
 Run one with ``python -m ablations.run <name>`` (see ``docs/ablations.md``).
@@ -22,6 +22,8 @@ _MODULES: Dict[str, str] = {
     "alpha_sweep": "ablations.alpha_sweep",
     "waypoint": "ablations.waypoint",
     "spatial": "ablations.spatial",
+    "loss_weight": "ablations.loss_weight",
+    "hybrid": "ablations.hybrid",
 }
 
 

@@ -36,7 +36,8 @@ class RunArgs:
     """The ablation to run (``--list`` shows them)."""
     budget: str = "smoke"
     """Compute budget: smoke (a minute, CI), demo (`make demo`, where the ablation has one), teach (about an
-    hour on 2 CPU cores), paper (the paper's protocol, a GPU); `--dry-run` shows what one costs."""
+    hour on 2 CPU cores), cpu (>= 100 episodes per cell, 300 epochs: overnight on 2 cores), paper (the
+    paper's protocol, a GPU); `--dry-run` shows what one costs."""
     tasks: Optional[str] = None
     """Comma-separated task names to run (default: the budget's choice; smoke runs the first task only)."""
     seeds: Optional[int] = None

@@ -35,7 +35,9 @@ def hand_written(path: str) -> List[str]:
 class DocsConfig:
     """Options of the task-docs generator."""
 
-    tasks: List[str] = field(default_factory=lambda: ["can", "can_wide", "square", "square_wide", "drawer"])
+    tasks: List[str] = field(
+        default_factory=lambda: ["can", "can_wide", "square", "square_wide", "drawer", "cup_stack", "peg_insert"]
+    )
     """Tasks to document."""
     seed: int = 0
     """Seed of the pictured initial state and demonstration."""
@@ -65,6 +67,7 @@ def render_task(name: str, seed: int, backend: str, img_dir: str) -> dict:
     from sphinx_lab import tasks
     from sphinx_lab.geometry import quat_to_matrix
     from sphinx_lab.sim.base import SimConfig, make_backend
+    from sphinx_lab.spec import WaypointSegment
 
     spec = tasks.get(name)
     sim = make_backend(backend, spec, SimConfig())
@@ -89,8 +92,11 @@ def render_task(name: str, seed: int, backend: str, img_dir: str) -> dict:
 
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
-    wp = np.array([s.pose.pa for s in segs])  # (K, 3)
-    sal = np.array([s.salient for s in segs])  # (K, 3)
+    # a hybrid task's dense segments have no pose or click: the plot shows the waypoints (numbered as
+    # in the page's table, which lists the dense segments too)
+    numbered = [(i, s) for i, s in enumerate(segs) if isinstance(s, WaypointSegment)]
+    wp = np.array([s.pose.pa for _, s in numbered])  # (K, 3)
+    sal = np.array([s.salient for _, s in numbered])  # (K, 3)
     # zoom on the task: the box around the waypoints and clicks, plus a margin
     lo = np.minimum(wp.min(0), sal.min(0)) - 0.06
     hi = np.maximum(wp.max(0), sal.max(0)) + 0.06
@@ -98,7 +104,7 @@ def render_task(name: str, seed: int, backend: str, img_dir: str) -> dict:
     P = obs.points_xyz[keep]  # (M, 3)
     ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=obs.points_rgb[keep] / 255.0, s=3, depthshade=False)
     ax.plot(*np.vstack([state.ee_pose.pa, wp]).T, "k--", lw=1, label="waypoint path")
-    for i, s in enumerate(segs):
+    for i, s in numbered:
         col = "tab:blue" if s.gripper > 0.5 else "tab:orange"
         ax.scatter(*s.pose.pa, color=col, s=40, marker="o", depthshade=False)
         z = quat_to_matrix(s.pose.qa)[:, 2] * 0.04  # tool approach axis
@@ -136,6 +142,7 @@ def main(cfg: DocsConfig) -> None:
     import numpy as np
 
     from sphinx_lab.geometry import tool_euler
+    from sphinx_lab.spec import WaypointSegment
 
     os.makedirs(cfg.img_dir, exist_ok=True)
     bench = {}
@@ -173,6 +180,9 @@ def main(cfg: DocsConfig) -> None:
             "|---|---|---|---|---|---|",
         ]
         for i, s in enumerate(r["segments"]):
+            if not isinstance(s, WaypointSegment):  # a dense segment: closed loop, no target or click
+                md.append(f"| {i + 1} | {s.name} | dense: closed loop, at most {s.max_steps} steps | - | - | - |")
+                continue
             e = tool_euler(s.pose.qa)
             md.append(
                 f"| {i + 1} | {s.name} | {np.round(s.pose.pa, 3).tolist()} | {np.round(e, 2).tolist()} | "

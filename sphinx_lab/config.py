@@ -142,3 +142,25 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> Dict[str, Any]:
         else:
             out[key] = v
     return out
+
+
+def pick_preset(presets: Mapping[str, T], name: str, overrides: Mapping[str, Any]) -> T:
+    """A fresh copy of ``presets[name]`` with the dotted ``overrides`` set (an unknown name fails)."""
+    if name not in presets:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(presets)}")
+    return override(presets[name], overrides)
+
+
+def preset_cli(presets: Mapping[str, T], descriptions: Mapping[str, str], argv, prog: str, description: str) -> T:
+    """Parse ``[PRESET] [--field value ...]``: the preset (default ``teach``) is a tyro subcommand
+    whose fields are the defaults, so every field, nested ones included (``--policy.n-layer 4``),
+    can be overridden and ``--help`` shows each field's docstring."""
+    import sys
+
+    import tyro
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0] not in presets and argv[0] not in ("-h", "--help")):
+        argv = ["teach"] + argv  # the preset is optional: teach
+    sub = tyro.extras.subcommand_type_from_defaults(dict(presets), dict(descriptions), prefix_names=False)
+    return tyro.cli(sub, args=argv, prog=prog, description=description)

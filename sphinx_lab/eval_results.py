@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # only for the annotation: evaluate imports this module
 KEY_FILE = "eval_key.json"
 """The file in a results folder that names the eval config its episodes belong to."""
 
-NOT_IN_KEY = ("ckpt", "out", "episodes", "resume", "progress", "device", "threads", "gif", "plot")
+NOT_IN_KEY = ("ckpt", "dense_ckpt", "out", "episodes", "resume", "progress", "device", "threads", "gif", "plot")
 """EvalConfig fields that do not change an episode's result, so they are not part of the key
 (``ckpt`` is replaced by the hash of the checkpoint's weights; ``gif`` is keyed per episode)."""
 
@@ -52,11 +52,25 @@ def checkpoint_hash(ckpt: dict) -> str:
     return h.hexdigest()
 
 
-def eval_key(cfg: "EvalConfig", ckpt_sha256: str, task: str, max_steps: int, num_points: int) -> Dict[str, Any]:
-    """The fields an episode's result depends on (defaults resolved) and their hash, ``hash``."""
+def eval_key(
+    cfg: "EvalConfig",
+    ckpt_sha256: str,
+    task: str,
+    max_steps: int,
+    num_points: int,
+    dense_sha256: Optional[str] = None,
+    hybrid: Any = None,
+) -> Dict[str, Any]:
+    """The fields an episode's result depends on (defaults resolved) and their hash, ``hash``.
+    A waypoint-only evaluation leaves the executor's settings out (they cannot change it), so its
+    key is the one it had before hybrid execution existed."""
     conf = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in NOT_IN_KEY}
     conf.update(task=task, max_steps=int(max_steps), num_points=int(num_points), speed=float(cfg.speed))
     conf["ckpt_sha256"] = ckpt_sha256
+    conf.pop("hybrid", None)
+    if dense_sha256 is not None:
+        conf["dense_ckpt_sha256"] = dense_sha256
+        conf["hybrid"] = dataclasses.asdict(hybrid if hybrid is not None else cfg.hybrid)
     return {"config": conf, "hash": hashlib.sha256(io.dumps(conf).encode()).hexdigest()}
 
 

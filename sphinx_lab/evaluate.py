@@ -25,20 +25,20 @@ plot of the cloud with the predicted salient points and waypoints.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import numbers
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
-from typing import Dict, List, Optional
+from dataclasses import asdict, dataclass, field, fields
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
 
 from sphinx_lab import io
-from sphinx_lab.controller import ControllerConfig, WaypointController
-from sphinx_lab.data.format import MODE_DENSE, MODE_NAMES, MODE_TERMINATE
+from sphinx_lab.controller import ControllerConfig
 from sphinx_lab.errors import CheckpointError, ConfigError, SphinxLabError
 from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, eval_key are re-exported)
     KEY_FILE,
@@ -50,8 +50,10 @@ from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, 
     eval_key,
     results_dir,
 )
+from sphinx_lab.hybrid import HybridConfig
+from sphinx_lab.hybrid import rollout as hybrid_rollout
 from sphinx_lab.policies.waypoint import WaypointPolicy
-from sphinx_lab.spec import Pose, WaypointSegment
+from sphinx_lab.spec import WaypointSegment
 from sphinx_lab.stats import wilson
 from sphinx_lab.train import load_checkpoint, policy_from_checkpoint
 
@@ -117,6 +119,14 @@ class EvalConfig:
     """Torch device of the policy."""
     threads: Optional[int] = None
     """torch intra-op threads for the policy (None: torch's default; 1 is fastest on a busy CPU)."""
+    dense_ckpt: Optional[str] = None
+    """Dense-policy run (folder or ckpt.pt) for hybrid execution: the waypoint policy hands the
+    precise phase over to it when it predicts the dense mode. Unset: when ``ckpt`` is a hybrid
+    bundle (a folder holding ``waypoint/`` and ``dense/`` runs) its dense run is used, otherwise
+    the evaluation is waypoint-only (a predicted dense mode ends the episode). A dense checkpoint
+    passed as ``ckpt`` alone runs dense-only for the whole episode."""
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
+    """The hybrid executor: mode-buffer window and thresholds, chunk length, delta clipping, dense step cap."""
 
     def __post_init__(self):
         self.validate()
@@ -155,6 +165,10 @@ class EvalConfig:
         integer("plot", 0)
         integer("num_points", 1, optional=True)
         integer("threads", 1, optional=True)
+        if self.dense_ckpt is not None and (not isinstance(self.dense_ckpt, (str, os.PathLike)) or not str(self.dense_ckpt)):
+            raise ConfigError("--dense-ckpt must name a dense run directory or ckpt.pt (or be left unset)")
+        if isinstance(self.hybrid, dict):
+            self.hybrid = HybridConfig(**self.hybrid)
         if self.out is not None and (not isinstance(self.out, (str, os.PathLike)) or not str(self.out)):
             raise ConfigError("--out must name a folder (or be left unset for <run dir>/eval_<backend>)")
         try:
@@ -182,89 +196,17 @@ def rollout(
     rng: np.random.Generator,
     frames: Optional[list] = None,
     keep_obs: bool = False,
+    dense=None,
+    hybrid: Optional[HybridConfig] = None,
 ) -> Dict[str, object]:
-    """One closed-loop episode; returns a JSON-able record (success, steps, decisions, reason, waypoints).
+    """One closed-loop episode through the hybrid executor (:func:`sphinx_lab.hybrid.rollout`);
+    without ``dense`` it is the waypoint-only SPHINX. Returns a JSON-able record (success, steps,
+    decisions, reason, waypoints, the mode timeline and the steps per mode).
 
     ``frames``: if a list, an RGB frame (the wrist image) is appended every control step.
     ``keep_obs``: keep the first observation and prediction (for plotting) under ``_first``.
     """
-    t0 = time.time()
-    state = sim.reset(seed)
-    ctl = WaypointController(ctl_cfg)
-    grip_cmd = 1.0
-    steps, renders, ik_fail = 0, 0, 0
-    success, reason = False, "step_cap"
-    decisions: List[dict] = []
-    first = None
-    t_render = t_policy = 0.0
-    while steps < max_steps:
-        if len(decisions) >= max_decisions:
-            reason = "decision_cap"
-            break
-        tr = time.time()
-        obs = sim.capture()
-        renders += 1
-        tp = time.time()
-        pred = policy.predict(obs, rng=rng)
-        t_render += tp - tr
-        t_policy += time.time() - tp
-        if keep_obs and first is None:
-            first = {"obs": obs, "pred": pred, "state": state}
-        decisions.append(
-            {
-                "step": steps,
-                "mode": MODE_NAMES[pred["mode"]],
-                "pos": pred["pos"],
-                "euler": pred["euler"],
-                "gripper": pred["gripper"],
-                "mode_probs": pred["mode_probs"],
-            }
-        )
-        if pred["mode"] == MODE_TERMINATE:
-            reason = "terminate"
-            break
-        if pred["mode"] == MODE_DENSE:
-            reason = "dense_requested"  # a waypoint-only evaluation has no dense policy to hand over to
-            break
-        target = Pose.from_arrays(pred["pos"], pred["quat"])
-        ctl.start(state.ee_pose, target, pred["gripper"], grip_cmd)
-        k = 0
-        while steps < max_steps:
-            cmd = ctl.step(state.ee_pose)
-            if cmd is None:
-                break
-            info = sim.apply(*cmd)
-            grip_cmd = cmd[1]
-            ik_fail += int(not info.ik_ok)
-            steps += 1
-            k += 1
-            state = sim.get_state()
-            if frames is not None:
-                frames.append(sim.capture().wrist_rgb)
-            if sim.spec.success(state):
-                success = True
-                break
-        decisions[-1]["k"] = k
-        decisions[-1]["reached"] = bool(ctl.reached)
-        if success:
-            reason = "success"
-            break
-    rec = {
-        "seed": int(seed),
-        "success": bool(success),
-        "steps": steps,
-        "decisions": len(decisions),
-        "renders": renders,
-        "reason": reason,
-        "ik_failures": ik_fail,
-        "wall_s": time.time() - t0,
-        "render_s": t_render,
-        "policy_s": t_policy,
-        "waypoints": decisions,
-    }
-    if keep_obs:
-        rec["_first"] = first
-    return rec
+    return hybrid_rollout(sim, policy, ctl_cfg, seed, max_steps, max_decisions, rng, frames, keep_obs, dense, hybrid)
 
 
 def plot_prediction(obs, pred: dict, path: str, demo_waypoints: Optional[np.ndarray] = None) -> None:
@@ -305,9 +247,11 @@ def _save_gif(frames: List[np.ndarray], path: str, fps: int = 20) -> None:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(2000 / fps), loop=0)
 
 
-def _load(cfg: EvalConfig) -> dict:
-    """The checkpoint dict; every way it can be unreadable is a :class:`CheckpointError`."""
-    path = os.path.join(cfg.ckpt, "ckpt.pt") if os.path.isdir(cfg.ckpt) else str(cfg.ckpt)
+def _load(cfg: EvalConfig, where: Optional[str] = None) -> dict:
+    """The checkpoint dict at ``where`` (default ``cfg.ckpt``); every way it can be unreadable is a
+    :class:`CheckpointError`."""
+    where = str(where or cfg.ckpt)
+    path = os.path.join(where, "ckpt.pt") if os.path.isdir(where) else where
     with contextlib.suppress(OSError):
         with open(path, "rb") as f:
             is_hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
@@ -317,12 +261,12 @@ def _load(cfg: EvalConfig) -> dict:
                 f"waypoint --dataset {path} --out <dir>` and pass --ckpt <dir>"
             )
     try:
-        ckpt = load_checkpoint(cfg.ckpt)
+        ckpt = load_checkpoint(where)
     except SphinxLabError:
         raise
     except Exception as e:  # load_checkpoint wraps torch's errors; this is a second net
         raise CheckpointError(
-            f"cannot read the checkpoint {cfg.ckpt} ({type(e).__name__}: {str(e)[:120]}); "
+            f"cannot read the checkpoint {where} ({type(e).__name__}: {str(e)[:120]}); "
             "pass a run directory or ckpt.pt written by `sphinx-lab train`"
         ) from None
     if (
@@ -331,27 +275,52 @@ def _load(cfg: EvalConfig) -> dict:
         or not isinstance(ckpt.get("ema" if cfg.ema else "model"), dict)
     ):
         raise CheckpointError(
-            f"{cfg.ckpt} is not a sphinx-lab waypoint checkpoint (no policy config or "
+            f"{where} is not a sphinx-lab waypoint checkpoint (no policy config or "
             f"{'EMA' if cfg.ema else 'model'} weights); pass a run directory or ckpt.pt written by "
             "`sphinx-lab train`"
         )
     return ckpt
 
 
-def _policy(ckpt: dict, cfg: EvalConfig) -> WaypointPolicy:
+def policy_kind(ckpt: dict) -> str:
+    """The registry name of the policy a checkpoint holds (checkpoints from before the dense
+    policy existed are waypoint ones)."""
+    return str(ckpt.get("policy") or "waypoint")
+
+
+def resolve_policies(cfg: EvalConfig) -> Tuple[Optional[str], Optional[str]]:
+    """(waypoint run, dense run) to evaluate: ``--ckpt`` and ``--dense-ckpt``, or the ``waypoint/``
+    and ``dense/`` runs of a hybrid bundle folder passed as ``--ckpt``. A dense checkpoint passed as
+    ``--ckpt`` alone is a dense-only policy: (None, that run)."""
+    ck = str(cfg.ckpt)
+    if os.path.isdir(ck) and os.path.exists(os.path.join(ck, "waypoint", "ckpt.pt")):
+        bundled = os.path.join(ck, "dense")
+        has_dense = os.path.exists(os.path.join(bundled, "ckpt.pt"))
+        return os.path.join(ck, "waypoint"), cfg.dense_ckpt or (bundled if has_dense else None)
+    return ck, cfg.dense_ckpt
+
+
+def _policy(ckpt: dict, cfg: EvalConfig, where: Optional[str] = None):
+    """The (EMA) policy of a loaded checkpoint, by its kind: the waypoint policy or the dense one."""
+    where = str(where or cfg.ckpt)
     part = "ema" if cfg.ema else "model"
     for k, t in ckpt[part].items():
         if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
             raise CheckpointError(
-                f"{cfg.ckpt}: the {part} weights hold NaN or Inf (tensor {k}); the run diverged. "
+                f"{where}: the {part} weights hold NaN or Inf (tensor {k}); the run diverged. "
                 "Validate its dataset (`sphinx-lab inspect --validate`) and train again"
             )
     try:
-        policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
+        if policy_kind(ckpt) == "dense":
+            from sphinx_lab.train_dense import policy_from_checkpoint as dense_from_checkpoint
+
+            policy = dense_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
+        else:
+            policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
     except Exception as e:  # a foreign or edited policy config, missing or mis-shaped weights
         msg = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:200] or type(e).__name__
         raise CheckpointError(
-            f"{cfg.ckpt}: its policy cannot be rebuilt ({type(e).__name__}: {msg}); "
+            f"{where}: its policy cannot be rebuilt ({type(e).__name__}: {msg}); "
             "pass a checkpoint written by `sphinx-lab train` with this version of sphinx-lab"
         ) from None
     if cfg.device != "cpu":
@@ -368,7 +337,21 @@ def run(cfg: EvalConfig) -> dict:
     """Evaluate ``cfg.episodes`` episodes (resuming finished ones of the same eval key, see
     :class:`EvalConfig`); returns the summary dict."""
     cfg.validate()
-    ckpt = _load(cfg)
+    wp_path, dense_path = resolve_policies(cfg)
+    ckpt = _load(cfg, wp_path)
+    hcfg = dataclasses.replace(cfg.hybrid)
+    dense_policy, dense_sha = None, None
+    if policy_kind(ckpt) == "dense":  # a dense-only policy: it runs the whole episode
+        dense_path, dense_ckpt, hcfg.start_mode = wp_path, ckpt, "dense"
+    elif dense_path is not None:
+        dense_ckpt = _load(cfg, dense_path)
+        if policy_kind(dense_ckpt) != "dense":
+            raise CheckpointError(
+                f"--dense-ckpt {dense_path} holds a {policy_kind(dense_ckpt)} policy; pass a `sphinx-lab train dense` run"
+            )
+    if dense_path is not None:
+        dense_policy = _policy(dense_ckpt, cfg, dense_path)
+        dense_sha = checkpoint_hash(dense_ckpt)
     task_name = cfg.task or ckpt.get("task")
     if not task_name:
         raise CheckpointError(f"the checkpoint {cfg.ckpt} does not record its task; pass --task")
@@ -384,14 +367,14 @@ def run(cfg: EvalConfig) -> dict:
             f"'{task_name}': these results measure transfer to another task",
             file=sys.stderr,
         )
-    policy = _policy(ckpt, cfg)
+    policy = _policy(ckpt, cfg, wp_path) if dense_policy is None or hcfg.start_mode != "dense" else None
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     ctl_cfg = controller_config(ckpt.get("controller", {}), cfg.speed)
     max_steps = int(cfg.max_steps or spec.max_steps)
     num_points = int(cfg.num_points or SimConfig().num_points)
     ckpt_sha = checkpoint_hash(ckpt)
-    key = eval_key(cfg, ckpt_sha, task_name, max_steps, num_points)
+    key = eval_key(cfg, ckpt_sha, task_name, max_steps, num_points, dense_sha, hcfg)
 
     run_dir = cfg.ckpt if os.path.isdir(cfg.ckpt) else os.path.dirname(os.path.abspath(cfg.ckpt))
     base = str(cfg.out or os.path.join(run_dir, f"eval_{cfg.backend}"))
@@ -425,7 +408,8 @@ def run(cfg: EvalConfig) -> dict:
                 sim = _make_sim(cfg.backend, spec, SimConfig(num_points=num_points))
             rng = np.random.default_rng([cfg.policy_seed, seed])
             frames = [] if i < cfg.gif else None
-            rec = rollout(sim, policy, ctl_cfg, seed, max_steps, cfg.max_decisions, rng, frames, keep_obs=i < cfg.plot)
+            hyb = {} if dense_policy is None else {"dense": dense_policy, "hybrid": hcfg}
+            rec = rollout(sim, policy, ctl_cfg, seed, max_steps, cfg.max_decisions, rng, frames, keep_obs=i < cfg.plot, **hyb)
             first = rec.pop("_first", None)
             if frames:
                 _save_gif(frames, os.path.join(out, f"rollout_{seed:07d}.gif"))
@@ -458,7 +442,9 @@ def run(cfg: EvalConfig) -> dict:
         "task": task_name,
         "trained_task": trained_on,
         "backend": cfg.backend,
-        "method": ckpt["policy_config"].get("method"),
+        "method": ("dense" if policy is None else "hybrid") if dense_policy is not None else ckpt["policy_config"].get("method"),
+        "dense_ckpt": dense_path,
+        "mode_steps": _mean_mode_steps(results),
         "episodes": n,
         "successes": k,
         "success_rate": k / n,
@@ -484,6 +470,15 @@ def run(cfg: EvalConfig) -> dict:
         f"(95% Wilson CI {lo:.1%}-{hi:.1%}), {wall:.0f} s"
     )
     return summary
+
+
+def _mean_mode_steps(results: List[dict]) -> Dict[str, float]:
+    """Mean control steps per episode in each mode (records from before the timeline count all as waypoint)."""
+    tot: Dict[str, float] = {}
+    for r in results:
+        for m, n in (r.get("mode_steps") or {"waypoint": r.get("steps", 0)}).items():
+            tot[m] = tot.get(m, 0.0) + float(n)
+    return {m: v / max(len(results), 1) for m, v in tot.items()}
 
 
 def _make_sim(backend: str, spec, sim_cfg):

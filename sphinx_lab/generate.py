@@ -70,6 +70,11 @@ class GenerateConfig:
     the renders the cloud is built from (no extra render; on PyBullet those renders then draw the
     whole scene: ~2x the capture time). Off: the dataset is exactly as before. PyBullet Can, 192 px:
     the file is ~1.3x larger (gzip)."""
+    demonstrator: str = "hybrid"
+    """Which scripted demonstrator records the demos: ``hybrid`` (the task's ``solve``: waypoints,
+    and dense segments where the task needs them) or ``waypoint_only`` (the task's
+    ``solve_waypoint_only``, on tasks that have one: waypoints only, aimed as precisely as a point
+    cloud resolves; the baseline that shows why a dense phase is needed)."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     """The linear waypoint controller that executes the demonstrator's waypoints."""
     progress: bool = True
@@ -106,6 +111,14 @@ class GenerateConfig:
         )
         need(self.backend in backend_names(), f"unknown backend '{self.backend}'; known backends: {', '.join(backend_names())}")
         need(self.task in tasks.names(), f"unknown task '{self.task}'; known tasks: {', '.join(tasks.names())}")
+        need(
+            self.demonstrator in ("hybrid", "waypoint_only"),
+            f"--demonstrator must be 'hybrid' or 'waypoint_only', got {self.demonstrator!r}",
+        )
+        need(
+            self.demonstrator == "hybrid" or hasattr(tasks.get(self.task), "solve_waypoint_only"),
+            f"task '{self.task}' has no waypoint-only demonstrator (solve_waypoint_only); use --demonstrator hybrid",
+        )
         need(isinstance(self.out, str) and self.out.strip() != "", "--out must be a file path, e.g. data/{task}.h5")
         return self
 
@@ -160,15 +173,15 @@ def _worker_init(task: str, backend: str, sim_cfg: Dict[str, Any]) -> None:
     _WORKER["spec"], _WORKER["sim"] = _make_sim(task, backend, sim_cfg)
 
 
-def _record(spec, sim, seed: int, ctl: Dict[str, Any], keep_failures: bool):
+def _record(spec, sim, seed: int, ctl: Dict[str, Any], keep_failures: bool, demonstrator: str = "hybrid"):
     from sphinx_lab.recorder import record_episode
 
-    ep, info = record_episode(sim, spec, seed, ControllerConfig(**ctl))
+    ep, info = record_episode(sim, spec, seed, ControllerConfig(**ctl), demonstrator=demonstrator)
     return seed, (ep if (info["success"] or keep_failures) else None), info
 
 
-def _worker_run(seed: int, ctl: Dict[str, Any], keep_failures: bool):
-    return _record(_WORKER["spec"], _WORKER["sim"], seed, ctl, keep_failures)
+def _worker_run(seed: int, ctl: Dict[str, Any], keep_failures: bool, demonstrator: str = "hybrid"):
+    return _record(_WORKER["spec"], _WORKER["sim"], seed, ctl, keep_failures, demonstrator)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -319,7 +332,7 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
                 while not done() and n_attempts < budget:
                     seed = next(seeds)
                     n_attempts += 1
-                    handle(*_record(spec_w, sim, seed, ctl, cfg.keep_failures))
+                    handle(*_record(spec_w, sim, seed, ctl, cfg.keep_failures, cfg.demonstrator))
             finally:
                 sim.close()
         else:
@@ -337,7 +350,7 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
                         s = next(seeds)
                         n_attempts += 1
                         order.append(s)
-                        inflight[pool.submit(_worker_run, s, ctl, cfg.keep_failures)] = s
+                        inflight[pool.submit(_worker_run, s, ctl, cfg.keep_failures, cfg.demonstrator)] = s
                     if not inflight:
                         break
                     finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)

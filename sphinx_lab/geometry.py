@@ -311,3 +311,40 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     da, _ = cKDTree(b).query(a)
     db, _ = cKDTree(a).query(b)
     return float(0.5 * (da.mean() + db.mean()))
+
+
+# ----------------------------------------------------------------------------------------------
+# Dense (delta) actions: the one definition the dense dataset and the hybrid executor share
+# ----------------------------------------------------------------------------------------------
+
+_IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def pose_delta(ee_pos, ee_quat, target_pos, target_quat) -> np.ndarray:
+    """(…,6) dense action from the measured TCP pose to a target: Δposition (world frame, metres)
+    and Δrotation as the world-frame extrinsic Euler xyz of ``R_target · R_ee⁻¹``."""
+    dp = np.asarray(target_pos, np.float64) - np.asarray(ee_pos, np.float64)
+    R = quat_to_matrix(target_quat) @ np.swapaxes(quat_to_matrix(ee_quat), -1, -2)
+    return np.concatenate([dp, matrix_to_euler(R)], axis=-1)
+
+
+def apply_pose_delta(ee_pos, ee_quat, delta) -> Tuple[np.ndarray, np.ndarray]:
+    """The target (position, wxyz quaternion) that a 6-D :func:`pose_delta` reaches from the
+    measured TCP pose: the inverse of :func:`pose_delta`."""
+    d = np.asarray(delta, np.float64)
+    R = euler_to_matrix(d[..., 3:6]) @ quat_to_matrix(ee_quat)
+    return np.asarray(ee_pos, np.float64) + d[..., :3], matrix_to_quat(R)
+
+
+def clip_pose_delta(delta, max_pos: float, max_rot: float) -> np.ndarray:
+    """A copy of a 6-D :func:`pose_delta` with its translation norm clipped to ``max_pos`` and its
+    rotation angle clipped to ``max_rot``, directions kept."""
+    d = np.array(delta, dtype=np.float64, copy=True)
+    n = float(np.linalg.norm(d[:3]))
+    if n > max_pos:
+        d[:3] *= max_pos / n
+    q = euler_to_quat(d[3:6])
+    ang = float(quat_angle(q, _IDENTITY_Q))
+    if ang > max_rot:
+        d[3:6] = quat_to_euler(quat_slerp(_IDENTITY_Q, q, max_rot / ang))
+    return d

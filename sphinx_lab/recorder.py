@@ -29,6 +29,7 @@ import numpy as np
 
 from sphinx_lab.controller import ControllerConfig, WaypointController
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, Episode, external_rgb_field
+from sphinx_lab.errors import ConfigError
 from sphinx_lab.geometry import tool_euler
 from sphinx_lab.sim.base import SimBackend
 from sphinx_lab.spec import DenseSegment, Pose, TaskSpec, WaypointSegment, check_segments
@@ -121,9 +122,12 @@ def record_episode(
     ctl_cfg: Optional[ControllerConfig] = None,
     max_steps: Optional[int] = None,
     observe: bool = True,
+    demonstrator: str = "hybrid",
 ) -> Tuple[Optional[Episode], Dict[str, Any]]:
     """Run the scripted demonstrator of ``spec`` for ``seed`` in ``sim`` and record every step.
 
+    ``demonstrator``: ``"hybrid"`` runs the task's ``solve``, ``"waypoint_only"`` its
+    ``solve_waypoint_only`` (the tasks with a dense phase have one).
     ``max_steps`` caps the recorded steps (default: ``4 * spec.max_steps``, far above any demo).
     ``observe=False`` runs the very same physics without rendering any observation and returns
     ``(None, info)``: a cheap way to measure the demonstrator's success rate (rendering does not
@@ -135,7 +139,10 @@ def record_episode(
     ctl_cfg = ctl_cfg or ControllerConfig()
     max_steps = int(max_steps or 4 * spec.max_steps)
     state = sim.reset(seed)
-    segments = spec.solve(state, spec.demo_rng(seed))
+    solver = "solve" if demonstrator == "hybrid" else "solve_waypoint_only"
+    if not hasattr(spec, solver):
+        raise ConfigError(f"task '{spec.name}' has no {demonstrator} demonstrator ({solver}); use demonstrator='hybrid'")
+    segments = getattr(spec, solver)(state, spec.demo_rng(seed))
     check_segments(segments)
     if not segments:
         raise ValueError(f"task '{spec.name}': solve() returned no segments for seed {seed}")
@@ -226,7 +233,7 @@ def record_episode(
         success=success,
         task=spec.name,
         backend=sim.name,
-        demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.solve",
+        demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.{solver}",
         demonstrator_version=str(spec.demonstrator_version),
         controller=ctl_cfg.to_dict(),
         cameras=sim.camera_info(),

@@ -8,7 +8,7 @@ CLI or the ablation runner. docs/extending.md walks through it.
 
     >>> from sphinx_lab import registry
     >>> registry.names()
-    ['waypoint']
+    ['dense', 'hybrid', 'waypoint']
     >>> entry = registry.get_policy("waypoint")
     >>> sorted(entry.presets)
     ['paper', 'smoke', 'teach']
@@ -40,6 +40,10 @@ class PolicyEntry:
     """``evaluate(eval_cfg) -> summary`` with ``success_rate`` and per-episode records."""
     cli: Callable[[Optional[List[str]]], Any]
     """``cli(argv) -> cfg``: parse ``[PRESET] [--field value ...]``."""
+    from_cell: Callable[[Any], Any] = lambda cell: cell.train
+    """``from_cell(cell_config) -> cfg``: the training config of an ablation cell (the ablation
+    runner then sets its dataset, out, progress and threads): ``cell.train`` for the waypoint
+    policy, ``cell.dense`` for the dense one, both for a hybrid bundle."""
 
 
 _POLICIES: Dict[str, PolicyEntry] = {}
@@ -65,7 +69,7 @@ def get_policy(name: str) -> PolicyEntry:
 
 
 def _register_builtin() -> None:
-    from sphinx_lab import evaluate, train
+    from sphinx_lab import evaluate, train, train_dense, train_hybrid
 
     register_policy(
         PolicyEntry(
@@ -76,6 +80,30 @@ def _register_builtin() -> None:
             train=train.run,
             evaluate=evaluate.run,
             cli=train.cli_config,
+        )
+    )
+    register_policy(
+        PolicyEntry(
+            name="dense",
+            description="the dense diffusion policy on wrist images (SPHINX's dense mode)",
+            config_class=train_dense.DenseTrainConfig,
+            presets=train_dense.PRESETS,
+            train=train_dense.run,
+            evaluate=evaluate.run,
+            cli=train_dense.cli_config,
+            from_cell=lambda cell: cell.dense,
+        )
+    )
+    register_policy(
+        PolicyEntry(
+            name="hybrid",
+            description="SPHINX hybrid: the waypoint policy and the dense policy, trained as one bundle",
+            config_class=train_hybrid.HybridTrainConfig,
+            presets=train_hybrid.PRESETS,
+            train=train_hybrid.run,
+            evaluate=evaluate.run,
+            cli=train_hybrid.cli_config,
+            from_cell=lambda cell: train_hybrid.HybridTrainConfig(waypoint=cell.train, dense=cell.dense),
         )
     )
 

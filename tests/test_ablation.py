@@ -131,7 +131,9 @@ def test_ablation_definition_errors():
 
 
 def test_registry_unknown_name_and_list(capsys):
-    assert ablations.names() == ["alpha_sweep", "spatial", "temporal_aug", "waypoint"]
+    folder = os.path.dirname(ablations.__file__)  # every ablation file is registered, and only those
+    files = sorted(f[:-3] for f in os.listdir(folder) if f.endswith(".py") and f not in ("__init__.py", "run.py"))
+    assert ablations.names() == files and {"temporal_aug", "alpha_sweep", "waypoint"} <= set(files)
     with pytest.raises(ablations.UnknownAblationError) as e:
         ablations.get("temporal")
     assert all(n in str(e.value) for n in ablations.names())

@@ -443,3 +443,150 @@ def test_ta_solution_by_hand():
     # alpha 0.2: 10-step segment keeps t' + {0,1,2}; 5-step segment keeps t' + {0,1}
     assert np.asarray(f(alpha=0.2, **lay)).tolist() == [0, 1, 2, 13, 14]
     assert np.asarray(f(alpha=0.0, **lay)).tolist() == [0, 13]
+
+
+# ----------------------------------------------------------------------------------------------
+# ddim_step
+# ----------------------------------------------------------------------------------------------
+
+
+def _wrong_never_clips(x_t, eps, alpha_bar_t, alpha_bar_prev, clip_sample=True):
+    x0 = (x_t - (1 - alpha_bar_t) ** 0.5 * eps) / alpha_bar_t**0.5
+    return alpha_bar_prev**0.5 * x0 + (1 - alpha_bar_prev) ** 0.5 * eps
+
+
+def _wrong_clips_the_result(x_t, eps, alpha_bar_t, alpha_bar_prev, clip_sample=True):
+    out = _wrong_never_clips(x_t, eps, alpha_bar_t, alpha_bar_prev)
+    return out.clamp(-1, 1) if clip_sample else out
+
+
+def _wrong_direction_from_current_step(x_t, eps, alpha_bar_t, alpha_bar_prev, clip_sample=True):
+    x0 = (x_t - (1 - alpha_bar_t) ** 0.5 * eps) / alpha_bar_t**0.5
+    x0 = x0.clamp(-1, 1) if clip_sample else x0
+    return alpha_bar_prev**0.5 * x0 + (1 - alpha_bar_t) ** 0.5 * eps
+
+
+def _wrong_no_square_roots(x_t, eps, alpha_bar_t, alpha_bar_prev, clip_sample=True):
+    x0 = (x_t - (1 - alpha_bar_t) * eps) / alpha_bar_t
+    x0 = x0.clamp(-1, 1) if clip_sample else x0
+    return alpha_bar_prev * x0 + (1 - alpha_bar_prev) * eps
+
+
+def _wrong_eps_from_clipped_x0(x_t, eps, alpha_bar_t, alpha_bar_prev, clip_sample=True):
+    """Recomputes eps from the clipped x0 (diffusers' use_clipped_model_output=True), not the given eps."""
+    x0 = (x_t - (1 - alpha_bar_t) ** 0.5 * eps) / alpha_bar_t**0.5
+    if clip_sample:
+        x0 = x0.clamp(-1, 1)
+        eps = (x_t - alpha_bar_t**0.5 * x0) / (1 - alpha_bar_t) ** 0.5
+    return alpha_bar_prev**0.5 * x0 + (1 - alpha_bar_prev) ** 0.5 * eps
+
+
+DDIM_WRONG = [
+    _wrong_never_clips,
+    _wrong_clips_the_result,
+    _wrong_direction_from_current_step,
+    _wrong_no_square_roots,
+    _wrong_eps_from_clipped_x0,
+]
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("wrong", DDIM_WRONG)
+def test_ddim_step_catches_wrong(wrong, seed):
+    _need_reference("ddim_step")
+    with pytest.raises(ExerciseCheckError):
+        check("ddim_step", wrong, seed=seed, verbose=False)
+
+
+def test_ddim_step_solution_by_hand_and_against_diffusers():
+    import torch
+    from diffusers import DDIMScheduler
+
+    f = load("ddim_step", solution=True)
+    # x0 = (1 - 0.6 * 0.5) / 0.8 = 0.875; x_prev = 0.9 * 0.875 + sqrt(0.19) * 0.5
+    got = f(torch.tensor([1.0]), torch.tensor([0.5]), 0.64, 0.81, True)
+    assert abs(float(got) - (0.9 * 0.875 + 0.19**0.5 * 0.5)) < 1e-6
+    assert float(f(torch.tensor([3.0]), torch.tensor([0.0]), 0.25, 1.0, True)) == 1.0  # x0 = 6, clipped; the last step
+    sch = DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True, set_alpha_to_one=True)
+    sch.set_timesteps(10)
+    x, eps = torch.linspace(-3, 3, 32).reshape(2, 16), torch.cos(torch.arange(32.0)).reshape(2, 16)
+    want = sch.step(eps, 60, x).prev_sample
+    torch.testing.assert_close(f(x, eps, float(sch.alphas_cumprod[60]), float(sch.alphas_cumprod[50]), True), want)
+
+
+# ----------------------------------------------------------------------------------------------
+# mode_buffer
+# ----------------------------------------------------------------------------------------------
+
+
+def _mb_sliding(mode_values, window=5, to_waypoint=0.5, to_terminate=1.3):
+    """A moving window (never cleared): switches too eagerly after a mixed window."""
+    out = []
+    for i in range(len(mode_values)):
+        w = mode_values[max(0, i - window + 1) : i + 1]
+        d = "dense"
+        if len(w) == window and all(x < to_waypoint for x in w):
+            d = "waypoint"
+        elif len(w) == window and all(x > to_terminate for x in w):
+            d = "terminate"
+        out.append(d)
+    return out
+
+
+def _mb_non_strict(mode_values, window=5, to_waypoint=0.5, to_terminate=1.3):
+    out, buf = [], []
+    for v in mode_values:
+        buf.append(v)
+        if len(buf) < window:
+            out.append("dense")
+            continue
+        out.append(
+            "waypoint" if all(x <= to_waypoint for x in buf) else "terminate" if all(x >= to_terminate for x in buf) else "dense"
+        )
+        buf = []
+    return out
+
+
+def _mb_mean(mode_values, window=5, to_waypoint=0.5, to_terminate=1.3):
+    """Decides on the window's mean instead of requiring every value."""
+    out, buf = [], []
+    for v in mode_values:
+        buf.append(v)
+        if len(buf) < window:
+            out.append("dense")
+            continue
+        m = sum(buf) / len(buf)
+        out.append("waypoint" if m < to_waypoint else "terminate" if m > to_terminate else "dense")
+        buf = []
+    return out
+
+
+def _mb_no_clear_on_dense(mode_values, window=5, to_waypoint=0.5, to_terminate=1.3):
+    """Clears only after a switch, so a mixed window keeps growing."""
+    out, buf = [], []
+    for v in mode_values:
+        buf.append(v)
+        if len(buf) < window:
+            out.append("dense")
+            continue
+        last = buf[-window:]
+        d = "waypoint" if all(x < to_waypoint for x in last) else "terminate" if all(x > to_terminate for x in last) else "dense"
+        out.append(d)
+        if d != "dense":
+            buf = []
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("wrong", [_mb_sliding, _mb_non_strict, _mb_mean, _mb_no_clear_on_dense])
+def test_mode_buffer_catches_wrong(wrong, seed):
+    _need_reference("mode_buffer")
+    with pytest.raises(ExerciseCheckError):
+        check("mode_buffer", wrong, seed=seed, verbose=False)
+
+
+def test_mode_buffer_solution_by_hand():
+    f = load("mode_buffer", solution=True)
+    assert f([0.1] * 4 + [0.2]) == ["dense"] * 4 + ["waypoint"]
+    assert f([1.0, 0.1, 0.1, 0.1, 0.1] + [0.1] * 5) == ["dense"] * 9 + ["waypoint"]  # the mixed window is dropped
+    assert f([1.31, 1.9, 2.0], window=3) == ["dense", "dense", "terminate"]

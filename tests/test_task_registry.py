@@ -12,6 +12,7 @@ import importlib
 import importlib.util
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,7 +96,8 @@ def toy(tmp_path_factory):
 
 
 def test_the_registry_lists_and_builds_the_new_task(toy):
-    assert tasks.names() == sorted(["can", "can_wide", "drawer", "square", "square_wide", TOY])
+    files = [f.stem for f in Path(tasks.__file__).parent.glob("*.py") if not f.stem.startswith("_")]  # one task per file
+    assert tasks.names() == sorted(files + [TOY])
     spec = tasks.get(TOY)
     assert type(spec) is toy.Task and spec.name == TOY
     assert tasks.get(TOY) is not spec  # a fresh instance each time

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -49,8 +51,9 @@ def _state(spec: TaskSpec, seed: int, **over) -> SimState:
 
 
 def test_registry_lists_and_builds_every_task():
-    assert tasks.names() == NAMES
-    for n in NAMES:
+    files = sorted(f.stem for f in Path(tasks.__file__).parent.glob("*.py") if not f.stem.startswith("_"))
+    assert tasks.names() == files and set(NAMES) <= set(files)  # one registered task per file
+    for n in files:
         spec = tasks.get(n)
         assert isinstance(spec, TaskSpec) and spec.name == n
 

@@ -31,6 +31,9 @@ from sphinx_lab.evaluate import EvalConfig
 from sphinx_lab.generate import GenerateConfig
 from sphinx_lab.train import TrainConfig
 from sphinx_lab.train import preset as train_preset
+from sphinx_lab.train_dense import PRESETS as DENSE_PRESETS
+from sphinx_lab.train_dense import DenseTrainConfig
+from sphinx_lab.train_dense import preset as dense_preset
 
 
 class AblationError(ConfigError):
@@ -77,6 +80,9 @@ class CellConfig:
     """The dataset generation config (task, episodes, seed and backend come from the fields above)."""
     train: TrainConfig = field(default_factory=lambda: train_preset("smoke"))
     """The training config (dataset, out and seed are set per cell)."""
+    dense: DenseTrainConfig = field(default_factory=lambda: dense_preset("smoke"))
+    """The dense policy's training config, used by the ``dense`` and ``hybrid`` policies (dataset,
+    out and seed are set per cell; a hybrid cell trains ``train`` and ``dense`` as one bundle)."""
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(episodes=2, progress=False))
     """The evaluation config (ckpt, out, task, backend and seed_offset are set per cell)."""
 
@@ -100,6 +106,7 @@ class CellConfig:
         self.gen.task, self.gen.backend = self.task, self.backend
         self.gen.episodes, self.gen.seed = int(self.demos), int(self.data_seed)
         self.train.seed = int(self.seed)
+        self.dense.seed = int(self.seed)
         self.eval.task, self.eval.backend = self.task, self.backend
         self.eval.seed_offset = self.eval_seed_start()
         revalidate(self)
@@ -232,6 +239,9 @@ class Budget:
     overrides: Dict[str, Any] = field(default_factory=dict)
     """Dotted :class:`CellConfig` fields set for every cell before the modifiers (which win),
     e.g. ``{"eval.max_decisions": 15}``."""
+    dense_preset: Optional[str] = None
+    """Dense-policy preset (a key of ``sphinx_lab.train_dense.PRESETS``) every cell's ``dense``
+    starts from; None: the one named like ``preset``."""
     est_gen_s_per_demo: float = 10.0
     """Cost model: seconds to generate one demo (used until this output folder has measurements)."""
     est_train_s: float = 60.0
@@ -248,7 +258,8 @@ class Budget:
 
     def start(self) -> CellConfig:
         """A fresh cell config with this budget's preset, episodes and overrides."""
-        cfg = CellConfig(preset=self.preset, train=train_preset(self.preset))
+        dense = self.dense_preset or (self.preset if self.preset in DENSE_PRESETS else "teach")
+        cfg = CellConfig(preset=self.preset, train=train_preset(self.preset), dense=dense_preset(dense))
         cfg.eval.episodes = int(self.eval_episodes)
         for k, v in self.overrides.items():
             set_field(cfg, k, v)
@@ -436,6 +447,20 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
         overrides={"eval.max_decisions": 15},
         est_gen_s_per_demo=2.5,
         est_train_s=550.0,
+        est_eval_s_per_episode=1.0,
+    ),
+    # cpu: the whole table at >= 100 evaluation episodes per cell (2 seeds x 50), the `teach` model
+    # trained 300 epochs (about 7000 steps on Square with alpha = 0.2). Sized from the Square learning
+    # curve (benchmarks/results/learning_curve_square.json): at 125 epochs both SPHINX and Vanilla
+    # were still climbing, so this budget more than doubles it. A few hours on 2 cores: overnight.
+    "cpu": Budget(
+        "cpu",
+        preset="teach",
+        seeds=2,
+        eval_episodes=50,
+        overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 300},
+        est_gen_s_per_demo=2.5,
+        est_train_s=2400.0,
         est_eval_s_per_episode=1.0,
     ),
     "paper": Budget(

@@ -46,7 +46,7 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     t0 = time.time()
     # progress off (the sweep shows one bar); threads: this worker's share of the cores
     tcfg = dataclasses.replace(
-        cfg.train, dataset=str(dataset), out=str(cell_dir / "train"), progress=False, threads=torch.get_num_threads()
+        entry.from_cell(cfg), dataset=str(dataset), out=str(cell_dir / "train"), progress=False, threads=torch.get_num_threads()
     )
     tres = entry.train(tcfg) or {}
     t1 = time.time()

@@ -20,7 +20,10 @@ The exercises, their references and the notebooks that use them:
 * ``offset_loss``: ``sphinx_lab.policies.losses.offset_loss`` with ``weighting="mask"``, the
   paper's eq. 3 (05);
 * ``topk_readout``: ``sphinx_lab.policies.waypoint.topk_readout`` (05);
-* ``temporal_aug_indices``: ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices`` (06).
+* ``temporal_aug_indices``: ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices`` (06);
+* ``ddim_step``: ``sphinx_lab.policies.dense.ddim_step``, one DDIM update of the dense diffusion
+  policy (08; its cases are in :mod:`sphinx_lab.exercises.cases_dense`);
+* ``mode_buffer``: ``sphinx_lab.hybrid.mode_decisions``, the hybrid executor's switching rule (09).
 
 The cases are generated from a seeded RNG, so a failure is reproducible: ``check_x(fn, seed=s)``.
 """
@@ -45,6 +48,7 @@ from sphinx_lab.exercises.cases import (  # noqa: F401 (make_episode_layout is r
     _torch_soft_target,
     make_episode_layout,
 )
+from sphinx_lab.exercises.cases_dense import _ddim_cases, _ddim_compare, _mode_cases, _mode_compare
 from sphinx_lab.exercises.core import (  # noqa: F401 (re-exported: the check machinery)
     Case,
     Exercise,
@@ -104,6 +108,22 @@ EXERCISES: Dict[str, Exercise] = {
         _ta_cases,
         _ta_compare,
     ),
+    "ddim_step": Exercise(
+        "ddim_step",
+        "One deterministic DDIM step of the dense policy",
+        "08_dense_policy",
+        "sphinx_lab.policies.dense:ddim_step",
+        _ddim_cases,
+        _ddim_compare,
+    ),
+    "mode_buffer": Exercise(
+        "mode_buffer",
+        "The hybrid executor's mode-switching buffer",
+        "09_hybrid_execution",
+        "sphinx_lab.hybrid:mode_decisions",
+        _mode_cases,
+        _mode_compare,
+    ),
 }
 
 
@@ -147,3 +167,13 @@ def check_topk_readout(student_fn: Callable, seed: int = 0) -> int:
 def check_temporal_aug_indices(student_fn: Callable, seed: int = 0) -> int:
     """Check ``temporal_aug_indices(mode (T,), segment_start (T,), segment_len (T,), alpha) -> (M,) int``."""
     return check("temporal_aug_indices", student_fn, seed)
+
+
+def check_ddim_step(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``ddim_step(x_t (B,H,A), eps (B,H,A), alpha_bar_t, alpha_bar_prev, clip_sample) -> (B,H,A)``."""
+    return check("ddim_step", student_fn, seed)
+
+
+def check_mode_buffer(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``mode_buffer(mode_values, window, to_waypoint, to_terminate) -> list of 'dense' / 'waypoint' / 'terminate'``."""
+    return check("mode_buffer", student_fn, seed)
