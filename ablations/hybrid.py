@@ -9,7 +9,15 @@ cloud resolves, with no dense phase) and run it waypoint-only.
 
 The paper gives its hybrid-task results in a figure, not as numbers, so this report compares
 orderings: the hybrid SPHINX should beat the waypoint-only one wherever the last centimetre
-decides. The DP and HYDRA columns come with the baselines.
+decides.
+
+The baselines (:mod:`sphinx_lab.train_baselines`, docs/baselines.md) train on the same hybrid
+demonstrations, generated with the external cameras' images (``store_external_rgb``; a separate
+file from the SPHINX rows', with the same seeds and demonstrator): DP (three cameras) runs
+dense-only for the whole episode within the same step cap; HYDRA (one image encoder shared by the
+three cameras, dense, waypoint and mode heads) runs through the same hybrid executor as SPHINX.
+Each trains with its own preset of the budget's name (``teach`` for the teach budget); its steps
+and wall time are in each cell's ``eval.json`` (``train_result``, ``timing``).
 """
 
 from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table, setter
@@ -27,6 +35,10 @@ WAYPOINT_ONLY = setter(
 """The waypoint policy on waypoint-only demos (those that happened to succeed are kept)."""
 HYBRID = setter("hybrid", {"policy": "hybrid"}, label="SPHINX (hybrid)")
 """The waypoint policy plus the dense policy, switched by the predicted mode."""
+DP = setter("dp", {"policy": "dp", "gen.store_external_rgb": True}, label="Diffusion Policy")
+"""Diffusion Policy on three cameras, dense-only for the whole episode."""
+HYDRA = setter("hydra", {"policy": "hydra", "gen.store_external_rgb": True}, label="HYDRA")
+"""HYDRA: a shared image encoder, dense / waypoint / mode heads, the same hybrid executor."""
 
 TEACH = Budget(
     "teach",
@@ -43,8 +55,8 @@ teach dense model (3000 steps)."""
 
 ABLATION = Ablation(
     name="hybrid",
-    description="SPHINX hybrid (waypoints + dense policy) vs SPHINX waypoint-only on Cup Stack and Peg Insert",
-    axes=[Axis("method", [WAYPOINT_ONLY, HYBRID]), Axis("task", [CUP_STACK, PEG_INSERT])],
+    description="SPHINX hybrid (waypoints + dense policy) vs SPHINX waypoint-only, DP and HYDRA on Cup Stack and Peg Insert",
+    axes=[Axis("method", [WAYPOINT_ONLY, HYBRID, DP, HYDRA]), Axis("task", [CUP_STACK, PEG_INSERT])],
     base={"train.data.alpha": 0.2, "train.policy.method": "sphinx"},
     table=Table(rows=["method"], cols=["task"], title="Hybrid tasks: the dense phase"),
     paper={},
@@ -56,6 +68,8 @@ ABLATION = Ablation(
         Check(
             "SPHINX hybrid ≥ SPHINX waypoint-only",
             [("hybrid-cup_stack", "waypoint_only-cup_stack"), ("hybrid-peg_insert", "waypoint_only-peg_insert")],
-        )
+        ),
+        Check("SPHINX hybrid ≥ DP", [("hybrid-cup_stack", "dp-cup_stack"), ("hybrid-peg_insert", "dp-peg_insert")]),
+        Check("SPHINX hybrid ≥ HYDRA", [("hybrid-cup_stack", "hydra-cup_stack"), ("hybrid-peg_insert", "hydra-peg_insert")]),
     ],
 )

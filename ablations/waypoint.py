@@ -1,29 +1,28 @@
 """``waypoint``: the right panel of the paper's results figure (waypoint-mode tasks).
 
 {DP, DP3, Vanilla, Vanilla (+ Aux SP), SPHINX} on Can, Square and Drawer, every waypoint policy
-with temporal augmentation (alpha = 0.2), as in the paper. The diffusion-policy columns (DP on
-images, DP3 on point clouds) are marked *not run* until those baselines exist in sphinx-lab: the
-table never shows a number that was not run.
+with temporal augmentation (alpha = 0.2), as in the paper. The diffusion-policy rows are the
+baselines of :mod:`sphinx_lab.train_baselines` (docs/baselines.md): DP on the images of both
+external cameras and the wrist camera (its datasets are generated with ``store_external_rgb``, so
+they are separate files from the waypoint rows' with the same seeds), DP3 on the stored point
+clouds. Both are dense-only policies: they run the whole episode at the demonstrations' speed,
+within the same step cap (the task's ``max_steps``). Each row trains with its own policy's preset
+of the budget's name (``teach`` for the teach / cpu budgets): the waypoint rows' epochs override
+does not reach them; their training steps and wall time are in each cell's ``eval.json``
+(``train_result``, ``timing``).
 """
 
 from ablations import CAN, DRAWER, SPHINX, SQUARE, VANILLA, VANILLA_AUXSP
 from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table, setter
 
-DP = setter(
-    "dp",
-    {"policy": "dp", "runnable": False, "not_run_reason": "the image diffusion-policy baseline is not in sphinx-lab yet"},
-    label="Diffusion Policy",
-)
-DP3 = setter(
-    "dp3",
-    {"policy": "dp3", "runnable": False, "not_run_reason": "the 3D diffusion-policy baseline is not in sphinx-lab yet"},
-    label="3D Diffusion Policy",
-)
+DP = setter("dp", {"policy": "dp", "gen.store_external_rgb": True}, label="Diffusion Policy")
+"""DP on three cameras (two external + wrist): its demos store the external cameras' images."""
+DP3 = setter("dp3", {"policy": "dp3"}, label="3D Diffusion Policy")
+"""DP3 on the stored fused, cropped point cloud."""
 
 ABLATION = Ablation(
     name="waypoint",
-    description="Vanilla / Vanilla+AuxSP / SPHINX (+ DP, DP3 when they exist) on Can, Square, Drawer "
-    "(paper results figure, right)",
+    description="DP / DP3 / Vanilla / Vanilla+AuxSP / SPHINX on Can, Square, Drawer (paper results figure, right)",
     axes=[Axis("method", [DP, DP3, VANILLA, VANILLA_AUXSP, SPHINX]), Axis("task", [CAN, SQUARE, DRAWER])],
     base={"train.data.alpha": 0.2},
     table=Table(rows=["method"], cols=["task"], title="Waypoint-only task evaluations"),
@@ -54,6 +53,10 @@ ABLATION = Ablation(
             "SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla on every task",
             [(f"sphinx-{t}", f"vanilla_auxsp-{t}") for t in ("can", "square", "drawer")]
             + [(f"vanilla_auxsp-{t}", f"vanilla-{t}") for t in ("can", "square", "drawer")],
-        )
+        ),
+        Check(
+            "SPHINX ≥ DP and SPHINX ≥ DP3 on every task",
+            [(f"sphinx-{t}", f"{b}-{t}") for b in ("dp", "dp3") for t in ("can", "square", "drawer")],
+        ),
     ],
 )

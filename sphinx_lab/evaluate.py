@@ -55,7 +55,7 @@ from sphinx_lab.hybrid import rollout as hybrid_rollout
 from sphinx_lab.policies.waypoint import WaypointPolicy
 from sphinx_lab.spec import WaypointSegment
 from sphinx_lab.stats import wilson
-from sphinx_lab.train import load_checkpoint, policy_from_checkpoint
+from sphinx_lab.train import load_checkpoint
 
 
 @dataclass
@@ -288,6 +288,25 @@ def policy_kind(ckpt: dict) -> str:
     return str(ckpt.get("policy") or "waypoint")
 
 
+POLICY_LOADERS: Dict[str, Tuple[str, str]] = {
+    "waypoint": ("sphinx_lab.train:policy_from_checkpoint", "waypoint"),
+    "dense": ("sphinx_lab.train_dense:policy_from_checkpoint", "dense"),
+    "dp": ("sphinx_lab.train_baselines:dp_policy_from_checkpoint", "dense"),
+    "dp3": ("sphinx_lab.train_baselines:dp3_policy_from_checkpoint", "dense"),
+    "hydra": ("sphinx_lab.train_baselines:hydra_policy_from_checkpoint", "hybrid"),
+}
+"""Checkpoint kind -> (``module:function`` that rebuilds its policy from a checkpoint dict, its
+role in the executor): ``waypoint`` predicts waypoints and modes, ``dense`` runs the dense mode
+(alone, a dense-only policy runs the whole episode), ``hybrid`` does both (one model, two heads).
+A new policy kind adds a line here."""
+
+
+def _role(kind: str) -> str:
+    if kind not in POLICY_LOADERS:
+        raise CheckpointError(f"cannot evaluate a '{kind}' checkpoint; known kinds: {', '.join(POLICY_LOADERS)}")
+    return POLICY_LOADERS[kind][1]
+
+
 def resolve_policies(cfg: EvalConfig) -> Tuple[Optional[str], Optional[str]]:
     """(waypoint run, dense run) to evaluate: ``--ckpt`` and ``--dense-ckpt``, or the ``waypoint/``
     and ``dense/`` runs of a hybrid bundle folder passed as ``--ckpt``. A dense checkpoint passed as
@@ -311,12 +330,10 @@ def _policy(ckpt: dict, cfg: EvalConfig, where: Optional[str] = None):
                 "Validate its dataset (`sphinx-lab inspect --validate`) and train again"
             )
     try:
-        if policy_kind(ckpt) == "dense":
-            from sphinx_lab.train_dense import policy_from_checkpoint as dense_from_checkpoint
+        import importlib
 
-            policy = dense_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
-        else:
-            policy = policy_from_checkpoint(ckpt, ema=cfg.ema, device="cpu")
+        mod, fn = POLICY_LOADERS[policy_kind(ckpt)][0].split(":")
+        policy = getattr(importlib.import_module(mod), fn)(ckpt, ema=cfg.ema, device="cpu")
     except Exception as e:  # a foreign or edited policy config, missing or mis-shaped weights
         msg = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:200] or type(e).__name__
         raise CheckpointError(
@@ -341,11 +358,14 @@ def run(cfg: EvalConfig) -> dict:
     ckpt = _load(cfg, wp_path)
     hcfg = dataclasses.replace(cfg.hybrid)
     dense_policy, dense_sha = None, None
-    if policy_kind(ckpt) == "dense":  # a dense-only policy: it runs the whole episode
+    role = _role(policy_kind(ckpt))
+    if role == "dense":  # a dense-only policy: it runs the whole episode
         dense_path, dense_ckpt, hcfg.start_mode = wp_path, ckpt, "dense"
+    elif role == "hybrid":  # one model with waypoint, mode and dense heads (HYDRA)
+        dense_path, dense_ckpt = wp_path, ckpt
     elif dense_path is not None:
         dense_ckpt = _load(cfg, dense_path)
-        if policy_kind(dense_ckpt) != "dense":
+        if _role(policy_kind(dense_ckpt)) != "dense":
             raise CheckpointError(
                 f"--dense-ckpt {dense_path} holds a {policy_kind(dense_ckpt)} policy; pass a `sphinx-lab train dense` run"
             )
@@ -367,7 +387,10 @@ def run(cfg: EvalConfig) -> dict:
             f"'{task_name}': these results measure transfer to another task",
             file=sys.stderr,
         )
-    policy = _policy(ckpt, cfg, wp_path) if dense_policy is None or hcfg.start_mode != "dense" else None
+    if role == "hybrid":
+        policy = dense_policy
+    else:
+        policy = _policy(ckpt, cfg, wp_path) if role == "waypoint" else None
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     ctl_cfg = controller_config(ckpt.get("controller", {}), cfg.speed)
@@ -405,7 +428,11 @@ def run(cfg: EvalConfig) -> dict:
                 results.append(rec)
                 continue
             if sim is None:
-                sim = _make_sim(cfg.backend, spec, SimConfig(num_points=num_points))
+                ext = any(
+                    getattr(p, "observation", "wrist") == "cameras" or getattr(p, "needs_external_rgb", False)
+                    for p in (policy, dense_policy)
+                )
+                sim = _make_sim(cfg.backend, spec, SimConfig(num_points=num_points, external_rgb=ext))
             rng = np.random.default_rng([cfg.policy_seed, seed])
             frames = [] if i < cfg.gif else None
             hyb = {} if dense_policy is None else {"dense": dense_policy, "hybrid": hcfg}
@@ -442,7 +469,9 @@ def run(cfg: EvalConfig) -> dict:
         "task": task_name,
         "trained_task": trained_on,
         "backend": cfg.backend,
-        "method": ("dense" if policy is None else "hybrid") if dense_policy is not None else ckpt["policy_config"].get("method"),
+        "method": ckpt["policy_config"].get("method")
+        if dense_policy is None
+        else ("hybrid" if role == "waypoint" else policy_kind(ckpt)),
         "dense_ckpt": dense_path,
         "mode_steps": _mean_mode_steps(results),
         "episodes": n,

@@ -116,12 +116,25 @@ def mode_decisions(mode_values, window: int = 5, to_waypoint: float = 0.5, to_te
     return [buf.push(float(v)) for v in mode_values]
 
 
-def dense_observation(sim, wrist_camera: str):
-    """What the dense policy sees: the wrist image and proprio, without rendering the cloud
-    (an :class:`~sphinx_lab.sim.base.Observation` with no points)."""
+OBSERVATIONS = ("wrist", "cameras", "cloud")
+"""What a dense-mode policy can ask the executor to render (its ``observation`` attribute):
+``wrist`` the wrist image and proprio (SPHINX's dense policy), ``cameras`` every camera's image
+(``Observation.external_rgb`` for the external ones; image baselines such as DP), ``cloud`` the
+full capture with the fused point cloud (point-cloud baselines such as DP3)."""
+
+
+def dense_observation(sim, wrist_camera: str, needs: str = "wrist"):
+    """What a dense-mode policy sees, rendered as cheaply as its ``needs`` allow: ``wrist`` renders
+    only the wrist camera (an :class:`~sphinx_lab.sim.base.Observation` with no points),
+    ``cameras`` adds every external camera's image, ``cloud`` is the full :meth:`capture`."""
     from sphinx_lab.sim.base import Observation
 
+    if needs == "cloud":
+        return sim.capture()
     st = sim.get_state()
+    ext = None
+    if needs == "cameras":
+        ext = {c.name: sim.render_rgb(c.name) for c in sim.spec.scene().external_cameras()}
     return Observation(
         points_xyz=np.zeros((0, 3), np.float32),
         points_rgb=np.zeros((0, 3), np.uint8),
@@ -130,6 +143,7 @@ def dense_observation(sim, wrist_camera: str):
         ee_pos=st.ee_pose.pa.astype(np.float32),
         ee_quat=st.ee_pose.qa.astype(np.float32),
         gripper=float(st.gripper),
+        external_rgb=ext,
     )
 
 
@@ -169,11 +183,15 @@ def rollout(
 
     ``waypoint_policy.predict(obs, rng)`` returns a dict with ``mode`` (an int of
     ``sphinx_lab.data.format``), ``pos``, ``quat``, ``euler``, ``gripper`` and ``mode_probs``;
-    ``dense_policy.predict(obs, rng)`` returns ``{"actions": (H, 8)}`` (see the module docstring).
+    ``dense_policy.predict(obs, rng)`` returns ``{"actions": (H, 8)}`` (see the module docstring);
+    its optional ``observation`` attribute (one of :data:`OBSERVATIONS`, default ``wrist``) says
+    what ``obs`` must hold.
     Without a dense policy a predicted dense mode ends the episode (``reason = "dense_requested"``):
     the waypoint-only SPHINX. An episode ends on success (checked after every control step), on
     terminate, at ``max_steps`` control steps, after ``max_decisions`` waypoint predictions, or
-    after ``hybrid.max_dense_steps`` steps of one dense phase.
+    after ``hybrid.max_dense_steps`` steps of one dense phase. With ``waypoint_policy=None`` and
+    ``hybrid.start_mode = "dense"`` the dense policy runs the whole episode (a dense-only policy:
+    a vote for waypoint mode keeps it dense, a vote to terminate ends the episode).
 
     ``frames``: if a list, the wrist image is appended every control step (a GIF).
     ``keep_obs``: keep the first observation and prediction (for plotting) under ``_first``.
@@ -269,7 +287,7 @@ def rollout(
                     reason = "dense_cap"
                     break
                 tr = time.time()
-                obs = dense_observation(sim, wrist_name)
+                obs = dense_observation(sim, wrist_name, getattr(dense_policy, "observation", "wrist"))
                 tp = time.time()
                 chunk = np.asarray(dense_policy.predict(obs, rng=rng)["actions"], np.float64)  # (H, 8)
                 t_render += tp - tr
@@ -285,6 +303,8 @@ def rollout(
                         success = True
                         break
                     nxt = buf.push(a[7])
+                    if nxt == WAYPOINT and waypoint_policy is None:
+                        nxt = DENSE  # a dense-only policy has no waypoint mode to return to
                     if nxt != DENSE:
                         switch(nxt)
                         break

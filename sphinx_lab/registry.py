@@ -8,7 +8,7 @@ CLI or the ablation runner. docs/extending.md walks through it.
 
     >>> from sphinx_lab import registry
     >>> registry.names()
-    ['dense', 'hybrid', 'waypoint']
+    ['dense', 'dp', 'dp3', 'hybrid', 'hydra', 'waypoint']
     >>> entry = registry.get_policy("waypoint")
     >>> sorted(entry.presets)
     ['paper', 'smoke', 'teach']
@@ -69,7 +69,7 @@ def get_policy(name: str) -> PolicyEntry:
 
 
 def _register_builtin() -> None:
-    from sphinx_lab import evaluate, train, train_dense, train_hybrid
+    from sphinx_lab import evaluate, train, train_baselines, train_dense, train_hybrid
 
     register_policy(
         PolicyEntry(
@@ -106,6 +106,24 @@ def _register_builtin() -> None:
             from_cell=lambda cell: train_hybrid.HybridTrainConfig(waypoint=cell.train, dense=cell.dense),
         )
     )
+    # the baselines (docs/baselines.md): one harness, the dense policy's machinery, trainer and evaluator
+    for name, desc in (
+        ("dp", "baseline: Diffusion Policy on the images of every camera (dense-only)"),
+        ("dp3", "baseline: 3D Diffusion Policy on the point cloud (dense-only)"),
+        ("hydra", "baseline: HYDRA, a shared image encoder with dense, waypoint and mode heads (hybrid)"),
+    ):
+        register_policy(
+            PolicyEntry(
+                name=name,
+                description=desc,
+                config_class=train_baselines.BASELINES[name].config_class,
+                presets=train_baselines.BASELINES[name].presets,
+                train=getattr(train_baselines, f"run_{name}"),
+                evaluate=evaluate.run,
+                cli=getattr(train_baselines, f"{name}_cli_config"),
+                from_cell=train_baselines.from_cell(name),
+            )
+        )
 
 
 _register_builtin()

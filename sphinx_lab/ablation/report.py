@@ -12,6 +12,8 @@ import itertools
 from pathlib import Path
 from typing import Any, Dict, List, Tuple
 
+import numpy as np
+
 from sphinx_lab import io
 from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
@@ -170,13 +172,40 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
     io.write_text(out / "summary.csv", buf.getvalue())
 
 
+def _total_steps(steps) -> int:
+    """A cell's optimizer steps: a number, or the sum of a bundle's parts ({"waypoint": n, "dense": m})."""
+    return int(sum(steps.values())) if isinstance(steps, dict) else int(steps or 0)
+
+
+def compute_table(out: Path) -> str:
+    """Markdown table of what every finished cell cost: its policy, optimizer steps (per part for a
+    hybrid bundle), training and evaluation wall time per seed; so that columns compare at stated cost."""
+    rows: Dict[str, List[dict]] = {}
+    for d in sorted(out.glob("cells/*/seed*")):
+        if (d / "done").exists():
+            rows.setdefault(d.parent.name, []).append(io.read_json(d / "eval.json"))
+    if not rows:
+        return ""
+    lines = ["| cell | policy | optimizer steps per seed | training per seed | evaluation per episode |", "|---|---|---|---|---|"]
+    for cell, evs in rows.items():
+        steps = [e.get("train_result", {}).get("steps", 0) for e in evs]
+        if steps and isinstance(steps[0], dict):
+            st = " + ".join(f"{k} {int(np.mean([s.get(k, 0) for s in steps]))}" for k in steps[0])
+        else:
+            st = str(int(np.mean([_total_steps(x) for x in steps]))) if steps else "—"
+        tr = np.mean([float(e.get("timing", {}).get("train_s", 0.0)) for e in evs])
+        ev = np.mean([float(e.get("timing", {}).get("eval_s", 0.0)) / max(int(e.get("num_episodes", 1)), 1) for e in evs])
+        lines.append(f"| {cell} | {evs[0].get('train_result', {}).get('policy', 'waypoint')} | {st} | {fmt_s(tr)} | {ev:.1f} s |")
+    return "\n".join(lines)
+
+
 def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell."""
     if not cfgs:
         return ""
     epochs = sorted({c.train.optim.epochs for c in cfgs if c.train.optim.steps is None})
     steps = sorted({c.train.optim.steps for c in cfgs if c.train.optim.steps is not None})
-    ran = sorted(int(io.read_json(d / "eval.json").get("train_result", {}).get("steps", 0)) for d in done_dirs)
+    ran = sorted(_total_steps(io.read_json(d / "eval.json").get("train_result", {}).get("steps", 0)) for d in done_dirs)
     ran = [r for r in ran if r > 0]
     parts = []
     if epochs:
@@ -268,6 +297,9 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
     md += [protocol_text(ablation, out, results), ""]
+    comp = compute_table(out)
+    if comp:
+        md += ["**Compute per cell** (means over the finished seeds):", "", comp, ""]
     checks = check_results(ablation, results)
     if checks:
         md += ["## The paper's orderings", ""]
