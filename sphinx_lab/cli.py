@@ -5,7 +5,7 @@ Sub-commands::
     sphinx-lab doctor                      versions + which render device works (exit 1 + fix if none)
     sphinx-lab inspect PATH                summary of a hybrid dataset file
     sphinx-lab generate --task can ...     scripted demos -> dataset   (GenerateConfig)
-    sphinx-lab train waypoint [PRESET] ... train a waypoint policy  (TrainConfig, presets smoke/teach/paper)
+    sphinx-lab train POLICY [PRESET] ...   train a registered policy (waypoint, dense, hybrid, ...; presets smoke/teach/paper)
     sphinx-lab eval --ckpt ...             closed-loop evaluation      (EvalConfig)
 
 Each sub-command's flags come from a ``@dataclass`` config parsed by ``tyro``; ``--help`` lists them
@@ -27,7 +27,7 @@ commands:
   doctor            print versions and the usable render device; exit 1 with the fix if none
   inspect PATH      summarise a hybrid dataset (.h5), after a light validation (--validate: full)
   generate          record scripted hybrid demonstrations into a dataset
-  train POLICY      train a registered policy (waypoint: SPHINX / Vanilla / Vanilla+AuxSP)
+  train POLICY      train a registered policy (waypoint, dense, hybrid, ...: `sphinx-lab train --help`)
   eval              evaluate a trained policy in closed loop in simulation
   export lerobot    write a hybrid dataset as a LeRobot v3.0 dataset folder (docs/export.md)
   import lerobot    rebuild a hybrid dataset (.h5) from a `sphinx-lab export lerobot --with-cloud` folder

@@ -116,8 +116,10 @@ class HydraTrainConfig(BaselineRunConfig):
 # Presets. Parameter counts and s/step: benchmarks/results/baselines_speed.json, docs/baselines.md
 # ----------------------------------------------------------------------------------------------
 
-_TEACH_OPTIM = dict(lr=1e-3, batch_size=32, warmup_steps=200)
-"""The dense teach preset's choices (lr 1e-3 for a ~100x shorter schedule, batch 32, 200 warm-up steps)."""
+_TEACH_OPTIM = dict(lr=1e-3, batch_size=32, steps=3000, warmup_steps=200)
+"""The dense teach preset's schedule (3000 steps of batch 32, lr 1e-3 for the ~80x shorter schedule, 200 warm-up
+steps): the same steps as SPHINX's dense policy gets. ~0.3 s a step on one core for each teach model
+(benchmarks/results/baselines_speed.json), so ~15-20 minutes per task."""
 _SMOKE_OPTIM = dict(lr=1e-3, batch_size=16, steps=10, warmup_steps=0)
 _SMALL_IMAGES = dict(image_size=64, encoder="conv", encoder_width=32, encoder_features=256, down_dims=(64, 128, 256))
 """teach: 64 px, the small GroupNorm conv net of width 32 per view, 256 features per view, UNet 64/128/256."""
@@ -127,9 +129,7 @@ DP_PRESETS: Dict[str, DPTrainConfig] = {
     # Chi et al. / the SPHINX authors: three cameras, ResNet-18-GN per view at 96 px, UNet 256/512/1024: a GPU preset
     "paper": DPTrainConfig(),
     "teach": DPTrainConfig(
-        data=DenseDatasetConfig(shift_pad=4),
-        policy=DPPolicyConfig(**_SMALL_IMAGES),
-        optim=_dense_optim(steps=2000, **_TEACH_OPTIM),
+        data=DenseDatasetConfig(shift_pad=4), policy=DPPolicyConfig(**_SMALL_IMAGES), optim=_dense_optim(**_TEACH_OPTIM)
     ),
     "smoke": DPTrainConfig(
         data=DenseDatasetConfig(shift_pad=2),
@@ -142,7 +142,7 @@ DP3_PRESETS: Dict[str, DP3TrainConfig] = {
     # the SPHINX authors' variant: xyz + rgb, 1024 points; DP3's UNet 512/1024/2048: a GPU preset
     "paper": DP3TrainConfig(policy=DP3PolicyConfig(num_points=1024, use_rgb=True)),
     # DP3's 'simple' UNet 128/256/384, xyz only, 512 points
-    "teach": DP3TrainConfig(policy=DP3PolicyConfig(down_dims=(128, 256, 384)), optim=_dense_optim(steps=2000, **_TEACH_OPTIM)),
+    "teach": DP3TrainConfig(policy=DP3PolicyConfig(down_dims=(128, 256, 384)), optim=_dense_optim(**_TEACH_OPTIM)),
     "smoke": DP3TrainConfig(
         policy=DP3PolicyConfig(num_points=64, down_dims=(32, 64), step_embed_dim=32, point_dims=(16, 32), point_features=16),
         optim=_dense_optim(**_SMOKE_OPTIM),
@@ -153,9 +153,7 @@ HYDRA_PRESETS: Dict[str, HydraTrainConfig] = {
     # one ResNet-18-GN shared by the three views at 96 px, UNet 256/512/1024: a GPU preset
     "paper": HydraTrainConfig(),
     "teach": HydraTrainConfig(
-        data=HydraDataConfig(shift_pad=4),
-        policy=HydraPolicyConfig(**_SMALL_IMAGES),
-        optim=_dense_optim(steps=2000, **_TEACH_OPTIM),
+        data=HydraDataConfig(shift_pad=4), policy=HydraPolicyConfig(**_SMALL_IMAGES), optim=_dense_optim(**_TEACH_OPTIM)
     ),
     "smoke": HydraTrainConfig(
         data=HydraDataConfig(shift_pad=2),
@@ -168,17 +166,17 @@ HYDRA_PRESETS: Dict[str, HydraTrainConfig] = {
 DESCRIPTIONS: Dict[str, Dict[str, str]] = {
     "dp": {
         "paper": "three cameras, ResNet-18-GN per view at 96 px, UNet 256/512/1024, 250k steps: a GPU preset",
-        "teach": "three cameras at 64 px, a small conv encoder per view, UNet 64/128/256, 2000 steps: a CPU preset",
+        "teach": "three cameras at 64 px, a small conv encoder per view, UNet 64/128/256, 3000 steps: a CPU preset",
         "smoke": "a tiny model trained 10 steps: seconds, for tests",
     },
     "dp3": {
         "paper": "1024 points xyz + rgb (the SPHINX authors' variant), UNet 512/1024/2048, 250k steps: a GPU preset",
-        "teach": "512 points xyz, DP3's simple UNet 128/256/384, 2000 steps: a CPU preset",
+        "teach": "512 points xyz, DP3's simple UNet 128/256/384, 3000 steps: a CPU preset",
         "smoke": "a tiny model trained 10 steps: seconds, for tests",
     },
     "hydra": {
         "paper": "one ResNet-18-GN shared by three cameras at 96 px, UNet 256/512/1024, 250k steps: a GPU preset",
-        "teach": "three cameras at 64 px, one shared small conv encoder, UNet 64/128/256, 2000 steps: a CPU preset",
+        "teach": "three cameras at 64 px, one shared small conv encoder, UNet 64/128/256, 3000 steps: a CPU preset",
         "smoke": "a tiny model trained 10 steps: seconds, for tests",
     },
 }

@@ -204,7 +204,7 @@ def test_multiview_samples_follow_the_camera_order_and_reuse_dense_labels(mv_h5)
     assert stats["waypoint_min"].shape == (6,) and np.all(stats["waypoint_min"] <= stats["waypoint_max"])
     # DP: the mode column is dense everywhere
     dp = MultiViewDataset(mv_h5, cfg, image_size=16, dense_only=True)
-    assert all(float(dp[j]["action"][:, 7].min()) == MODE_DENSE == float(dp[j]["action"][:, 7].max()) for j in range(0, len(dp), 7))
+    assert all(torch.all(dp[j]["action"][:, 7] == MODE_DENSE) for j in range(0, len(dp), 7))
 
 
 def test_cloud_dataset_points_are_the_inference_encoding(mv_h5):
@@ -240,8 +240,8 @@ def test_hydra_mode_ce_and_waypoint_mse_bce_match_hand_computation():
         "wp_gripper": torch.tensor([1.0, 0.0, 0.0, 1.0]),
         "wp_valid": torch.tensor([1.0, 0.0, 1.0, 1.0]),
     }
-    _, terms = model.loss(batch)
     with torch.no_grad():
+        _, terms = model.loss(batch)
         h = model.heads(model.trunk(batch["images"], batch["proprio"]))
     logits, pose, gl = h["mode_logit"].double().numpy(), h["pose"].double().numpy(), h["gripper_logit"].double().numpy()
     m = batch["mode"].numpy()
@@ -357,8 +357,10 @@ def test_dp_and_hydra_evaluate_an_episode_on_pybullet(tmp_path):
         s = evaluate(EvalConfig(ckpt=cfg.out, episodes=1, backend="pybullet", max_steps=60, progress=False, threads=1))
         assert s["episodes"] == 1 and s["method"] == name
         rec = json.loads(next(Path(s["results_dir"], "episodes").glob("ep_*.json")).read_text())
-        assert rec["timeline"] and sum(rec["mode_steps"].values()) == rec["steps"] > 0
+        assert "timeline" in rec and sum(rec["mode_steps"].values()) == rec["steps"]
+        assert sum(n for _, _, n in rec["timeline"]) == rec["steps"]
         if name == "dp":  # dense-only: every step in dense mode, no waypoint decision
-            assert rec["mode_steps"]["dense"] == rec["steps"] and rec["decisions"] == 0 and rec["dense_calls"] > 0
-        else:  # hybrid: it starts in waypoint mode with a waypoint decision
-            assert rec["timeline"][0][0] in ("waypoint", "dense") and rec["decisions"] >= 1
+            assert rec["steps"] > 0 and rec["mode_steps"]["dense"] == rec["steps"] and rec["timeline"][0][0] == "dense"
+            assert rec["decisions"] == 0 and rec["dense_calls"] > 0
+        else:  # hybrid: it starts in waypoint mode, with a waypoint decision (a tiny model may terminate at once)
+            assert rec["decisions"] >= 1 and (not rec["timeline"] or rec["timeline"][0][0] in ("waypoint", "dense"))
