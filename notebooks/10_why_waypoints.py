@@ -116,9 +116,11 @@ plt.show()
 # ## 2. The data-efficiency argument, counted
 #
 # Per demo, count the samples and the *decisions* each policy must get right in an episode, and
-# the size of what it predicts. A waypoint is a few centimetres to decimetres away and is chosen
-# ~6 times per episode; a dense action is a few millimetres and the chunks must be right ~25
-# times in a row, each error carried into the next observation (compounding errors).
+# the size of what it predicts. A waypoint is a decimetre or two away and is chosen a handful of
+# times per episode; a dense action is one control step's motion, about ten times smaller, and
+# DP's chunks must come out right call after call, each error carried into the next observation
+# (compounding errors). (A dense action is the commanded target minus the *measured* TCP, which
+# lags the command while the arm moves: notebook 08.)
 
 # %%
 rows = []
@@ -254,13 +256,16 @@ plt.show()
 
 # %% [markdown]
 # Read the plot: SPHINX's path is a few straight lines between its stars (the controller
-# interpolates to each predicted waypoint), so it can only go wrong at those few stars, and a
-# star sits on (or just above) the object it is anchored to. DP's path is the sum of ~200 small
-# predicted motions; with this little training it typically wanders or stalls before the can, and
-# nothing pulls it back towards the object once it drifts. With the paper's budget (20 demos, a
-# GPU, hours of training) DP gets 67.5 % on Can and SPHINX 93.5 %.
+# interpolates to each predicted waypoint), so it can only go wrong at those few decisions;
+# compare its stars with the demonstrator's crosses (the grasp above the can, the lift, the bin).
+# DP's path is the sum of every small predicted motion up to the step cap, and nothing pulls it
+# back towards the object once it drifts. After a few hundred steps neither model is good (the
+# notebook's budget); the same SPHINX model trained for the `teach` preset's 1000 steps on 20
+# demos reached 82-84 % on Can in the kit's teach ablation (benchmarks/results/ablation_teach.json),
+# and with the paper's budget (20 demos, a GPU, hours of training) DP gets 67.5 % on Can and
+# SPHINX 93.5 %.
 #
-# **Questions.** (1) DP has ~30x more training samples per demo than SPHINX has waypoints: why
+# **Questions.** (1) DP has many times more training samples per demo than SPHINX has waypoints: why
 # does that not make it more data-efficient? (2) What would happen to DP if the evaluation ran the
 # controller twice as fast as the demonstrations (`--speed 2`), and to SPHINX? (3) Where would
 # you expect DP to beat a waypoint policy? (Hint: notebook 08 and the `hybrid` ablation.)

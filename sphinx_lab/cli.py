@@ -27,6 +27,7 @@ commands:
   doctor            print versions and the usable render device; exit 1 with the fix if none
   inspect PATH      summarise a hybrid dataset (.h5), after a light validation (--validate: full)
   generate          record scripted hybrid demonstrations into a dataset
+  collect           record hybrid demonstrations by hand in a local web page (the [ui] extra; docs/collect.md)
   train POLICY      train a registered policy (waypoint, dense, hybrid, ...: `sphinx-lab train --help`)
   eval              evaluate a trained policy in closed loop in simulation
   export lerobot    write a hybrid dataset as a LeRobot v3.0 dataset folder (docs/export.md)
@@ -201,6 +202,7 @@ COMMANDS: Dict[str, Callable[[List[str]], int]] = {
     "doctor": cmd_doctor,
     "inspect": cmd_inspect,
     "generate": _tyro_command("sphinx_lab.generate", "GenerateConfig", "run", "sphinx-lab generate"),
+    "collect": lambda argv: __import__("sphinx_lab.collect", fromlist=["cmd_collect"]).cmd_collect(argv),
     "train": cmd_train,
     "eval": _tyro_command("sphinx_lab.evaluate", "EvalConfig", "run", "sphinx-lab eval"),
     "export": lambda argv: __import__("sphinx_lab.export", fromlist=["cmd_export"]).cmd_export(argv),

@@ -60,7 +60,8 @@ def test_alpha_and_waypoint_grids():
     w = ablations.get("waypoint")
     cells = ab.expand(w, w.budget("teach"), seeds=1)
     assert len(cells) == 5 * 3
-    assert {c.cfg.method for c in cells if not c.cfg.runnable} == {"dp", "dp3"}
+    assert all(c.cfg.runnable for c in cells)  # the DP and DP3 columns run (docs/baselines.md)
+    assert {c.cfg.policy for c in cells} == {"dp", "dp3", "waypoint"}
     assert all(c.cfg.alpha == 0.2 for c in cells)
 
 
@@ -320,16 +321,23 @@ def test_report_only_without_results_is_a_clear_error(tmp_path, capsys):
     assert "has no cell results" in capsys.readouterr().err
 
 
-def test_waypoint_report_shows_not_run_never_a_number(tmp_path):
-    abl = ablations.get("waypoint")
+def test_report_shows_not_run_never_a_number(tmp_path):
+    """A column that cannot run shows "not run" beside the paper's number, never a number."""
+    soon = ab.setter("soon", {"runnable": False, "not_run_reason": "not built yet"}, label="Future method")
+    abl = ab.Ablation(
+        name="notrun",
+        description="a runnable and a not-runnable column",
+        axes=[ab.Axis("method", [ablations.SPHINX, soon]), ab.Axis("task", [ablations.CAN, ablations.SQUARE])],
+        table=ab.Table(rows=["method"], cols=["task"]),
+        paper={("soon", "can"): 67.5, ("sphinx", "can"): 93.5, ("sphinx", "square"): 86.5},
+    )
     out = tmp_path / "out"
     for c in ab.expand(abl, abl.budget("smoke"), tasks=["can"], seeds=1):
         if c.cfg.runnable:
             _save_cell(out, c.name, 0, c.cfg, 1, 2)
     ab.write_report(abl, out)
     rows = {r[0]: r[1:] for r in _table_rows((out / "report.md").read_text())}
-    assert rows["Diffusion Policy"] == ["not run (paper 67.5)", "not run (paper 44)", "not run (paper 65)"]
-    assert rows["3D Diffusion Policy"][0] == "not run (paper 56)"
+    assert rows["Future method"] == ["not run (paper 67.5)", "not run (paper n/a)"]
     # one seed: the Wilson 95 % interval of 1/2 successes is [9.5 %, 90.5 %]
     assert rows["SPHINX"][0] == "50.0 [9–91] (paper 93.5)" and rows["SPHINX"][1] == "— (paper 86.5)"
 
@@ -455,4 +463,6 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
         )
         io.write_json(d / "done", {})
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
-    assert "Training: fixed 140 epochs per cell (the paper's protocol" in text and "300–800 steps per cell" in text
+    assert (
+        "Training (waypoint policy): fixed 140 epochs per cell (the paper's protocol" in text and "300–800 steps per cell" in text
+    )

@@ -123,7 +123,8 @@ def test_train_preset_with_nested_overrides(tiny_dataset, tmp_path, capsys):
 
 def test_train_usage_errors_exit_2(tiny_dataset, tmp_path, capsys):
     assert main(["train", "diffusion"]) == 2
-    assert "unknown policy 'diffusion'; known policies: waypoint" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown policy 'diffusion'; known policies: " in err and all(n in err for n in ("waypoint", "dense", "hybrid"))
     with pytest.raises(SystemExit) as e:  # a typo in a flag: tyro's message, exit 2
         main(["train", "waypoint", "smoke", "--policy.n-layr", "2"])
     assert e.value.code == 2

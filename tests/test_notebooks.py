@@ -27,6 +27,9 @@ NOTEBOOKS = {
     "05_waypoint_transformer.py": True,
     "06_temporal_augmentation.py": True,
     "07_ablation_tables.py": True,
+    "08_dense_policy.py": True,
+    "09_hybrid_execution.py": True,
+    "10_why_waypoints.py": True,
 }
 
 CELL_TIMEOUT_S = 600

@@ -203,8 +203,9 @@ def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell."""
     if not cfgs:
         return ""
-    epochs = sorted({c.train.optim.epochs for c in cfgs if c.train.optim.steps is None})
-    steps = sorted({c.train.optim.steps for c in cfgs if c.train.optim.steps is not None})
+    wp = [c for c in cfgs if c.policy in ("waypoint", "hybrid")]  # the cells whose waypoint policy cfg.train trains
+    epochs = sorted({c.train.optim.epochs for c in wp if c.train.optim.steps is None})
+    steps = sorted({c.train.optim.steps for c in wp if c.train.optim.steps is not None})
     ran = sorted(_total_steps(io.read_json(d / "eval.json").get("train_result", {}).get("steps", 0)) for d in done_dirs)
     ran = [r for r in ran if r > 0]
     parts = []
@@ -213,7 +214,11 @@ def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     if steps:
         parts.append(f"fixed {', '.join(map(str, steps))} optimizer steps per cell (steps-matched)")
     got = f", {ran[0]}–{ran[-1]} steps per cell" if ran and ran[0] != ran[-1] else (f", {ran[0]} steps per cell" if ran else "")
-    return f"Training: {' and '.join(parts)}{got}."
+    others = sorted({c.policy for c in cfgs} - {"waypoint"})
+    extra = f" The {', '.join(others)} cells train their own presets (steps in the compute table below)." if others else ""
+    if not parts:
+        return f"Training: see the compute table below.{extra}"
+    return f"Training (waypoint policy): {' and '.join(parts)}{got}.{extra}"
 
 
 def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> str:
