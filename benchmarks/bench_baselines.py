@@ -27,14 +27,18 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
 import torch
 import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import bare_adamw_steps, trainer_steps  # noqa: E402
 
 from sphinx_lab import io, registry
 from sphinx_lab import train_baselines as tb
@@ -69,27 +73,12 @@ class BenchConfig:
 def bare_loop(name: str, cfg, stats: dict, batches: list, steps: int, warmup: int) -> list:
     """Seconds of each step of forward + loss + backward + AdamW on pre-made batches (warm-up excluded)."""
     torch.manual_seed(0)
-    model = tb.BASELINES[name].make_model(cfg.policy, stats).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-    ts = []
-    for i in range(warmup + steps):
-        t = time.perf_counter()
-        loss, _ = model.loss(batches[i % len(batches)])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if i >= warmup:
-            ts.append(time.perf_counter() - t)
-    return ts
+    return bare_adamw_steps(tb.BASELINES[name].make_model(cfg.policy, stats), cfg.optim, batches, steps, warmup)
 
 
 def trainer_loop(name: str, cfg, steps: int, warmup: int) -> list:
     """Seconds of each step of the registered ``train`` (its own log timer), warm-up excluded."""
-    with tempfile.TemporaryDirectory() as d:
-        c = replace(cfg, out=d, progress=False, log_every=1, ckpt_every=10**9, optim=replace(cfg.optim, steps=warmup + steps))
-        registry.get_policy(name).train(c)
-        el = [json.loads(x)["elapsed_s"] for x in open(os.path.join(d, "log.jsonl"))]  # cumulative wall time per step
-    return np.diff(el)[max(warmup - 1, 0) :].tolist()
+    return trainer_steps(registry.get_policy(name).train, cfg, steps, warmup)
 
 
 def bench_one(name: str, cfg: BenchConfig, data: str) -> dict:

@@ -23,13 +23,17 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import bare_adamw_steps, trainer_steps  # noqa: E402
 
 from sphinx_lab import io
 from sphinx_lab.data.dense_dataset import collate
@@ -61,27 +65,12 @@ class BenchConfig:
 def bare_loop(tcfg: DenseTrainConfig, stats: dict, batches: list, steps: int, warmup: int) -> list:
     """Seconds of each step of forward + loss + backward + AdamW on pre-made batches (warm-up excluded)."""
     torch.manual_seed(0)
-    model = DensePolicy(tcfg.policy, stats).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.optim.lr, weight_decay=tcfg.optim.weight_decay)
-    ts = []
-    for i in range(warmup + steps):
-        t = time.perf_counter()
-        loss, _ = model.loss(batches[i % len(batches)])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if i >= warmup:
-            ts.append(time.perf_counter() - t)
-    return ts
+    return bare_adamw_steps(DensePolicy(tcfg.policy, stats), tcfg.optim, batches, steps, warmup)
 
 
 def trainer_loop(tcfg: DenseTrainConfig, steps: int, warmup: int) -> list:
     """Seconds of each step of ``train_dense.run`` (its own log timer, dataset loading excluded), warm-up excluded."""
-    with tempfile.TemporaryDirectory() as d:
-        cfg = replace(tcfg, out=d, progress=False, log_every=1, ckpt_every=10**9, optim=replace(tcfg.optim, steps=warmup + steps))
-        run(cfg)
-        el = [json.loads(x)["elapsed_s"] for x in open(os.path.join(d, "log.jsonl"))]  # cumulative wall time per step
-    return np.diff(el)[max(warmup - 1, 0) :].tolist()
+    return trainer_steps(run, tcfg, steps, warmup)
 
 
 def main(cfg: BenchConfig) -> dict:

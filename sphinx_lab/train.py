@@ -33,6 +33,7 @@ from sphinx_lab.data.waypoint_dataset import WaypointDataset, WaypointDatasetCon
 from sphinx_lab.policies.waypoint import WaypointPolicy, WaypointPolicyConfig
 from sphinx_lab.trainer import (  # noqa: F401 (re-exported: the loop's helpers were born here)
     OptimConfig,
+    RunFields,
     code_version,
     cosine_lr,
     dataset_fingerprint,
@@ -46,7 +47,7 @@ from sphinx_lab.trainer import (  # noqa: F401 (re-exported: the loop's helpers 
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(RunFields):
     """Training run of a waypoint policy: the dataset, the policy, the optimizer, the run."""
 
     dataset: str = "data/can.h5"
@@ -61,22 +62,8 @@ class TrainConfig:
     """The model: variant (method), size, points per cloud, loss weights, inference read-out."""
     optim: OptimConfig = field(default_factory=OptimConfig)
     """Optimizer, schedule, EMA and run length."""
-    num_workers: int = 0
-    """DataLoader worker processes (0: load in the training process)."""
-    threads: Optional[int] = None
-    """torch intra-op threads (None: torch's default)."""
-    device: str = "auto"
-    """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
-    bf16: bool = False
-    """bfloat16 autocast for the forward pass (helps transformers on CPUs with avx512_bf16; makes conv nets slower)."""
-    log_every: int = 10
-    """Write a log line every N steps."""
     ckpt_every: int = 200
     """Write the checkpoint every N steps."""
-    progress: bool = True
-    """Show a tqdm progress bar."""
-    stop_after: Optional[int] = None
-    """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
 
 
 PRESETS: Dict[str, TrainConfig] = {

@@ -30,7 +30,7 @@ from sphinx_lab.policies.dp import DPPolicy, DPPolicyConfig
 from sphinx_lab.policies.dp3 import DP3Policy, DP3PolicyConfig
 from sphinx_lab.policies.hydra import HydraPolicy, HydraPolicyConfig
 from sphinx_lab.train_dense import _dense_optim
-from sphinx_lab.trainer import OptimConfig, fit
+from sphinx_lab.trainer import OptimConfig, RunFields, fit
 
 # ----------------------------------------------------------------------------------------------
 # Configs: the run fields every baseline shares, then one config per baseline
@@ -38,7 +38,7 @@ from sphinx_lab.trainer import OptimConfig, fit
 
 
 @dataclass
-class BaselineRunConfig:
+class BaselineRunConfig(RunFields):
     """The run fields of every baseline (those :func:`sphinx_lab.trainer.fit` reads)."""
 
     dataset: str = "data/can.h5"
@@ -49,22 +49,6 @@ class BaselineRunConfig:
     """Seed of the weights init, batch order, noise draws and augmentations."""
     optim: OptimConfig = field(default_factory=_dense_optim)
     """Optimizer, schedule, EMA and run length (the dense policy's recipe)."""
-    num_workers: int = 0
-    """DataLoader worker processes (0: load in the training process)."""
-    threads: Optional[int] = None
-    """torch intra-op threads (None: torch's default)."""
-    device: str = "auto"
-    """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
-    bf16: bool = False
-    """bfloat16 autocast for the forward pass. Keep it off on a CPU: it makes these conv nets ~30x slower."""
-    log_every: int = 10
-    """Write a log line every N steps."""
-    ckpt_every: int = 500
-    """Write the checkpoint every N steps."""
-    progress: bool = True
-    """Show a tqdm progress bar."""
-    stop_after: Optional[int] = None
-    """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
 
 
 @dataclass

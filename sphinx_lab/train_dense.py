@@ -27,7 +27,7 @@ from sphinx_lab import io
 from sphinx_lab.config import from_dict, pick_preset, preset_cli, to_dict
 from sphinx_lab.data.dense_dataset import DenseDataset, DenseDatasetConfig, collate
 from sphinx_lab.policies.dense import DensePolicy, DensePolicyConfig
-from sphinx_lab.trainer import OptimConfig, fit
+from sphinx_lab.trainer import OptimConfig, RunFields, fit
 
 
 def _dense_optim(**kw) -> OptimConfig:
@@ -39,7 +39,7 @@ def _dense_optim(**kw) -> OptimConfig:
 
 
 @dataclass
-class DenseTrainConfig:
+class DenseTrainConfig(RunFields):
     """Training run of the dense diffusion policy: the dataset, the policy, the optimizer, the run."""
 
     dataset: str = "data/can.h5"
@@ -54,22 +54,6 @@ class DenseTrainConfig:
     """The model: image size, encoder, UNet, horizon, diffusion steps."""
     optim: OptimConfig = field(default_factory=_dense_optim)
     """Optimizer, schedule, EMA and run length."""
-    num_workers: int = 0
-    """DataLoader worker processes (0: load in the training process)."""
-    threads: Optional[int] = None
-    """torch intra-op threads (None: torch's default)."""
-    device: str = "auto"
-    """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
-    bf16: bool = False
-    """bfloat16 autocast for the forward pass. Keep it off on a CPU: it made these conv nets ~30x slower."""
-    log_every: int = 10
-    """Write a log line every N steps."""
-    ckpt_every: int = 500
-    """Write the checkpoint every N steps."""
-    progress: bool = True
-    """Show a tqdm progress bar."""
-    stop_after: Optional[int] = None
-    """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
 
 
 PRESETS: Dict[str, DenseTrainConfig] = {

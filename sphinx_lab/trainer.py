@@ -77,6 +77,29 @@ class OptimConfig:
             raise ConfigError("optim.warmup_steps and optim.weight_decay must be >= 0")
 
 
+@dataclass
+class RunFields:
+    """The run fields every training config has (:func:`fit` reads them); a policy's config
+    subclasses this and adds its ``dataset``, ``out``, ``seed``, ``optim`` and model parts."""
+
+    num_workers: int = 0
+    """DataLoader worker processes (0: load in the training process)."""
+    threads: Optional[int] = None
+    """torch intra-op threads (None: torch's default)."""
+    device: str = "auto"
+    """'auto' (cuda if available, else cpu), 'cpu' or 'cuda'."""
+    bf16: bool = False
+    """bfloat16 autocast for the forward pass (helps transformers on CPUs with avx512_bf16; makes conv nets ~30x slower)."""
+    log_every: int = 10
+    """Write a log line every N steps."""
+    ckpt_every: int = 500
+    """Write the checkpoint every N steps."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    stop_after: Optional[int] = None
+    """Stop this invocation after N more steps, leaving a checkpoint to resume from (time-sliced runs)."""
+
+
 def code_version() -> str:
     """The package version plus the git commit (and '+dirty') when run from a checkout."""
     import sphinx_lab

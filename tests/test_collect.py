@@ -6,6 +6,7 @@ on the real PyBullet backend: Go, dense jogs, Undo / Discard / Reset, Done into 
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -268,3 +269,32 @@ def test_collect_without_the_ui_extra_is_one_line_exit_2(monkeypatch, capsys, tm
     assert main(["collect", "--task", "can", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install -e .[ui]" in err and not out.exists()
+
+
+@pytest.mark.sim
+def test_collect_run_serves_and_leaves_nothing_when_nothing_is_saved(tmp_path, capsys):
+    """``sphinx-lab collect``'s run(): the page is served on localhost; stopped with no episode
+    saved, it removes the file (and lock) it created."""
+    pytest.importorskip("viser")
+    import threading
+    import urllib.request
+    from unittest import mock
+
+    import viser._client_autobuild
+
+    from sphinx_lab.collect import CollectConfig, run
+
+    out = tmp_path / "sub" / "can_human.h5"
+    stop, seen = threading.Event(), {}
+
+    def ready(app):
+        seen["html"] = urllib.request.urlopen(app.url, timeout=10).read().decode()
+        seen["url"] = app.url
+        stop.set()
+
+    cfg = CollectConfig(task="can", out=str(out), port=0, num_points=512, camera_size=64, wrist_size=32)
+    with mock.patch.object(viser._client_autobuild, "ensure_client_is_built", lambda: None):
+        assert run(cfg, ready=ready, stop=stop) == []
+    assert seen["url"].startswith("http://127.0.0.1:") and "<html" in seen["html"].lower()
+    assert f"open {seen['url']}" in capsys.readouterr().out
+    assert not out.exists() and not os.path.exists(str(out) + ".writer.lock")

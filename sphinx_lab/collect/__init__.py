@@ -15,6 +15,7 @@ like any scripted dataset.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 from typing import List, Optional
@@ -72,7 +73,8 @@ def run(cfg: CollectConfig, ready=None, stop=None) -> List[str]:
     from sphinx_lab import tasks
     from sphinx_lab.collect.app import CollectApp, serve_forever
     from sphinx_lab.collect.session import CollectSession
-    from sphinx_lab.data.writer import DatasetWriter, check_compatible
+    from sphinx_lab.data.writer import DatasetWriter, check_compatible, writer_lock_path
+    from sphinx_lab.generate import check_out
     from sphinx_lab.sim.base import SimConfig, backend_names, make_backend
 
     spec = tasks.get(cfg.task)
@@ -81,10 +83,10 @@ def run(cfg: CollectConfig, ready=None, stop=None) -> List[str]:
     if not 0 < cfg.num_points:
         raise ConfigError(f"--num-points must be positive, got {cfg.num_points}")
     out = cfg.out.format(task=spec.name)
-    existed = os.path.exists(out)
-    if existed:
+    check_out(out)  # a folder, another kind of file, an unwritable place: an error before anything is created
+    if os.path.exists(out):
         check_compatible(out, spec.name, spec.spec_hash())
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    created = [p for p in (out, writer_lock_path(out)) if not os.path.lexists(p)]
     sim_cfg = SimConfig(num_points=cfg.num_points, wrist_size=cfg.wrist_size, camera_size=cfg.camera_size)
     sim = make_backend(cfg.backend, spec, sim_cfg)
     saved: List[str] = []
@@ -103,8 +105,10 @@ def run(cfg: CollectConfig, ready=None, stop=None) -> List[str]:
                 app.close()
     finally:
         sim.close()
-        if not existed and not saved and os.path.exists(out):  # nothing recorded: leave no empty file behind
-            os.remove(out)
+        if not saved:  # nothing recorded: leave nothing behind that this run created
+            for p in created:
+                with contextlib.suppress(OSError):
+                    os.unlink(p)
     print(f"sphinx-lab collect: {len(saved)} episode(s) saved to {out}")
     return saved
 

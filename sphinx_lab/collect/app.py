@@ -35,7 +35,7 @@ JOG_MOVES = {
     "hold": ((0, 0, 0), 0),
 }
 CLICK_RGB = (255, 140, 0)
-SALIENT_RGB = (230, 20, 60)
+SALIENT_RGB = (255, 0, 255)
 
 
 def gripper_lines(opening: float) -> np.ndarray:
@@ -90,7 +90,7 @@ class CollectApp:
         centre = (lo + hi) / 2
         centre[2] = lo[2]
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + np.array([0.9, 0.0, 0.6]))
+        self.server.initial_camera.position = tuple(centre + np.array([0.7, 0.0, 0.5]))
         obs = self.session.obs
         self.cloud = sc.add_point_cloud(
             "/cloud", obs.points_xyz, obs.points_rgb, point_size=self.point_size, point_shape="circle"
@@ -99,7 +99,7 @@ class CollectApp:
         self.gripper_glyph = sc.add_line_segments("/gripper/glyph", gripper_lines(1.0), (40, 40, 40), thickness=0.003)
         self.gizmo = sc.add_transform_controls("/target", scale=0.12, depth_test=False)
         sc.add_line_segments("/target/glyph", gripper_lines(1.0), (30, 120, 255), thickness=0.003)
-        self.salient_marker = sc.add_icosphere("/salient", radius=0.008, color=SALIENT_RGB, visible=False)
+        self.salient_marker = sc.add_icosphere("/salient", radius=0.01, color=SALIENT_RGB, visible=False)
         self.history_nodes: List[Any] = []
         sc.on_click()(self._on_click)
         self.gizmo.on_update(self._on_gizmo)
@@ -123,10 +123,10 @@ class CollectApp:
             self.jog_z = gui.add_button_group("Jog z / yaw", ("+z", "-z", "+yaw", "-yaw"))
             self.jog_g = gui.add_button_group("Gripper", ("open", "close", "hold"))
         with gui.add_folder("Episode"):
-            self.undo_btn = gui.add_button("Undo")
+            self.undo_btn = gui.add_button("Undo", color="gray")
             self.done_btn = gui.add_button("Done", color="blue")
             self.discard_btn = gui.add_button("Discard", color="red")
-            self.reset_btn = gui.add_button("Reset")
+            self.reset_btn = gui.add_button("Reset", color="gray")
         self.history_md = gui.add_markdown("")
         self.t_xyz.on_update(self._on_fields)
         self.t_rpy.on_update(self._on_fields)
@@ -214,8 +214,9 @@ class CollectApp:
             else:
                 rows.append(f"{i + 1}. dense, {len(seg.steps)} step(s)")
         self.history_md.content = "**Episode so far**  \n" + ("  \n".join(rows) if rows else "_nothing yet_")
-        if full:
+        if full:  # a new episode: the target back on the gripper, waypoint mode
             self._snap_target()
+            self._show_mode()
         self._set_status(message)
 
     # -- callbacks -------------------------------------------------------------------------------
@@ -261,7 +262,7 @@ class CollectApp:
         self._set_target(Pose.from_arrays(h.position, h.wxyz), gizmo=False)
 
     def _snap_target(self) -> None:
-        cmd, grip = self.session.last_command()
+        _, grip = self.session.last_command()
         self._set_target(self.session.sim.get_state().ee_pose)
         self.t_open.value = grip > 0.5
 
@@ -270,10 +271,14 @@ class CollectApp:
 
     def _set_mode(self, mode: str) -> None:
         self.session.set_mode(mode)
+        self._show_mode()
+        self._set_status(f"{mode} mode")
+
+    def _show_mode(self) -> None:
+        mode = self.session.mode
         self.wp_folder.visible = mode == "waypoint"
         self.dense_folder.visible = mode == "dense"
         self.gizmo.visible = mode == "waypoint"
-        self._set_status(f"{mode} mode")
 
     def _paced(self):
         """An ``on_step`` that shows each step, paced to ``playback`` x real time; counts frames."""

@@ -1,0 +1,45 @@
+"""Step timers shared by the training-speed benchmarks: a bare loop of a model, and the real trainer.
+
+The bare loop is the model's own cost (forward + loss + backward + AdamW on pre-made batches);
+the trainer's per-step times come from its own log timer (``log.jsonl``'s cumulative
+``elapsed_s``, dataset loading excluded). Their ratio is the trainer's overhead (goal <= 1.3).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import replace
+from typing import Callable, List
+
+import numpy as np
+import torch
+
+
+def bare_adamw_steps(model: torch.nn.Module, optim, batches: list, steps: int, warmup: int) -> List[float]:
+    """Seconds of each step of forward + loss + backward + AdamW (``optim``'s lr and weight decay) on
+    ``batches`` in turn, warm-up excluded."""
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=optim.lr, weight_decay=optim.weight_decay)
+    ts = []
+    for i in range(warmup + steps):
+        t = time.perf_counter()
+        loss, _ = model.loss(batches[i % len(batches)])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if i >= warmup:
+            ts.append(time.perf_counter() - t)
+    return ts
+
+
+def trainer_steps(train: Callable, cfg, steps: int, warmup: int) -> List[float]:
+    """Seconds of each step of ``train(cfg)`` for ``warmup + steps`` steps in a temporary run folder
+    (its own log timer), warm-up excluded."""
+    with tempfile.TemporaryDirectory() as d:
+        c = replace(cfg, out=d, progress=False, log_every=1, ckpt_every=10**9, optim=replace(cfg.optim, steps=warmup + steps))
+        train(c)
+        el = [json.loads(x)["elapsed_s"] for x in open(os.path.join(d, "log.jsonl"))]  # cumulative wall time per step
+    return np.diff(el)[max(warmup - 1, 0) :].tolist()
