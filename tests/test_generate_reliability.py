@@ -342,7 +342,7 @@ def test_generate_holds_the_lock_for_its_whole_run(tmp_path, monkeypatch):
         def close(self):
             pass
 
-    def fake_record(spec, sim, seed, ctl, keep):
+    def fake_record(spec, sim, seed, ctl, keep, demonstrator="hybrid"):
         with pytest.raises(LockError) as ei:
             DatasetWriter(str(out), task="can", task_spec_hash=spec.spec_hash(), backend="pybullet", lock=True)
         seen["msg"] = str(ei.value)

@@ -217,3 +217,13 @@ def test_dense_phase_cap_and_dense_only_start():
 def test_step_cap_in_dense_mode():
     rec = _run(PointSim(), None, ScriptedDense([1.0], dx=0.001), hybrid=HybridConfig(start_mode="dense"), max_steps=13)
     assert rec["reason"] == "step_cap" and rec["steps"] == 13
+
+
+def test_generate_checks_the_demonstrator():
+    from sphinx_lab.generate import GenerateConfig
+
+    assert GenerateConfig(task="cup_stack", demonstrator="waypoint_only").demonstrator == "waypoint_only"
+    with pytest.raises(ConfigError, match="has no waypoint-only demonstrator"):
+        GenerateConfig(task="can", demonstrator="waypoint_only")  # Can has no dense phase to leave out
+    with pytest.raises(ConfigError, match="--demonstrator must be"):
+        GenerateConfig(task="cup_stack", demonstrator="human")
