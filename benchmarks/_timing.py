@@ -12,7 +12,7 @@ import os
 import tempfile
 import time
 from dataclasses import replace
-from typing import Callable, List
+from typing import Callable, List, Tuple
 
 import numpy as np
 import torch
@@ -43,3 +43,14 @@ def trainer_steps(train: Callable, cfg, steps: int, warmup: int) -> List[float]:
         train(c)
         el = [json.loads(x)["elapsed_s"] for x in open(os.path.join(d, "log.jsonl"))]  # cumulative wall time per step
     return np.diff(el)[max(warmup - 1, 0) :].tolist()
+
+
+def sample_batches(ds, collate: Callable, batch_size: int, n: int, seed: int = 0) -> Tuple[list, float]:
+    """``n`` random batches of ``ds`` for a bare loop, and the seconds one more batch takes to build
+    and collate (the data pipeline's cost per step, averaged over 3)."""
+    g = np.random.default_rng(seed)
+    batches = [collate([ds[int(i)] for i in g.integers(0, len(ds), batch_size)]) for _ in range(n)]
+    t = time.perf_counter()
+    for _ in range(3):
+        collate([ds[int(i)] for i in g.integers(0, len(ds), batch_size)])
+    return batches, (time.perf_counter() - t) / 3

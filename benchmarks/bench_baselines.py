@@ -38,7 +38,7 @@ import torch
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import bare_adamw_steps, trainer_steps  # noqa: E402
+from _timing import bare_adamw_steps, sample_batches, trainer_steps  # noqa: E402
 
 from sphinx_lab import io, registry
 from sphinx_lab import train_baselines as tb
@@ -88,12 +88,7 @@ def bench_one(name: str, cfg: BenchConfig, data: str) -> dict:
     load_s = time.perf_counter() - t
     stats = ds.normalizer_stats()
     bs = tcfg.optim.batch_size
-    g = np.random.default_rng(0)
-    batches = [collate([ds[int(i)] for i in g.integers(0, len(ds), bs)]) for _ in range(3)]
-    t = time.perf_counter()
-    for _ in range(3):
-        collate([ds[int(i)] for i in g.integers(0, len(ds), bs)])
-    data_s = (time.perf_counter() - t) / 3
+    batches, data_s = sample_batches(ds, collate, bs, 3)
     bare, full = [], []
     for _ in range(cfg.repeats):
         bare.append(bare_loop(name, tcfg, stats, batches, cfg.steps, cfg.warmup))

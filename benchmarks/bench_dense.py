@@ -25,7 +25,6 @@ import os
 import platform
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from typing import Optional
 
@@ -33,7 +32,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import bare_adamw_steps, trainer_steps  # noqa: E402
+from _timing import bare_adamw_steps, sample_batches, trainer_steps  # noqa: E402
 
 from sphinx_lab import io
 from sphinx_lab.data.dense_dataset import collate
@@ -95,12 +94,7 @@ def main(cfg: BenchConfig) -> dict:
     ds = make_dataset(tcfg)
     stats = ds.normalizer_stats()
     bs = tcfg.optim.batch_size
-    g = np.random.default_rng(0)
-    batches = [collate([ds[int(i)] for i in g.integers(0, len(ds), bs)]) for _ in range(4)]
-    t = time.perf_counter()
-    for _ in range(3):
-        collate([ds[int(i)] for i in g.integers(0, len(ds), bs)])
-    data_s = (time.perf_counter() - t) / 3
+    batches, data_s = sample_batches(ds, collate, bs, 4)
     bare, full = [], []
     for _ in range(cfg.repeats):
         bare.append(bare_loop(tcfg, stats, batches, cfg.steps, cfg.warmup))

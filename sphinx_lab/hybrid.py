@@ -123,10 +123,11 @@ OBSERVATIONS = ("wrist", "cameras", "cloud")
 full capture with the fused point cloud (point-cloud baselines such as DP3)."""
 
 
-def dense_observation(sim, wrist_camera: str, needs: str = "wrist"):
+def dense_observation(sim, wrist_camera: str, needs: str = "wrist", external: Optional[List[str]] = None):
     """What a dense-mode policy sees, rendered as cheaply as its ``needs`` allow: ``wrist`` renders
     only the wrist camera (an :class:`~sphinx_lab.sim.base.Observation` with no points),
-    ``cameras`` adds every external camera's image, ``cloud`` is the full :meth:`capture`."""
+    ``cameras`` adds every external camera's image (``external``: their names, default the
+    scene's), ``cloud`` is the full :meth:`capture`."""
     from sphinx_lab.sim.base import Observation
 
     if needs == "cloud":
@@ -134,7 +135,8 @@ def dense_observation(sim, wrist_camera: str, needs: str = "wrist"):
     st = sim.get_state()
     ext = None
     if needs == "cameras":
-        ext = {c.name: sim.render_rgb(c.name) for c in sim.spec.scene().external_cameras()}
+        names = external if external is not None else [c.name for c in sim.spec.scene().external_cameras()]
+        ext = {n: sim.render_rgb(n) for n in names}
     return Observation(
         points_xyz=np.zeros((0, 3), np.float32),
         points_rgb=np.zeros((0, 3), np.uint8),
@@ -205,8 +207,11 @@ def rollout(
     t0 = time.time()
     state = sim.reset(seed)
     ctl = WaypointController(ctl_cfg)
-    wrist = sim.spec.scene().wrist_camera()
+    scene = sim.spec.scene()  # camera names once per episode, not at every dense call
+    wrist = scene.wrist_camera()
     wrist_name = wrist.name if wrist is not None else "wrist"
+    needs = getattr(dense_policy, "observation", "wrist")
+    external = [c.name for c in scene.external_cameras()] if needs == "cameras" else None
     grip_cmd = 1.0
     steps, renders, ik_fail, dense_calls = 0, 0, 0, 0
     success, reason = False, "step_cap"
@@ -287,7 +292,7 @@ def rollout(
                     reason = "dense_cap"
                     break
                 tr = time.time()
-                obs = dense_observation(sim, wrist_name, getattr(dense_policy, "observation", "wrist"))
+                obs = dense_observation(sim, wrist_name, needs, external)
                 tp = time.time()
                 chunk = np.asarray(dense_policy.predict(obs, rng=rng)["actions"], np.float64)  # (H, 8)
                 t_render += tp - tr

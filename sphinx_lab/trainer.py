@@ -39,6 +39,7 @@ from sphinx_lab import io
 from sphinx_lab.config import flatten, to_dict
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.errors import CheckpointError, ConfigError, TrainingError
+from sphinx_lab.policies import count_parameters
 
 
 @dataclass
@@ -411,6 +412,6 @@ def fit(
         "samples_per_s": (step - start_step) * ocfg.batch_size / wall if step > start_step else None,
         "final": last,
         "dataset": ds.describe(),
-        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "parameters": count_parameters(model),
         "device": str(dev),
     }

@@ -43,7 +43,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from sphinx_lab.errors import ConfigError
-from sphinx_lab.policies import processor
+from sphinx_lab.policies import count_parameters, processor  # noqa: F401 (count_parameters is re-exported)
 
 # ----------------------------------------------------------------------------------------------
 # 1. Configuration
@@ -391,7 +391,3 @@ class DensePolicy(nn.Module):
         self.train(was_training)
         actions = self.action_norm.unnormalize(x[0]).double().cpu().numpy()  # (H, A)
         return {"actions": actions, "mode": actions[:, 7].copy(), "actions_normalized": x[0].double().cpu().numpy()}
-
-
-def count_parameters(model: nn.Module) -> int:
-    return int(sum(p.numel() for p in model.parameters()))

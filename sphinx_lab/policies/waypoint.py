@@ -42,7 +42,7 @@ import torch.nn.functional as F
 from sphinx_lab import geometry
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT  # noqa: F401 (re-exported)
 from sphinx_lab.errors import ConfigError
-from sphinx_lab.policies import losses, processor
+from sphinx_lab.policies import count_parameters, losses, processor  # noqa: F401 (count_parameters is re-exported)
 
 # ----------------------------------------------------------------------------------------------
 # 1. Configuration
@@ -428,7 +428,3 @@ class WaypointPolicy(nn.Module):
         out["mode_probs"] = mp
         out["mode"] = int(np.argmax(mp))
         return out
-
-
-def count_parameters(model: nn.Module) -> int:
-    return int(sum(p.numel() for p in model.parameters()))
