@@ -4,6 +4,7 @@
     python -m ablations.run temporal_aug --budget smoke
     python -m ablations.run temporal_aug --budget teach --tasks can,square --seeds 2 --workers 2
     python -m ablations.run temporal_aug --budget teach --report-only
+    python -m ablations.run hybrid --budget teach --only "method=hybrid,waypoint_only" --tasks cup_stack
     python -m ablations.run temporal_aug --budget paper --executor ray --ray-address auto --cpus-per-cell 4 --gpus-per-cell 0.25
 
 Before it starts it prints the grid (every cell x seed, done or to do) and an estimated cost.
@@ -17,8 +18,8 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
-from typing import List, Literal, Optional
+from dataclasses import dataclass, replace
+from typing import Dict, List, Literal, Optional
 
 import tyro
 
@@ -40,6 +41,9 @@ class RunArgs:
     paper's protocol, a GPU); `--dry-run` shows what one costs."""
     tasks: Optional[str] = None
     """Comma-separated task names to run (default: the budget's choice; smoke runs the first task only)."""
+    only: Optional[str] = None
+    """Run only these modifiers of these axes, `axis=mod1,mod2` joined by `;`, e.g.
+    `--only "method=hybrid,waypoint_only"` (other cells show as not run in the report)."""
     seeds: Optional[int] = None
     """Training seeds per grid point (default: the budget's)."""
     workers: Optional[int] = None
@@ -75,6 +79,28 @@ class RunArgs:
 
 def resolve_out(args: RunArgs) -> str:
     return args.out or os.path.join("runs", "ablations", args.name, args.budget)
+
+
+def parse_only(abl: ab.Ablation, text: str) -> Dict[str, List[str]]:
+    """``"method=hybrid,waypoint_only;task=cup_stack"`` -> {axis: [modifier, ...]}, every name checked."""
+    out: Dict[str, List[str]] = {}
+    for part in [p.strip() for p in text.split(";") if p.strip()]:
+        axis, sep, mods = part.partition("=")
+        axis = axis.strip()
+        names = [m.strip() for m in mods.split(",") if m.strip()]
+        if not sep or not names:
+            raise ab.AblationError(f"--only wants `axis=mod1,mod2` (got {part!r}); axes: {[a.name for a in abl.axes]}")
+        try:
+            known = [m.name for m in abl.axis(axis).modifiers]
+        except KeyError:
+            raise ab.AblationError(
+                f"--only: ablation '{abl.name}' has no axis '{axis}'; its axes: {[a.name for a in abl.axes]}"
+            ) from None
+        bad = [m for m in names if m not in known]
+        if bad:
+            raise ab.AblationError(f"--only: axis '{axis}' has no modifier(s) {bad}; it has {known}")
+        out[axis] = names
+    return out
 
 
 def make_executor(args: RunArgs, workers: int) -> Executor:
@@ -116,6 +142,8 @@ def _main(args: RunArgs) -> int:
         print(open(rep["report"]).read())
         return 0
     budget = abl.budget(args.budget)
+    if args.only:
+        budget = replace(budget, select={**budget.select, **parse_only(abl, args.only)})
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
