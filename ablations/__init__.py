@@ -3,7 +3,7 @@
 
 >>> import ablations
 >>> ablations.names()
-['alpha_sweep', 'hybrid', 'loss_weight', 'spatial', 'temporal_aug', 'waypoint']
+['alpha_sweep', 'hybrid', 'loss_weight', 'ood', 'spatial', 'speed', 'temporal_aug', 'transfer', 'waypoint']
 >>> ab = ablations.get("temporal_aug")
 
 Run one with ``python -m ablations.run <name>`` (see ``docs/ablations.md``).
@@ -24,6 +24,9 @@ _MODULES: Dict[str, str] = {
     "spatial": "ablations.spatial",
     "loss_weight": "ablations.loss_weight",
     "hybrid": "ablations.hybrid",
+    "ood": "ablations.ood",
+    "speed": "ablations.speed",
+    "transfer": "ablations.transfer",
 }
 
 

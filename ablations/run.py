@@ -67,6 +67,10 @@ class RunArgs:
     """Output folder (default: runs/ablations/<name>/<budget>)."""
     datasets: str = "runs/datasets"
     """Folder of the shared dataset cache (datasets are keyed by content and reused across sweeps)."""
+    models_from: Optional[str] = None
+    """Evaluate the models another sweep trained (its --out folder) wherever a cell's training config
+    matches one of its finished cells (same dataset, policy, training configs and seed), instead of
+    training again; e.g. `ood --models-from runs/ablations/hybrid/teach`."""
     report_only: bool = False
     """Only rebuild the report from the cells saved in --out; run nothing."""
     dry_run: bool = False
@@ -150,6 +154,9 @@ def _main(args: RunArgs) -> int:
         raise ab.AblationError(f"--workers must be >= 1 (got {workers})")
     executor = make_executor(args, workers)
     plan = ab.make_plan(abl, budget, out, args.datasets, seeds=args.seeds, tasks=tasks, base={"backend": args.backend})
+    if args.models_from:
+        got = ab.adopt_models(args.models_from, out)
+        print(f"[ablation] {len(got)} trained model(s) adopted from {args.models_from}", flush=True)
     print(ab.describe_plan(plan, workers), flush=True)
     if args.dry_run:
         return 0

@@ -68,6 +68,9 @@ def eval_key(
     conf.update(task=task, max_steps=int(max_steps), num_points=int(num_points), speed=float(cfg.speed))
     conf["ckpt_sha256"] = ckpt_sha256
     conf.pop("hybrid", None)
+    pert = conf.pop("perturb", None)
+    if pert is not None and pert.active:  # an unperturbed evaluation keeps the key it had before
+        conf["perturb"] = dataclasses.asdict(pert)
     if dense_sha256 is not None:
         conf["dense_ckpt_sha256"] = dense_sha256
         conf["hybrid"] = dataclasses.asdict(hybrid if hybrid is not None else cfg.hybrid)

@@ -52,6 +52,7 @@ from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, 
 )
 from sphinx_lab.hybrid import HybridConfig
 from sphinx_lab.hybrid import rollout as hybrid_rollout
+from sphinx_lab.perturb import PerturbConfig, perturb
 from sphinx_lab.policies.waypoint import WaypointPolicy
 from sphinx_lab.spec import WaypointSegment
 from sphinx_lab.stats import wilson
@@ -127,6 +128,9 @@ class EvalConfig:
     passed as ``ckpt`` alone runs dense-only for the whole episode."""
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     """The hybrid executor: mode-buffer window and thresholds, chunk length, delta clipping, dense step cap."""
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    """Evaluation-time perturbations of the task (moved cameras, distractors, shifted task parameters,
+    colour shifts; ``sphinx_lab.perturb``). The default changes nothing."""
 
     def __post_init__(self):
         self.validate()
@@ -169,6 +173,9 @@ class EvalConfig:
             raise ConfigError("--dense-ckpt must name a dense run directory or ckpt.pt (or be left unset)")
         if isinstance(self.hybrid, dict):
             self.hybrid = HybridConfig(**self.hybrid)
+        if isinstance(self.perturb, dict):
+            self.perturb = PerturbConfig(**self.perturb)
+        self.perturb.validate()
         if self.out is not None and (not isinstance(self.out, (str, os.PathLike)) or not str(self.out)):
             raise ConfigError("--out must name a folder (or be left unset for <run dir>/eval_<backend>)")
         try:
@@ -379,7 +386,7 @@ def run(cfg: EvalConfig) -> dict:
     from sphinx_lab import tasks
     from sphinx_lab.sim.base import SimConfig
 
-    spec = tasks.get(task_name)  # an unknown name: UnknownTaskError (a ConfigError)
+    spec = perturb(tasks.get(task_name), cfg.perturb)  # an unknown name: UnknownTaskError (a ConfigError)
     trained_on = ckpt.get("task")
     if trained_on and trained_on != task_name:
         print(
@@ -480,12 +487,15 @@ def run(cfg: EvalConfig) -> dict:
         "wilson95": [lo, hi],
         "reasons": reasons,
         "mean_steps": float(np.mean([r["steps"] for r in results])),
+        "mean_steps_success": float(np.mean([r["steps"] for r in results if r["success"]])) if k else None,
         "mean_decisions": float(np.mean([r["decisions"] for r in results])),
         "new_episodes": n_new,
         "wall_s": wall,
         "wall_s_per_new_episode": wall / n_new if n_new else None,
         "seed_offset": cfg.seed_offset,
         "speed": cfg.speed,
+        "perturb": cfg.perturb.describe(),
+        "perturb_config": asdict(cfg.perturb) if cfg.perturb.active else None,
         "ema": cfg.ema,
         "code_version": ckpt.get("code_version"),
         "eval_key": key["hash"],

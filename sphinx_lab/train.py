@@ -109,13 +109,35 @@ def policy_from_checkpoint(ckpt: dict, ema: bool = True, device="cpu") -> Waypoi
     return model.to(device).eval()
 
 
+LATER_POLICY_FIELDS = {"point_features": "xyzrgb"}
+"""Policy-config fields added after checkpoints existed, with the value every older checkpoint
+means: :func:`checkpoint_policy_config` leaves a field out at that value, so a default model's
+checkpoint (and its hash in the evaluation keys) is what it was before the field existed."""
+
+
+def checkpoint_policy_config(pcfg: WaypointPolicyConfig) -> dict:
+    """The policy config a checkpoint stores: every field, less :data:`LATER_POLICY_FIELDS` at
+    their old value (:func:`policy_from_checkpoint` fills a missing field with its default)."""
+    d = to_dict(pcfg)
+    for k, v in LATER_POLICY_FIELDS.items():
+        if d.get(k) == v:
+            d.pop(k)
+    return d
+
+
 def run(cfg: TrainConfig) -> dict:
     """Train (or resume) one run; returns a summary dict (steps, final losses, wall time, paths).
     The loop, checkpoints and resume are :func:`sphinx_lab.trainer.fit`'s."""
     pcfg = cfg.policy
     ds = WaypointDataset(cfg.dataset, cfg.data, seed=cfg.seed, num_points=pcfg.num_points)
     return fit(
-        cfg, lambda: WaypointPolicy(pcfg), ds, collate, kind="waypoint", policy_config=to_dict(pcfg), desc=f"train {pcfg.method}"
+        cfg,
+        lambda: WaypointPolicy(pcfg),
+        ds,
+        collate,
+        kind="waypoint",
+        policy_config=checkpoint_policy_config(pcfg),
+        desc=f"train {pcfg.method}",
     )
 
 

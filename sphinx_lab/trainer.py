@@ -282,6 +282,9 @@ def fit(
     if os.path.exists(ckpt_path):
         ck = load_checkpoint(ckpt_path, map_location=dev)
         old, new = _resume_key(ck["train_config"]), _resume_key(cfg_dict)
+        defaults = flatten(to_dict(type(cfg)()))
+        for k in [k for k in new if k not in old and new[k] == defaults.get(k, object())]:
+            del new[k]  # a field added since the checkpoint was written, left at its default
         if old != new:
             diff = sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
             raise CheckpointError(

@@ -243,3 +243,25 @@ def test_a_full_disk_during_a_checkpoint_leaves_no_temp_file(syn_path, tmp_path,
     monkeypatch.setattr(_t, "save", real_save)
     assert sorted(p.name for p in out.iterdir() if "tmp" in p.name) == []
     assert (out / "ckpt.pt").read_bytes() == before  # the old checkpoint is intact
+
+
+def test_a_checkpoint_from_before_a_new_config_field_resumes(syn_path, tmp_path):
+    """A field added to the config since the checkpoint was written, left at its default, does not
+    block resuming; the same field set to something else does."""
+    from sphinx_lab.trainer import atomic_torch_save
+
+    kw = {"dataset": syn_path, "optim.steps": 8, "progress": False, "threads": 1, "ckpt_every": 4}
+    out = str(tmp_path / "old")
+    run(preset("smoke", out=out, stop_after=4, **kw))
+    path = os.path.join(out, "ckpt.pt")
+    ck = torch.load(path, weights_only=False)
+    del ck["train_config"]["data"]["color_hue"]  # as written before the field existed
+    atomic_torch_save(ck, path)
+    assert run(preset("smoke", out=out, **kw))["resumed_from"] == 4
+    run(preset("smoke", out=str(tmp_path / "old2"), stop_after=4, **kw))
+    p2 = os.path.join(tmp_path, "old2", "ckpt.pt")
+    ck = torch.load(p2, weights_only=False)
+    del ck["train_config"]["data"]["color_hue"]
+    atomic_torch_save(ck, p2)
+    with pytest.raises(CheckpointError, match="data.color_hue"):
+        run(preset("smoke", out=str(tmp_path / "old2"), **{**kw, "data.color_hue": 5.0}))

@@ -33,6 +33,7 @@ from sphinx_lab.ablation.grid import (
     Curve,
     Modifier,
     Table,
+    Times,
     expand,
     modifier,
     setter,
@@ -41,6 +42,7 @@ from sphinx_lab.ablation.report import check_results, protocol_text, table_markd
 from sphinx_lab.ablation.results import CellResult, collect
 from sphinx_lab.ablation.sweep import (
     Plan,
+    adopt_models,
     describe_plan,
     estimate,
     machine_info,
@@ -54,6 +56,7 @@ from sphinx_lab.errors import ConfigKeyError
 from sphinx_lab.stats import wilson
 
 __all__ = [
+    "adopt_models",
     "CELL_JOIN",
     "DEFAULT_BUDGETS",
     "Ablation",
@@ -70,6 +73,7 @@ __all__ = [
     "Modifier",
     "Plan",
     "Table",
+    "Times",
     "check_results",
     "collect",
     "dataset_done_path",

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import itertools
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -60,6 +62,8 @@ class CellConfig:
     """Demonstrations the paper used for this task (what the table header shows)."""
     backend: str = "pybullet"
     """Simulator backend used for generation and evaluation (``pybullet`` or ``maniskill``)."""
+    eval_backend: Optional[str] = None
+    """Backend of the evaluation when it differs from the generation's (a transfer cell); None: ``backend``."""
     policy: str = "waypoint"
     """Which registered policy trains and evaluates the cell (``sphinx_lab.registry``)."""
     preset: str = "smoke"
@@ -107,7 +111,7 @@ class CellConfig:
         self.gen.episodes, self.gen.seed = int(self.demos), int(self.data_seed)
         self.train.seed = int(self.seed)
         self.dense.seed = int(self.seed)
-        self.eval.task, self.eval.backend = self.task, self.backend
+        self.eval.task, self.eval.backend = self.task, self.eval_backend or self.backend
         self.eval.seed_offset = self.eval_seed_start()
         revalidate(self)
         return self
@@ -123,6 +127,29 @@ class CellConfig:
             "data_seed": int(self.data_seed),
             "gen": gen,
         }
+
+    def model_request(self) -> Dict[str, Any]:
+        """The part of the config that decides the trained model: the dataset, the policy and its
+        training configs, the seed. Cells that differ only in their evaluation (a moved camera,
+        distractors, the controller's speed, the evaluation backend) share one trained model."""
+        run_only = {"dataset", "out", "progress", "threads", "num_workers", "log_every", "ckpt_every"}
+
+        def strip(c) -> Dict[str, Any]:
+            return {k: v for k, v in sorted(to_dict(c).items()) if k not in run_only}
+
+        return {
+            "dataset": self.dataset_request(),
+            "policy": self.policy,
+            "preset": self.preset,
+            "seed": int(self.seed),
+            "train": strip(self.train),
+            "dense": strip(self.dense),
+        }
+
+    def model_key(self) -> str:
+        """A short hash of :meth:`model_request` (names the shared model's record)."""
+        blob = json.dumps(self.model_request(), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
 
     def to_dict(self) -> Dict[str, Any]:
         return to_dict(self)
@@ -304,6 +331,21 @@ class Curve:
     """The x-axis label (default: ``field``)."""
     mark: Optional[float] = None
     """An x value to mark with a dotted line (e.g. the paper's choice), or None."""
+    only: Optional[List[str]] = None
+    """Plot only these modifiers of axis ``x`` (None: all), e.g. the viewpoint columns of a table
+    whose other columns are distractors."""
+
+
+@dataclass
+class Times:
+    """A report table of the time to success: mean control steps of the successful episodes (and
+    seconds at the paper's 10 Hz), with the speed-up over the cell that has modifier ``ref`` on
+    axis ``axis`` and the same modifiers elsewhere (e.g. DP at its recorded speed)."""
+
+    axis: str
+    ref: str
+    hz: float = 10.0
+    """Control rate for the seconds column (the paper's data: 10 Hz)."""
 
 
 @dataclass
@@ -340,6 +382,8 @@ class Ablation:
     """The curve plot, or None."""
     checks: List[Check] = field(default_factory=list)
     """The paper's orderings to check in the report."""
+    times: Optional[Times] = None
+    """The time-to-success table, or None."""
     notes: str = ""
     """Extra text for the report (what the table means, what the paper says)."""
 
@@ -363,8 +407,22 @@ class Ablation:
         ):
             if plot_axes is not None and plot_axes not in names:
                 raise AblationError(f"ablation '{self.name}': plot axis '{plot_axes}' is not one of {names}")
+        if self.times is not None:
+            if self.times.axis not in names:
+                raise AblationError(f"ablation '{self.name}': times axis '{self.times.axis}' is not one of {names}")
+            try:
+                self.axis(self.times.axis).get(self.times.ref)
+            except KeyError:
+                raise AblationError(
+                    f"ablation '{self.name}': times reference '{self.times.ref}' is not on axis '{self.times.axis}'"
+                ) from None
         if self.curve is not None:
             check_path(CellConfig, self.curve.field)
+            for n in self.curve.only or []:
+                try:
+                    self.axis(self.curve.x).get(n)
+                except KeyError:
+                    raise AblationError(f"ablation '{self.name}': curve plots '{n}', which axis '{self.curve.x}' lacks") from None
         for k in self.base:
             check_path(CellConfig, k)
         for ax in self.axes:  # every modifier on a fresh config: typos fail at definition time

@@ -123,6 +123,8 @@ def plot_curve(ablation: Ablation, out: Path, results: Dict[str, CellResult]) ->
         for lm in ablation.axis(lax).modifiers:
             xs, ys, es = [], [], []
             for xm in ablation.axis(xax).modifiers:
+                if curve.only is not None and xm.name not in curve.only:
+                    continue
                 d = {xax: xm.name, lax: lm.name, **{a: m.name for a, m in zip(others, other_combo)}}
                 r = results[CELL_JOIN.join(d[n] for n in names)]
                 if r.rates:

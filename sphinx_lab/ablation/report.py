@@ -199,6 +199,42 @@ def compute_table(out: Path) -> str:
     return "\n".join(lines)
 
 
+def times_table(ablation: Ablation, out: Path) -> str:
+    """Markdown table of the time to success per finished cell (see :class:`Times`): successful
+    episodes' mean control steps, seconds at ``hz`` and the speed-up over the reference cell."""
+    t = ablation.times
+    if t is None:
+        return ""
+    names = [a.name for a in ablation.axes]
+    i_ax = names.index(t.axis)
+    steps: Dict[str, Tuple[float, int, int]] = {}  # cell -> (mean steps of successes, successes, episodes)
+    for d in sorted(out.glob("cells/*/seed*")):
+        if not (d / "done").exists():
+            continue
+        e = io.read_json(d / "eval.json")
+        k, n = int(e.get("successes", 0)), int(e.get("num_episodes", 0))
+        s0, k0, n0 = steps.get(d.parent.name, (0.0, 0, 0))
+        m = e.get("mean_steps_success")
+        steps[d.parent.name] = (s0 + (float(m) * k if m is not None and k else 0.0), k0 + k, n0 + n)
+    if not steps:
+        return ""
+    lines = [
+        f"| cell | success | mean steps to success | seconds at {t.hz:g} Hz | speed-up vs {t.ref} |",
+        "|---|---|---|---|---|",
+    ]
+    for cell, (tot, k, n) in steps.items():
+        mods = cell.split(CELL_JOIN)
+        ref = CELL_JOIN.join(mods[:i_ax] + [t.ref] + mods[i_ax + 1 :])
+        mean = tot / k if k else float("nan")
+        rk = steps.get(ref)
+        ref_mean = rk[0] / rk[1] if rk and rk[1] else float("nan")
+        up = f"{ref_mean / mean:.2f}x" if k and rk and rk[1] else "—"
+        steps_txt = f"{mean:.0f}" if k else "—"
+        secs = f"{mean / t.hz:.1f}" if k else "—"
+        lines.append(f"| {cell} | {k}/{n} | {steps_txt} | {secs} | {up} |")
+    return "\n".join(lines)
+
+
 def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell."""
     if not cfgs:
@@ -305,6 +341,9 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
     comp = compute_table(out)
     if comp:
         md += ["**Compute per cell** (means over the finished seeds):", "", comp, ""]
+    times = times_table(ablation, out)
+    if times:
+        md += ["**Time to success** (successful episodes only, pooled over the finished seeds):", "", times, ""]
     checks = check_results(ablation, results)
     if checks:
         md += ["## The paper's orderings", ""]

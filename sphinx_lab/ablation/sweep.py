@@ -27,16 +27,31 @@ import numpy as np
 from sphinx_lab import io
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_job, dataset_path, generate_dataset, task_fingerprint
 from sphinx_lab.ablation.executors import Executor, Job, PoolExecutor
-from sphinx_lab.ablation.grid import Ablation, Budget, Cell, CellConfig, expand
+from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, Cell, CellConfig, expand
 
 # ------------------------------------------------------------------------------------------------
 # One cell: train -> evaluate
 # ------------------------------------------------------------------------------------------------
 
 
+def models_root(out) -> Path:
+    """The folder of a sweep's shared-model records, ``<out>/models``."""
+    return Path(out) / "models"
+
+
+def models_dir(cell_dir) -> Path:
+    """:func:`models_root` of the sweep that owns the cell folder ``<out>/cells/<cell>/seed<k>``."""
+    return models_root(Path(cell_dir).parents[2])
+
+
 def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     """Real cell: the registered policy's train entry, then its evaluation. Returns ``eval.json``'s
-    content: at least ``success_rate``, ``episodes``, ``successes`` and ``timing``."""
+    content: at least ``success_rate``, ``episodes``, ``successes`` and ``timing``.
+
+    Cells whose trained model would be the same (:meth:`CellConfig.model_key`: they differ only in
+    their evaluation) train it once: the first one trains into its own ``train/`` folder and
+    records it in ``<out>/models/<key>.json``; the others wait for it on that record's lock and
+    evaluate the recorded checkpoint (their ``train_s`` is 0 and ``train_shared_from`` names it)."""
     import torch
 
     from sphinx_lab import registry
@@ -44,18 +59,75 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     entry = registry.get_policy(cfg.policy)
     cell_dir = Path(cell_dir)
     t0 = time.time()
-    # progress off (the sweep shows one bar); threads: this worker's share of the cores
-    tcfg = dataclasses.replace(
-        entry.from_cell(cfg), dataset=str(dataset), out=str(cell_dir / "train"), progress=False, threads=torch.get_num_threads()
-    )
-    tres = entry.train(tcfg) or {}
+    rec_path = models_dir(cell_dir) / f"{cfg.model_key()}.json"
+    rec_path.parent.mkdir(parents=True, exist_ok=True)
+    shared_from = None
+    with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}"):
+        rec = io.read_json(rec_path) if rec_path.exists() else None
+        if rec is not None and Path(rec["train_dir"]).exists():
+            tres, shared_from = dict(rec["train_result"]), rec["train_dir"]
+        else:
+            # progress off (the sweep shows one bar); threads: this worker's share of the cores
+            tcfg = dataclasses.replace(
+                entry.from_cell(cfg),
+                dataset=str(dataset),
+                out=str(cell_dir / "train"),
+                progress=False,
+                threads=torch.get_num_threads(),
+            )
+            tres = entry.train(tcfg) or {}
+            tres = {k: v for k, v in tres.items() if _small(v)}
+            io.write_json(rec_path, {"train_dir": str(cell_dir / "train"), "train_result": tres, "cell": str(cell_dir)})
     t1 = time.time()
     ecfg = dataclasses.replace(
         cfg.eval, ckpt=str(tres.get("ckpt") or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
     )
+    if shared_from is not None and not tres.get("ckpt"):
+        ecfg.ckpt = shared_from
     eres = entry.evaluate(ecfg) or {}
     t2 = time.time()
-    return normalise_eval(eres, train_result=tres, train_s=t1 - t0, eval_s=t2 - t1)
+    out = normalise_eval(eres, train_result=tres, train_s=0.0 if shared_from else t1 - t0, eval_s=t2 - t1)
+    if shared_from:
+        out["train_shared_from"] = shared_from
+    return out
+
+
+def adopt_models(src_out, dst_out) -> List[str]:
+    """Record the models trained by the finished cells of another sweep (folder ``src_out``) in
+    ``dst_out``'s shared-model records, so that a cell of this sweep whose :meth:`CellConfig.model_key`
+    matches evaluates that model instead of training it again (e.g. ``ood`` evaluating the models
+    ``hybrid`` trained). Records already there win. Returns the adopted keys."""
+    src, dst = Path(src_out), models_root(dst_out)
+    if not (src / "cells").is_dir():
+        raise AblationError(f"--models-from {src} holds no ablation cells; pass the --out folder of a finished sweep")
+    dst.mkdir(parents=True, exist_ok=True)
+    adopted = []
+    for d in sorted(src.glob("cells/*/seed*")):
+        if not (d / "done").exists() or not (d / "train").is_dir():
+            continue
+        cfg = CellConfig.from_dict(io.read_json(d / "config.json")["cell"])
+        rec = dst / f"{cfg.model_key()}.json"
+        if rec.exists():
+            continue
+        tres = io.read_json(d / "eval.json").get("train_result", {})
+        if tres.get("ckpt") and not Path(tres["ckpt"]).exists():  # a relative path from another cwd
+            continue
+        io.write_json(rec, {"train_dir": str(d / "train"), "train_result": tres, "cell": str(d), "adopted_from": str(src)})
+        adopted.append(cfg.model_key())
+    return adopted
+
+
+def spread_shared(cells: Sequence[Cell]) -> List[Cell]:
+    """``cells`` reordered so that the first cell of every shared model comes first (stable
+    otherwise): with several workers the trainings run side by side and the cells that only
+    evaluate a shared model follow, instead of waiting on a worker that trains it."""
+    rank: Dict[str, int] = {}
+    order = []
+    for i, c in enumerate(cells):
+        k = c.cfg.model_key() if c.cfg.runnable else f"_{i}"
+        order.append((rank.get(k, 0), i, c))
+        rank[k] = rank.get(k, 0) + 1
+    return [c for _, _, c in sorted(order, key=lambda t: (t[0], t[1]))]
 
 
 def normalise_eval(
@@ -140,9 +212,10 @@ def measured_costs(out: Path, budget: Budget) -> Dict[str, float]:
         try:
             r = io.read_json(p)
             t = r.get("timing", {})
-            train.append(float(t["train_s"]))
             if r.get("num_episodes"):
                 ev.append(float(t["eval_s"]) / r["num_episodes"])
+            if not r.get("train_shared_from"):  # a cell that evaluated another's model cost no training
+                train.append(float(t["train_s"]))
         except Exception:
             continue
     return {
@@ -158,7 +231,9 @@ def estimate(plan: Plan, workers: int) -> Dict[str, float]:
     c = measured_costs(plan.out, plan.budget)
     gen = sum(r["demos"] * c["gen_s_per_demo"] for p, r in plan.datasets.items() if not plan.dataset_done(p))
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
-    train = len(pending) * c["train_s"]
+    recorded = models_root(plan.out)
+    to_train = {cl.cfg.model_key() for cl in pending} - {p.stem for p in recorded.glob("*.json")} if recorded.exists() else None
+    train = (len(to_train) if to_train is not None else len({cl.cfg.model_key() for cl in pending})) * c["train_s"]
     ev = sum(cl.cfg.eval.episodes for cl in pending) * c["eval_s_per_episode"]
     ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
     wall = gen / min(workers, ndata) + (train + ev) / max(1, min(workers, max(1, len(pending))))
@@ -316,7 +391,7 @@ def run_sweep(
             if plan.cell_dataset[c.key] in bad_data:
                 failed[c.key] = bad_data[plan.cell_dataset[c.key]]
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
-        jobs = [c for c in todo if c.key not in failed]
+        jobs = spread_shared([c for c in todo if c.key not in failed])
         bar = tqdm(total=len(jobs), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
 
         def finished(cell: Cell, result=None, error: Optional[BaseException] = None, tb: str = ""):

@@ -21,7 +21,13 @@ Per sample (each time it is drawn):
    :func:`sphinx_lab.policies.processor.encode_observation`, the encoder the policy uses at inference;
 3. one random translation ``U(-5 cm, 5 cm)`` per axis is added to the points, the target waypoint
    position, the click and the proprio position;
-4. RGB (0..1) gets Gaussian noise ``N(0, 0.03)``.
+4. only when a ``color_*`` field is set (off by default): one colour-jitter draw per sample
+   (brightness, contrast, saturation, hue; :mod:`sphinx_lab.data.color_aug`), the same for all
+   of its points;
+5. RGB (0..1) gets Gaussian noise ``N(0, 0.03)``.
+
+The random FPS start of step 2 and steps 3-5 happen only with ``augment`` (training); inference
+(:meth:`sphinx_lab.policies.waypoint.WaypointPolicy.predict`) applies none of them.
 
 There is no coordinate normalisation (as in the authors' code).
 """
@@ -36,6 +42,7 @@ import torch
 from torch.utils.data import Dataset
 
 from sphinx_lab import geometry
+from sphinx_lab.data import color_aug
 from sphinx_lab.data.format import MODE_DENSE, MODE_TERMINATE, MODE_WAYPOINT, DatasetError
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.errors import ConfigError
@@ -141,9 +148,29 @@ class WaypointDatasetConfig:
     mode_only_samples: bool = True
     """Add mode-only samples at the start of dense segments and at terminate steps."""
     augment: bool = True
-    """Apply the random translation, rgb noise and random FPS start (False: deterministic)."""
+    """Apply the random translation, colour jitter, rgb noise and random FPS start (False: deterministic)."""
     max_episodes: Optional[int] = None
     """Use only the first N episodes of the file (None: all)."""
+    color_brightness: float = 0.0
+    """Colour jitter, brightness: each sample's rgb is scaled by one factor drawn from
+    U(max(0, 1 − j), 1 + j) (torchvision's ColorJitter); 0 disables it. See docs/transfer.md."""
+    color_contrast: float = 0.0
+    """Colour jitter, contrast: each sample's rgb is blended with its mean grey level by one factor
+    drawn from U(max(0, 1 − j), 1 + j); 0 disables it."""
+    color_saturation: float = 0.0
+    """Colour jitter, saturation: each point is blended with its own grey level by one factor
+    drawn per sample from U(max(0, 1 − j), 1 + j); 0 disables it."""
+    color_hue: float = 0.0
+    """Colour jitter, hue: each sample's HSV hue is turned by one angle drawn from U(−h, h)
+    degrees (0 <= h <= 180); 0 disables it."""
+
+    def __post_init__(self):
+        for name in ("color_brightness", "color_contrast", "color_saturation"):
+            v = getattr(self, name)
+            if not (0.0 <= float(v) <= 10.0):
+                raise ConfigError(f"data.{name} must be a jitter strength in [0, 10] (0 = off), got {v}")
+        if not (0.0 <= float(self.color_hue) <= 180.0):
+            raise ConfigError(f"data.color_hue must be a hue range in degrees in [0, 180] (0 = off), got {self.color_hue}")
 
 
 class WaypointDataset(Dataset):
@@ -281,6 +308,10 @@ class WaypointDataset(Dataset):
             wp[:3] += shift
             proprio[:3] += shift
             click += shift
+        jitter = (cfg.color_brightness, cfg.color_contrast, cfg.color_saturation, cfg.color_hue)
+        if cfg.augment and color_aug.enabled(*jitter):  # one draw per sample, shared by all its points
+            draw = color_aug.sample_jitter(rng, *jitter)
+            rgb = color_aug.color_jitter(rgb, **draw)
         if cfg.augment and cfg.rgb_noise > 0:
             rgb = rgb + rng.normal(0.0, cfg.rgb_noise, size=rgb.shape).astype(np.float32)
         return {

@@ -26,6 +26,9 @@ Model inputs (:func:`to_model_inputs`, what ``WaypointPolicy.forward`` takes), b
 
     xyz (B, N, 3), rgb (B, N, 3), proprio (B, 7)      float32 torch tensors; B = P passes at inference
 
+The point tokens read :func:`point_inputs` of them: ``(x, y, z, r, g, b)`` (the default) or, with
+``WaypointPolicyConfig.point_features = "xyz"``, ``(x, y, z)`` only.
+
 The dense policy's observation (wrist image + proprio, :func:`encode_dense_observation`) is
 processed by the functions at the end of this module, shared the same way by
 :class:`sphinx_lab.data.dense_dataset.DenseDataset` and :meth:`sphinx_lab.policies.dense.DensePolicy.predict`.
@@ -44,6 +47,8 @@ PROPRIO_DIM = 7
 """ee position (3) + ee tool-Euler (3) + gripper opening (1)."""
 POINT_DIM = 6
 """Per-point features: xyz (3) + rgb (3)."""
+POINT_FEATURES: Dict[str, int] = {"xyzrgb": 6, "xyz": 3}
+"""``WaypointPolicyConfig.point_features`` -> the width of a point token's input (:func:`point_inputs`)."""
 
 
 def encode_proprio(ee_pos, ee_quat, gripper) -> np.ndarray:
@@ -98,6 +103,16 @@ def to_model_inputs(enc: Dict[str, np.ndarray], device: Optional[torch.device] =
     if prop.ndim == 1:
         prop = prop[None].expand(xyz.shape[0], -1)
     return {"xyz": xyz, "rgb": rgb, "proprio": prop}
+
+
+def point_inputs(xyz: torch.Tensor, rgb: torch.Tensor, features: str = "xyzrgb") -> torch.Tensor:
+    """The per-point input of the point tokens: ``xyzrgb`` -> cat(xyz, rgb) (..., N, 6); ``xyz`` ->
+    xyz (..., N, 3), the colours dropped (a model built so never reads them)."""
+    if features == "xyzrgb":
+        return torch.cat([xyz, rgb], dim=-1)
+    if features == "xyz":
+        return xyz
+    raise ValueError(f"unknown point features {features!r}; choose one of {sorted(POINT_FEATURES)}")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -13,7 +13,8 @@ Read this file top to bottom:
    ============== ============================================ ===============================
 
 2. Tokens. Each point ``(x, y, z, r, g, b)`` (world metres, rgb in 0..1) goes through one shared
-   ``Linear(6 → D)``. Three learned tokens (translation, rotation, gripper) and one proprio token
+   ``Linear(6 → D)`` (``point_features="xyz"``: ``(x, y, z)`` through ``Linear(3 → D)``, the
+   colours never read). Three learned tokens (translation, rotation, gripper) and one proprio token
    ``Linear(7 → D)`` (ee position, ee tool-Euler, gripper opening) are appended. There is no
    positional embedding and no causal mask: the cloud is a set.
 3. Backbone: a pre-LN GPT-2 style transformer (:class:`Block`), GELU MLP of width 4·D, dropout.
@@ -85,6 +86,10 @@ class WaypointPolicyConfig:
     """k of the top-k read-out, per FPS pass (authors: 3)."""
     fps_passes: int = 3
     """Farthest-point-sampling passes with random starts at inference (authors: 3)."""
+    point_features: str = "xyzrgb"
+    """What each point token reads: 'xyzrgb' (position and colour, the paper's) or 'xyz' (position
+    only: the model never sees the colours, e.g. to transfer between simulators whose colours
+    differ; docs/transfer.md)."""
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -95,6 +100,8 @@ class WaypointPolicyConfig:
             raise ConfigError(f"unknown selection {self.selection!r}; choose one of {sorted(READOUTS)}")
         if self.offset_weighting not in ("soft", "mask"):
             raise ConfigError(f"offset_weighting must be 'soft' or 'mask', got {self.offset_weighting!r}")
+        if self.point_features not in processor.POINT_FEATURES:
+            raise ConfigError(f"unknown point_features {self.point_features!r}; choose one of {sorted(processor.POINT_FEATURES)}")
         if self.num_points < 1 or self.topk < 1 or self.fps_passes < 1:
             raise ConfigError("num_points, topk and fps_passes must be >= 1")
 
@@ -314,7 +321,7 @@ class WaypointPolicy(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.n_embd
-        self.point_embed = nn.Linear(6, d)  # xyz + rgb -> D, shared by all points
+        self.point_embed = nn.Linear(processor.POINT_FEATURES[cfg.point_features], d)  # xyz + rgb (or xyz) -> D, shared
         self.proprio_embed = nn.Linear(7, d)  # ee pos, ee tool-Euler, gripper -> D
         self.learned_tokens = nn.Parameter(torch.zeros(3, d))  # translation, rotation, gripper
         self.drop = nn.Dropout(cfg.dropout)
@@ -331,9 +338,10 @@ class WaypointPolicy(nn.Module):
             nn.init.zeros_(m.bias)
 
     def features(self, xyz: torch.Tensor, rgb: torch.Tensor, proprio: torch.Tensor) -> Dict[str, torch.Tensor]:
-        """Backbone output per token. xyz (B, N, 3), rgb (B, N, 3) in 0..1, proprio (B, 7)."""
+        """Backbone output per token. xyz (B, N, 3), rgb (B, N, 3) in 0..1 (unread with
+        ``point_features="xyz"``), proprio (B, 7)."""
         B, N, _ = xyz.shape
-        pts = self.point_embed(torch.cat([xyz, rgb], dim=-1))  # (B, N, D)
+        pts = self.point_embed(processor.point_inputs(xyz, rgb, self.cfg.point_features))  # (B, N, D)
         extra = self.learned_tokens[None].expand(B, -1, -1)  # (B, 3, D)
         prop = self.proprio_embed(proprio)[:, None]  # (B, 1, D)
         x = self.drop(torch.cat([pts, extra, prop], dim=1))  # (B, T, D), T = N + 4
