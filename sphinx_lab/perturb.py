@@ -7,7 +7,9 @@ wrapper changes only what a backend reads (its :meth:`scene` and :meth:`initial_
 on every backend (N tasks + M backends, still):
 
 * **viewpoint**: every external camera's eye turns about the vertical axis through its target by
-  ``camera_azimuth_deg`` and tilts by ``camera_elevation_deg`` (its distance to the target kept).
+  ``camera_azimuth_deg``, away from the robot (so a camera never swings into the arm; two cameras
+  on either side of the workspace both turn towards its front), and tilts by
+  ``camera_elevation_deg`` (its distance to the target kept).
   The cloud is fused in the world frame, so a waypoint policy sees the same scene from elsewhere;
   an image policy sees new pixels. The wrist camera rides on the hand and does not move.
 * **distractors**: ``distractors`` extra boxes and cylinders with random sizes and colours, put on
@@ -41,7 +43,19 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from sphinx_lab.errors import ConfigError
-from sphinx_lab.spec import Body, Box, CameraSpec, Cylinder, InitialState, Pose, Scene, SimState, TaskSpec, yaw_quat
+from sphinx_lab.spec import (
+    ROBOT_BASE_POS,
+    Body,
+    Box,
+    CameraSpec,
+    Cylinder,
+    InitialState,
+    Pose,
+    Scene,
+    SimState,
+    TaskSpec,
+    yaw_quat,
+)
 
 
 @dataclass
@@ -49,7 +63,8 @@ class PerturbConfig:
     """What an evaluation changes about a task's scene. The defaults change nothing."""
 
     camera_azimuth_deg: float = 0.0
-    """Turn every external camera about the vertical axis through its target (degrees, + = counter-clockwise seen from above)."""
+    """Turn every external camera about the vertical axis through its target by this many degrees,
+    away from the robot (negative: towards it); never past the side facing the robot."""
     camera_elevation_deg: float = 0.0
     """Tilt every external camera's eye up (+) or down (-) about its target (degrees; its elevation stays within 5-85 degrees)."""
     distractors: int = 0
@@ -121,15 +136,27 @@ class PerturbConfig:
 # ------------------------------------------------------------------------------------------------
 
 
-def orbit_camera(cam: CameraSpec, azimuth_deg: float, elevation_deg: float) -> CameraSpec:
+def orbit_camera(cam: CameraSpec, azimuth_deg: float, elevation_deg: float, away_from=None) -> CameraSpec:
     """``cam`` with its eye turned about the vertical line through its target, then tilted; the
-    eye-target distance is kept and the elevation stays within [5, 85] degrees."""
+    eye-target distance is kept and the elevation stays within [5, 85] degrees.
+
+    Without ``away_from`` a positive azimuth turns the eye counter-clockwise seen from above. With
+    ``away_from`` (an xy point, the robot's base) a positive azimuth turns it *away* from that
+    point, never past the side opposite to it (a camera does not swing into the arm)."""
     if cam.mount != "world" or (azimuth_deg == 0 and elevation_deg == 0):
         return cam
     eye, target = np.asarray(cam.eye, float), np.asarray(cam.target, float)
     v = eye - target  # (3,)
     r = float(np.linalg.norm(v))
-    az = math.atan2(v[1], v[0]) + math.radians(azimuth_deg)
+    phi = math.atan2(v[1], v[0])
+    if away_from is None:
+        az = phi + math.radians(azimuth_deg)
+    else:
+        psi = math.atan2(away_from[1] - target[1], away_from[0] - target[0])  # the robot's direction
+        d = (phi - psi + math.pi) % (2 * math.pi) - math.pi  # the eye's signed angle from it
+        side = 1.0 if d >= 0 else -1.0
+        d2 = min(max(abs(d) + math.radians(azimuth_deg), 0.0), math.pi)
+        az = psi + side * d2
     el = math.atan2(v[2], math.hypot(v[0], v[1])) + math.radians(elevation_deg)
     el = min(max(el, math.radians(5.0)), math.radians(85.0))
     new = target + r * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
@@ -298,7 +325,8 @@ class PerturbedTask(TaskSpec):
             )
             for a in base.articulations
         )
-        cams = tuple(orbit_camera(cam, c.camera_azimuth_deg, c.camera_elevation_deg) for cam in base.cameras)
+        robot = ROBOT_BASE_POS[:2]
+        cams = tuple(orbit_camera(cam, c.camera_azimuth_deg, c.camera_elevation_deg, robot) for cam in base.cameras)
         return dataclasses.replace(base, bodies=bodies + tuple(self._distractors), articulations=arts, cameras=cams)
 
     def scene(self) -> Scene:

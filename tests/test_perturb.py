@@ -4,6 +4,7 @@ real simulator runs on PyBullet and ManiSkill."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -47,6 +48,21 @@ def test_orbit_camera_turns_about_the_target_and_keeps_distance():
     assert el(v2) == pytest.approx(el(v0) + 10.0, abs=1e-6)
     assert np.linalg.norm(v2) == pytest.approx(np.linalg.norm(v0), abs=1e-9)
     assert el(np.subtract(orbit_camera(cam, 0.0, 80.0).eye, cam.target)) == pytest.approx(85.0, abs=1e-6)  # clamped
+    # away from the robot: the eye's angle from the robot's direction grows, up to the opposite side
+    robot = (-0.615, 0.0)
+    side = CameraSpec("s", eye=(-0.2, 0.6, 0.62), target=(0.1, 0.0, 0.12))  # the drawer's camera, behind its target
+
+    def from_robot(c):
+        v = np.subtract(c.eye, c.target)
+        r = np.subtract(robot, c.target[:2])
+        return (_angle_xy(v) - math.degrees(math.atan2(r[1], r[0])) + 180) % 360 - 180
+
+    a0 = from_robot(side)
+    assert from_robot(orbit_camera(side, 30.0, 0.0, robot)) == pytest.approx(a0 - 30.0)  # clockwise here: away
+    mirror = dataclasses.replace(side, eye=(-0.2, -0.6, 0.62))
+    assert from_robot(orbit_camera(mirror, 30.0, 0.0, robot)) == pytest.approx(-(a0 - 30.0))  # the mirror turns the other way
+    assert abs(from_robot(orbit_camera(side, 170.0, 0.0, robot))) == pytest.approx(180.0)  # stops facing the robot
+    assert from_robot(orbit_camera(side, -20.0, 0.0, robot)) == pytest.approx(a0 + 20.0)  # negative: towards it
     wrist = CameraSpec("w", mount="hand")
     assert orbit_camera(wrist, 45.0, 10.0) is wrist
 
