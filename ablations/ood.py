@@ -127,6 +127,11 @@ ABLATION = Ablation(
             "SPHINX ≥ DP under a 30° viewpoint change",
             [(f"{t}-sphinx-az30", f"{t}-dp-az30") for t in ("drawer", "cup_stack", "can")],
         ),
+        Check(
+            "SPHINX keeps ≥ 80 % of its in-distribution success under a 30° viewpoint change",
+            [(f"{t}-sphinx-az30", f"{t}-sphinx-in_dist") for t in ("drawer", "cup_stack", "can")],
+            ratio=0.8,
+        ),
         Check("SPHINX ≥ DP with 3 distractors", [(f"{t}-sphinx-dist3", f"{t}-dp-dist3") for t in ("drawer", "cup_stack", "can")]),
         Check("SPHINX ≥ DP at the unseen drawer height", [("drawer-sphinx-height", "drawer-dp-height")]),
     ],

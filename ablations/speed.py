@@ -63,6 +63,11 @@ ABLATION = Ablation(
     bars=Bars(panel=None, x="task", hue="method"),
     times=Times(axis="method", ref="dp"),
     checks=[
+        Check(
+            "SPHINX 2x within 10 points of SPHINX 1x",
+            [("cup_stack-sphinx_2x", "cup_stack-sphinx_1x"), ("can-sphinx_2x", "can-sphinx_1x")],
+            margin=10.0,
+        ),
         Check("SPHINX 2x ≥ DP", [("cup_stack-sphinx_2x", "cup_stack-dp"), ("can-sphinx_2x", "can-dp")]),
         Check(
             "SPHINX 1x ≥ SPHINX 3x (faster starts to fail)",

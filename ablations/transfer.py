@@ -120,15 +120,15 @@ ABLATION = Ablation(
     budgets={"smoke": SMOKE, "teach": TEACH},
     bars=Bars(panel="task", x="eval_on", hue="method"),
     checks=[
-        Check("colour jitter: cross-backend ≥ same-backend (goal: within 15 points)", cross_vs_same("sphinx_jitter")),
-        Check("xyz-only: cross-backend ≥ same-backend (goal: within 15 points)", cross_vs_same("sphinx_xyz")),
+        Check("plain SPHINX: cross-backend within 15 points of same-backend", cross_vs_same("sphinx"), margin=15.0),
+        Check("colour jitter: cross-backend within 15 points of same-backend", cross_vs_same("sphinx_jitter"), margin=15.0),
+        Check("xyz-only: cross-backend within 15 points of same-backend", cross_vs_same("sphinx_xyz"), margin=15.0),
         Check("colour jitter ≥ plain SPHINX on the other backend", fix_vs_rgb("sphinx_jitter")),
         Check("xyz-only ≥ plain SPHINX on the other backend", fix_vs_rgb("sphinx_xyz")),
     ],
     notes="The transfer goal is a cross-backend success within 15 points of the same-backend cell with the "
     "same method, task and training backend (e.g. can-sphinx_xyz-maniskill-pybullet against "
-    "can-sphinx_xyz-maniskill-maniskill). The report's checks test the plain ordering cross ≥ same, so a "
-    "'reversed' verdict can still meet the goal: read the gap off the two numbers each check prints. "
+    "can-sphinx_xyz-maniskill-maniskill); the first three checks judge it on the point estimates. "
     "The bar plot shows the models trained on ManiSkill (the last train_on value). The train_on axis sets "
     "the generation backend, so --backend has no effect on this ablation.",
 )

@@ -183,3 +183,22 @@ def test_models_from_another_sweep_are_evaluated_not_retrained(tmp_path, monkeyp
     assert {ck for ck, _ in _CALLS["eval"][1:]} == {_CALLS["train"][0] + "/ckpt.pt"}
     with pytest.raises(ab.AblationError, match="holds no ablation cells"):
         ab.adopt_models(tmp_path / "nowhere", tmp_path / "ood")
+
+
+def test_goal_checks_use_ratio_and_margin(tmp_path):
+    """A goal check (ratio / margin) is judged on the point estimates, and says so."""
+    abl = ablations.get("ood")
+    out = tmp_path / "out"
+    for name, k in (("cup_stack-sphinx-in_dist", 40), ("cup_stack-sphinx-az30", 33), ("can-sphinx-in_dist", 40), ("can-sphinx-az30", 31)):
+        d = out / "cells" / name / "seed0"
+        d.mkdir(parents=True)
+        cfg = next(c for c in ab.expand(abl, abl.budget("smoke"), tasks=[name.split("-")[0]]) if c.name == name).cfg
+        io.write_json(d / "config.json", {"cell": cfg.to_dict(), "dataset": ""})
+        io.write_json(d / "eval.json", {"successes": k, "num_episodes": 50, "success_rate": k / 50})
+        io.write_json(d / "done", {})
+    res = ab.collect(abl, out)
+    checks = dict(ab.check_results(abl, res))
+    text = checks["SPHINX keeps ≥ 80 % of its in-distribution success under a 30° viewpoint change"]
+    # 33/50 = 66 % >= 0.8 x 80 % = 64 % is met; 31/50 = 62 % < 64 % is not: the worst pair decides
+    assert text.startswith("not met") and "needs ≥ 64.0 (met" in text and "needs ≥ 64.0 (not met" in text
+    assert "point estimates" in text

@@ -352,10 +352,20 @@ class Times:
 class Check:
     """A statement about the results the paper makes, checked in the report.
 
-    ``larger`` >= ``smaller`` for each pair of cell names (mean success over seeds)."""
+    ``larger`` >= ``smaller`` for each pair of cell names (mean success over seeds), tested for
+    significance. With a ``ratio`` or a ``margin`` it is a goal instead: ``larger`` >= ``ratio`` x
+    ``smaller`` - ``margin`` (percentage points), judged on the point estimates and said so, e.g.
+    "SPHINX keeps 80 % of its in-distribution success" (``ratio=0.8``) or "cross-backend within
+    15 points of same-backend" (``margin=15``)."""
 
     text: str
     pairs: List[Tuple[str, str]]
+    ratio: float = 1.0
+    margin: float = 0.0
+
+    @property
+    def is_goal(self) -> bool:
+        return self.ratio != 1.0 or self.margin != 0.0
 
 
 @dataclass

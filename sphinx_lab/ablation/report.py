@@ -60,6 +60,12 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: flo
             if not a.episodes or not b.episodes:
                 missing += [n for n, r in ((big, a), (small, b)) if not r.episodes]
                 continue
+            if c.is_goal:
+                need = c.ratio * b.mean - c.margin
+                v = "met" if a.mean >= need else "not met"
+                verdicts.append(f"{big} {a.mean:.1f} vs {small} {b.mean:.1f}: needs ≥ {need:.1f} ({v}, point estimates)")
+                worst = v if worst is None or v == "not met" else worst
+                continue
             v = order_verdict(a.successes, a.episodes, b.successes, b.episodes, alpha)
             _, p = two_proportion_test(a.successes, a.episodes, b.successes, b.episodes)
             sign = "≥" if a.mean >= b.mean else "<"
