@@ -49,7 +49,9 @@ def main(cfg: FigureConfig) -> None:
     ]
     fig, axes = plt.subplots(len(cfg.tasks), len(columns) + 1, figsize=(2.3 * (len(columns) + 1), 2.3 * len(cfg.tasks)))
     for r, name in enumerate(cfg.tasks):
-        cols = columns + ([("drawer 6 cm lower", PerturbConfig(shift={"cabinet": (0.0, 0.0, -0.06)}))] if name == "drawer" else [])
+        cols = columns + (
+            [("drawer 6 cm lower", PerturbConfig(shift={"cabinet": (0.0, 0.0, -0.06)}))] if name == "drawer" else []
+        )
         for c, (title, pc) in enumerate(cols):
             spec = perturb(tasks.get(name), pc)
             with make_backend(cfg.backend, spec, SimConfig(camera_size=cfg.size)) as sim:

@@ -189,7 +189,12 @@ def test_goal_checks_use_ratio_and_margin(tmp_path):
     """A goal check (ratio / margin) is judged on the point estimates, and says so."""
     abl = ablations.get("ood")
     out = tmp_path / "out"
-    for name, k in (("cup_stack-sphinx-in_dist", 40), ("cup_stack-sphinx-az30", 33), ("can-sphinx-in_dist", 40), ("can-sphinx-az30", 31)):
+    for name, k in (
+        ("cup_stack-sphinx-in_dist", 40),
+        ("cup_stack-sphinx-az30", 33),
+        ("can-sphinx-in_dist", 40),
+        ("can-sphinx-az30", 31),
+    ):
         d = out / "cells" / name / "seed0"
         d.mkdir(parents=True)
         cfg = next(c for c in ab.expand(abl, abl.budget("smoke"), tasks=[name.split("-")[0]]) if c.name == name).cfg
