@@ -129,21 +129,21 @@ class CellConfig:
         }
 
     def model_request(self) -> Dict[str, Any]:
-        """The part of the config that decides the trained model: the dataset, the policy and its
-        training configs, the seed. Cells that differ only in their evaluation (a moved camera,
-        distractors, the controller's speed, the evaluation backend) share one trained model."""
+        """The part of the config that decides the trained model: the dataset, the policy, the
+        training config its registry entry makes of this cell (``PolicyEntry.from_cell``: the
+        waypoint config, the dense one, or both for a bundle) without its run-only fields, and
+        the seed. Cells that differ only in their evaluation (a moved camera, distractors, the
+        controller's speed, the evaluation backend) share one trained model."""
+        from sphinx_lab import registry
+        from sphinx_lab.config import flatten
+
         run_only = {"dataset", "out", "progress", "threads", "num_workers", "log_every", "ckpt_every"}
-
-        def strip(c) -> Dict[str, Any]:
-            return {k: v for k, v in sorted(to_dict(c).items()) if k not in run_only}
-
+        tcfg = flatten(to_dict(registry.get_policy(self.policy).from_cell(self)))
         return {
             "dataset": self.dataset_request(),
             "policy": self.policy,
-            "preset": self.preset,
             "seed": int(self.seed),
-            "train": strip(self.train),
-            "dense": strip(self.dense),
+            "train": {k: v for k, v in sorted(tcfg.items()) if k.rsplit(".", 1)[-1] not in run_only},
         }
 
     def model_key(self) -> str:
