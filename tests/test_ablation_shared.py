@@ -146,6 +146,19 @@ def test_times_table_speed_up_against_the_reference(tmp_path):
 
 
 @pytest.mark.sim
+def test_same_task_reads_the_datasets_spec_hash(tmp_path):
+    """A model is adopted only when its dataset was recorded from the task as it is today."""
+    from sphinx_lab.ablation.sweep import _same_task
+    from sphinx_lab.generate import GenerateConfig
+    from sphinx_lab.generate import run as generate
+
+    path = tmp_path / "can.h5"
+    generate(GenerateConfig(task="can", backend="pybullet", episodes=1, out=str(path), progress=False, workers=1))
+    assert _same_task(str(path), "can")
+    assert not _same_task(str(path), "square") and not _same_task(str(tmp_path / "missing.h5"), "can")
+
+
+@pytest.mark.sim
 def test_ood_smoke_sweep_shares_the_model_in_the_simulator(tmp_path):
     """The real sweep (scripted demos, training, PyBullet evaluation) of SPHINX's columns."""
     out = tmp_path / "out"
@@ -166,6 +179,10 @@ def test_models_from_another_sweep_are_evaluated_not_retrained(tmp_path, monkeyp
     """`ood --models-from <hybrid out>`: the hybrid sweep's Cup Stack bundle is the ood SPHINX model."""
     real = registry.get_policy("hybrid")
     monkeypatch.setitem(registry._POLICIES, "hybrid", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
+    from sphinx_lab.ablation import sweep
+
+    same = {"ok": False}
+    monkeypatch.setattr(sweep, "_same_task", lambda dataset, task: same["ok"])  # fake datasets carry no spec hash
     _CALLS["train"].clear()
     _CALLS["eval"].clear()
     h = ablations.get("hybrid")
@@ -176,6 +193,8 @@ def test_models_from_another_sweep_are_evaluated_not_retrained(tmp_path, monkeyp
     o = ablations.get("ood")
     ob = dataclasses.replace(o.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
     oplan = ab.make_plan(o, ob, tmp_path / "ood", tmp_path / "datasets", fingerprint=FP, tasks=["cup_stack"])
+    assert ab.adopt_models(tmp_path / "hyb", tmp_path / "ood") == []  # recorded from another version of the task
+    same["ok"] = True
     assert ab.adopt_models(tmp_path / "hyb", tmp_path / "ood") == [hplan.cells[0].cfg.model_key()]
     assert ab.adopt_models(tmp_path / "hyb", tmp_path / "ood") == []  # already recorded
     res = ab.run_sweep(oplan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)

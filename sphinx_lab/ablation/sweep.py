@@ -105,9 +105,10 @@ def adopt_models(src_out, dst_out) -> List[str]:
     for d in sorted(src.glob("cells/*/seed*")):
         if not (d / "done").exists() or not (d / "train").is_dir():
             continue
-        cfg = CellConfig.from_dict(io.read_json(d / "config.json")["cell"])
+        conf = io.read_json(d / "config.json")
+        cfg = CellConfig.from_dict(conf["cell"])
         rec = dst / f"{cfg.model_key()}.json"
-        if rec.exists():
+        if rec.exists() or not _same_task(conf.get("dataset", ""), cfg.task):
             continue
         tres = io.read_json(d / "eval.json").get("train_result", {})
         if tres.get("ckpt") and not Path(tres["ckpt"]).exists():  # a relative path from another cwd
@@ -115,6 +116,20 @@ def adopt_models(src_out, dst_out) -> List[str]:
         io.write_json(rec, {"train_dir": str(d / "train"), "train_result": tres, "cell": str(d), "adopted_from": str(src)})
         adopted.append(cfg.model_key())
     return adopted
+
+
+def _same_task(dataset: str, task: str) -> bool:
+    """Whether the dataset a model was trained on was recorded from today's version of ``task``
+    (its file's ``task_spec_hash`` equals the task's :meth:`~sphinx_lab.spec.TaskSpec.spec_hash`)."""
+    from sphinx_lab import tasks
+    from sphinx_lab.data.reader import HybridDataset
+
+    if not dataset or not Path(dataset).exists():
+        return False
+    try:
+        return HybridDataset(dataset).attrs.get("task_spec_hash") == tasks.get(task).spec_hash()
+    except Exception:  # noqa: BLE001 - an unreadable file adopts nothing
+        return False
 
 
 def spread_shared(cells: Sequence[Cell]) -> List[Cell]:
