@@ -53,7 +53,17 @@ def listing() -> str:
 # ------------------------------------------------------------------------------------------------
 # Building blocks shared by the ablation files (named modifiers; the name becomes the cell name)
 # ------------------------------------------------------------------------------------------------
-from sphinx_lab.ablation import setter  # noqa: E402
+import dataclasses  # noqa: E402
+
+from sphinx_lab.ablation import DEFAULT_BUDGETS, Budget, setter  # noqa: E402
+
+
+def teach_two_seeds(**cost: float) -> Budget:
+    """The default ``teach`` budget (the teach model for 140 epochs, <= 15 waypoint decisions) with
+    2 seeds x 50 episodes, >= 100 per cell; ``cost`` sets this ablation's cost model
+    (``est_gen_s_per_demo``, ``est_train_s``, ``est_eval_s_per_episode``)."""
+    return dataclasses.replace(DEFAULT_BUDGETS["teach"], seeds=2, **cost)
+
 
 CAN = setter("can", {"task": "can", "demos": 20}, label="Can (20 demos)")
 """Can with the paper's 20 demos."""

@@ -20,7 +20,8 @@ Each trains with its own preset of the budget's name (``teach`` for the teach bu
 and wall time are in each cell's ``eval.json`` (``train_result``, ``timing``).
 """
 
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table, setter
+from ablations import teach_two_seeds
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table, setter
 
 CUP_STACK = setter("cup_stack", {"task": "cup_stack", "demos": 30}, label="Cup Stack (30 demos)")
 """Cup Stack with the paper's 30 demos."""
@@ -40,16 +41,7 @@ DP = setter("dp", {"policy": "dp", "gen.store_external_rgb": True}, label="Diffu
 HYDRA = setter("hydra", {"policy": "hydra", "gen.store_external_rgb": True}, label="HYDRA")
 """HYDRA: a shared image encoder, dense / waypoint / mode heads, the same hybrid executor."""
 
-TEACH = Budget(
-    "teach",
-    preset="teach",
-    seeds=2,
-    eval_episodes=50,
-    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
-    est_gen_s_per_demo=4.0,
-    est_train_s=1500.0,
-    est_eval_s_per_episode=6.0,
-)
+TEACH = teach_two_seeds(est_gen_s_per_demo=4.0, est_train_s=1500.0, est_eval_s_per_episode=6.0)
 """teach: 2 seeds x 50 episodes per cell (>= 100), the teach waypoint model for 140 epochs and the
 teach dense model (3000 steps)."""
 

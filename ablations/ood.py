@@ -17,8 +17,10 @@ sweep's shared models, ``<out>/models``), on the same initial states, paired epi
   above the table; the demonstrations span 6-14 cm).
 """
 
-from ablations import CAN, DRAWER
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Curve, Table, modifier, setter
+import dataclasses
+
+from ablations import CAN, DRAWER, teach_two_seeds
+from sphinx_lab.ablation import DEFAULT_BUDGETS, Ablation, Axis, Bars, Check, Curve, Table, modifier, setter
 from sphinx_lab.ablation.grid import CellConfig
 
 CUP_STACK = setter("cup_stack", {"task": "cup_stack", "demos": 30}, label="Cup Stack (30 demos)")
@@ -63,13 +65,8 @@ def distractors(n: int):
 AZ15, AZ30, AZ60 = viewpoint(15), viewpoint(30), viewpoint(60)
 DIST1, DIST3, DIST5 = distractors(1), distractors(3), distractors(5)
 
-SMOKE = Budget(
-    "smoke",
-    preset="smoke",
-    seeds=1,
-    eval_episodes=2,
-    max_demos=3,
-    max_tasks=1,
+SMOKE = dataclasses.replace(
+    DEFAULT_BUDGETS["smoke"],
     select={"condition": ["in_dist", "height", "az30", "dist3"]},
     est_gen_s_per_demo=1.0,
     est_train_s=10.0,
@@ -77,16 +74,7 @@ SMOKE = Budget(
 )
 """smoke (CI): Drawer, 3 demos, the smoke models, four columns, 2 episodes per cell."""
 
-TEACH = Budget(
-    "teach",
-    preset="teach",
-    seeds=2,
-    eval_episodes=50,
-    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
-    est_gen_s_per_demo=4.0,
-    est_train_s=1500.0,
-    est_eval_s_per_episode=8.0,
-)
+TEACH = teach_two_seeds(est_gen_s_per_demo=4.0, est_train_s=1500.0, est_eval_s_per_episode=8.0)
 """teach: 2 seeds x 50 episodes per cell (>= 100); one training per (task, method, seed), shared by
 the eight evaluation columns; the teach waypoint model for 140 epochs, the teach dense model."""
 

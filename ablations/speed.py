@@ -12,9 +12,9 @@ at the paper's 10 Hz, and the speed-up over DP. The paper: a 2x controller finis
 9.2 s against DP's 15.6 s, 1.7x faster with success kept, and faster still starts to fail.
 """
 
-from ablations import CAN
+from ablations import CAN, teach_two_seeds
 from ablations.ood import CUP_STACK, DP, sphinx
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Modifier, Table, Times, setter
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Modifier, Table, Times, setter
 
 SPHINX_1X = setter("sphinx_1x", {"eval.speed": 1.0}, label="SPHINX 1x")
 """SPHINX at the demonstrations' controller speed."""
@@ -23,16 +23,7 @@ SPHINX_2X = setter("sphinx_2x", {"eval.speed": 2.0}, label="SPHINX 2x")
 SPHINX_3X = setter("sphinx_3x", {"eval.speed": 3.0}, label="SPHINX 3x")
 """SPHINX at three times: where faster execution starts to fail."""
 
-TEACH = Budget(
-    "teach",
-    preset="teach",
-    seeds=2,
-    eval_episodes=50,
-    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
-    est_gen_s_per_demo=4.0,
-    est_train_s=1500.0,
-    est_eval_s_per_episode=6.0,
-)
+TEACH = teach_two_seeds(est_gen_s_per_demo=4.0, est_train_s=1500.0, est_eval_s_per_episode=6.0)
 """teach: 2 seeds x 50 episodes per cell (>= 100); one SPHINX training per task and seed, shared
 by its three speeds."""
 

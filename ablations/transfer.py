@@ -18,7 +18,7 @@ one trained model (``CellConfig.model_key``), and cells with the same task and `
 one dataset.
 """
 
-from ablations import CAN, SQUARE
+from ablations import CAN, SQUARE, teach_two_seeds
 from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table, setter
 
 JITTER = {
@@ -88,16 +88,7 @@ SMOKE = Budget(
 """smoke: the plumbing only (Can, 2 demos per backend, the smoke model, one 40-step episode per cell):
 a few minutes on 2 CPU cores, ManiSkill's demos and episodes the slowest part."""
 
-TEACH = Budget(
-    "teach",
-    preset="teach",
-    seeds=2,
-    eval_episodes=50,
-    overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
-    est_gen_s_per_demo=5.0,
-    est_train_s=1000.0,
-    est_eval_s_per_episode=3.0,
-)
+TEACH = teach_two_seeds(est_gen_s_per_demo=5.0, est_train_s=1000.0, est_eval_s_per_episode=3.0)
 """teach: 2 seeds x 50 episodes per cell (100 per grid point), the teach model for 140 epochs (as
 the shared teach budget); demos and evaluation on ManiSkill cost about 6x PyBullet's per step
 (docs/backends.md), hence the cost model's higher per-demo and per-episode seconds."""
