@@ -201,7 +201,17 @@ def compute_table(out: Path) -> str:
             st = str(int(np.mean([_total_steps(x) for x in steps]))) if steps else "—"
         tr = np.mean([float(e.get("timing", {}).get("train_s", 0.0)) for e in evs])
         ev = np.mean([float(e.get("timing", {}).get("eval_s", 0.0)) / max(int(e.get("num_episodes", 1)), 1) for e in evs])
-        lines.append(f"| {cell} | {evs[0].get('train_result', {}).get('policy', 'waypoint')} | {st} | {fmt_s(tr)} | {ev:.1f} s |")
+        shared = sum(1 for e in evs if e.get("train_shared_from"))
+        tr_txt = fmt_s(tr) if not shared else ("shared" if shared == len(evs) else f"{fmt_s(tr)} ({shared} shared)")
+        lines.append(f"| {cell} | {evs[0].get('train_result', {}).get('policy', 'waypoint')} | {st} | {tr_txt} | {ev:.1f} s |")
+    n_shared = sum(1 for evs in rows.values() for e in evs if e.get("train_shared_from"))
+    if n_shared:
+        lines += [
+            "",
+            f"*shared*: {n_shared} cell-seed(s) evaluated a model another cell trained (the same dataset, policy, "
+            "training config and seed; `train_shared_from` in their `eval.json`), so their training cost is counted once, "
+            "where it ran.",
+        ]
     return "\n".join(lines)
 
 
