@@ -30,6 +30,7 @@ NOTEBOOKS = {
     "08_dense_policy.py": True,
     "09_hybrid_execution.py": True,
     "10_why_waypoints.py": True,
+    "11_why_sphinx_generalizes.py": True,
 }
 
 CELL_TIMEOUT_S = 600
@@ -151,6 +152,7 @@ EXERCISES_IN = {
     "04_salient_points.py": ["soft_salient_target"],
     "05_waypoint_transformer.py": ["offset_loss", "topk_readout"],
     "06_temporal_augmentation.py": ["temporal_aug_indices"],
+    "11_why_sphinx_generalizes.py": ["orbit_eye"],
 }
 
 

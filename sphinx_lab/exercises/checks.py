@@ -23,7 +23,9 @@ The exercises, their references and the notebooks that use them:
 * ``temporal_aug_indices``: ``sphinx_lab.data.waypoint_dataset.temporal_aug_indices`` (06);
 * ``ddim_step``: ``sphinx_lab.policies.dense.ddim_step``, one DDIM update of the dense diffusion
   policy (08; its cases are in :mod:`sphinx_lab.exercises.cases_dense`);
-* ``mode_buffer``: ``sphinx_lab.hybrid.mode_decisions``, the hybrid executor's switching rule (09).
+* ``mode_buffer``: ``sphinx_lab.hybrid.mode_decisions``, the hybrid executor's switching rule (09);
+* ``orbit_eye``: ``sphinx_lab.perturb.orbit_camera``, an external camera turned about the vertical
+  axis through its target (11; its cases are in :mod:`sphinx_lab.exercises.cases_perturb`).
 
 The cases are generated from a seeded RNG, so a failure is reproducible: ``check_x(fn, seed=s)``.
 """
@@ -49,6 +51,7 @@ from sphinx_lab.exercises.cases import (  # noqa: F401 (make_episode_layout is r
     make_episode_layout,
 )
 from sphinx_lab.exercises.cases_dense import _ddim_cases, _ddim_compare, _mode_cases, _mode_compare
+from sphinx_lab.exercises.cases_perturb import _orbit_cases, _orbit_compare, _orbit_eye_reference
 from sphinx_lab.exercises.core import (  # noqa: F401 (re-exported: the check machinery)
     Case,
     Exercise,
@@ -124,6 +127,15 @@ EXERCISES: Dict[str, Exercise] = {
         _mode_cases,
         _mode_compare,
     ),
+    "orbit_eye": Exercise(
+        "orbit_eye",
+        "Orbit an external camera about its target",
+        "11_why_sphinx_generalizes",
+        "sphinx_lab.perturb:orbit_camera",
+        _orbit_cases,
+        _orbit_compare,
+        prepare_reference=_orbit_eye_reference,
+    ),
 }
 
 
@@ -177,3 +189,8 @@ def check_ddim_step(student_fn: Callable, seed: int = 0) -> int:
 def check_mode_buffer(student_fn: Callable, seed: int = 0) -> int:
     """Check ``mode_buffer(mode_values, window, to_waypoint, to_terminate) -> list of 'dense' / 'waypoint' / 'terminate'``."""
     return check("mode_buffer", student_fn, seed)
+
+
+def check_orbit_eye(student_fn: Callable, seed: int = 0) -> int:
+    """Check ``orbit_eye(eye (3,), target (3,), azimuth_deg) -> (3,)``."""
+    return check("orbit_eye", student_fn, seed)
