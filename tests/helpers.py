@@ -49,3 +49,21 @@ def failing_cell(cfg, cell_dir, dataset):
     if cfg.method == "vanilla" and cfg.alpha == 0.0:
         raise RuntimeError("boom on purpose")
     return fake_cell(cfg, cell_dir, dataset)
+
+
+def slow_train(cfg):
+    """A 'training' that takes a second and counts itself in ``<out>/../../../../trained.txt`` (the
+    sweep folder), for the shared-model concurrency test (importable by a spawned worker)."""
+    import time
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    time.sleep(1.0)
+    (out / "ckpt.pt").write_text("weights")
+    with open(out.parents[3] / "trained.txt", "a") as f:
+        f.write(f"{out}\n")
+    return {"ckpt": str(out / "ckpt.pt"), "steps": 1}
+
+
+def quick_eval(ecfg):
+    return {"episodes": [{"success": True}] * ecfg.episodes}

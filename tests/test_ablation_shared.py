@@ -226,3 +226,30 @@ def test_goal_checks_use_ratio_and_margin(tmp_path):
     # 33/50 = 66 % >= 0.8 x 80 % = 64 % is met; 31/50 = 62 % < 64 % is not: the worst pair decides
     assert text.startswith("not met") and "needs ≥ 64.0 (met" in text and "needs ≥ 64.0 (not met" in text
     assert "point estimates" in text
+
+
+def _shared_cell(cfg, cell_dir, dataset):
+    """run_cell with the waypoint entry's train / evaluate replaced (in this worker process)."""
+    from helpers import quick_eval, slow_train
+
+    from sphinx_lab.ablation.sweep import run_cell
+
+    real = registry.get_policy("waypoint")
+    registry._POLICIES["waypoint"] = dataclasses.replace(real, train=slow_train, evaluate=quick_eval)
+    try:
+        return run_cell(cfg, cell_dir, dataset)
+    finally:
+        registry._POLICIES["waypoint"] = real
+
+
+def test_two_workers_wait_for_one_shared_training(tmp_path):
+    """With two worker processes, the cell that needs a model another worker is training waits
+    for it (a blocking lock), then evaluates it: one training, no failed cell."""
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    res = ab.run_sweep(plan, workers=2, cell_fn=_shared_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert not res["failed"] and len(res["ran"]) == 3
+    assert len((plan.out / "trained.txt").read_text().split()) == 1
+    shared = [c.name for c in plan.cells if io.read_json(c.dir(plan.out) / "eval.json").get("train_shared_from")]
+    assert sorted(shared) == ["drawer-sphinx-az30", "drawer-sphinx-dist3"]

@@ -62,7 +62,7 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     rec_path = models_dir(cell_dir) / f"{cfg.model_key()}.json"
     rec_path.parent.mkdir(parents=True, exist_ok=True)
     shared_from = None
-    with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}"):
+    with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}", blocking=True):
         rec = io.read_json(rec_path) if rec_path.exists() else None
         if rec is not None and Path(rec["train_dir"]).exists():
             tres, shared_from = dict(rec["train_result"]), rec["train_dir"]
