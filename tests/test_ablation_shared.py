@@ -250,6 +250,9 @@ def test_two_workers_wait_for_one_shared_training(tmp_path):
     plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
     res = ab.run_sweep(plan, workers=2, cell_fn=_shared_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert not res["failed"] and len(res["ran"]) == 3
-    assert len((plan.out / "trained.txt").read_text().split()) == 1
-    shared = [c.name for c in plan.cells if io.read_json(c.dir(plan.out) / "eval.json").get("train_shared_from")]
-    assert sorted(shared) == ["drawer-sphinx-az30", "drawer-sphinx-dist3"]
+    trained = (plan.out / "trained.txt").read_text().split()
+    assert len(trained) == 1  # whichever worker took the lock first trained; the other cells waited
+    evs = {c.name: io.read_json(c.dir(plan.out) / "eval.json") for c in plan.cells if c.cfg.runnable}
+    owners = [n for n, e in evs.items() if not e.get("train_shared_from")]
+    assert len(owners) == 1 and str(plan.out / "cells" / owners[0] / "seed0" / "train") == trained[0]
+    assert all(e["train_shared_from"] == trained[0] for n, e in evs.items() if n != owners[0])
