@@ -298,7 +298,7 @@ class PerturbedTask(TaskSpec):
         self.inner, self.cfg = inner, cfg.validate()
         self.name, self.max_steps = inner.name, inner.max_steps
         self.home_qpos, self.demonstrator_version = inner.home_qpos, inner.demonstrator_version
-        base = inner.scene()
+        base = self._base = inner.scene()  # the inner scene, read once (its initial states use it per episode)
         rng = np.random.default_rng([int(cfg.seed), 0xD157])
         self._distractors = distractor_bodies(cfg.distractors, cfg.distractor_size, rng)
         names = {b.name for b in base.bodies} | {a.name for a in base.articulations}
@@ -306,6 +306,7 @@ class PerturbedTask(TaskSpec):
         if unknown:
             raise ConfigError(f"perturb.shift names {unknown}, which task '{inner.name}' lacks; its bodies: {sorted(names)}")
         self._scene = self._build_scene(base)
+        self._supports = static_rects(self._scene.bodies)
 
     def _build_scene(self, base: Scene) -> Scene:
         c = self.cfg
@@ -338,7 +339,7 @@ class PerturbedTask(TaskSpec):
     def initial_state(self, seed: int) -> InitialState:
         st = self.inner.initial_state(seed)
         objs, arts = dict(st.object_poses), dict(st.articulation_poses)
-        base = self.inner.scene()
+        base = self._base
         for name, d in self.cfg.shift.items():  # static bodies were moved in the scene itself
             table = arts if name in arts else objs if name in objs else None
             if table is not None:
@@ -349,11 +350,7 @@ class PerturbedTask(TaskSpec):
             m = 0.03
             area = ((lo[0] + m, hi[0] - m), (lo[1] + m, hi[1] - m))
             obstacles = self._obstacles(base, objs, arts)
-            objs.update(
-                place_distractors(
-                    self._distractors, obstacles, area, self.cfg.distractor_clearance, rng, static_rects(self._scene.bodies)
-                )
-            )
+            objs.update(place_distractors(self._distractors, obstacles, area, self.cfg.distractor_clearance, rng, self._supports))
         return InitialState(object_poses=objs, joint_positions=dict(st.joint_positions), articulation_poses=arts)
 
     def _obstacles(self, base: Scene, objs: Dict[str, Pose], arts: Dict[str, Pose]) -> List[Tuple[float, float, float]]:

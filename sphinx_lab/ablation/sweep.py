@@ -80,10 +80,8 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
             io.write_json(rec_path, {"train_dir": str(cell_dir / "train"), "train_result": tres, "cell": str(cell_dir)})
     t1 = time.time()
     ecfg = dataclasses.replace(
-        cfg.eval, ckpt=str(tres.get("ckpt") or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
+        cfg.eval, ckpt=str(tres.get("ckpt") or shared_from or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
     )
-    if shared_from is not None and not tres.get("ckpt"):
-        ecfg.ckpt = shared_from
     eres = entry.evaluate(ecfg) or {}
     t2 = time.time()
     out = normalise_eval(eres, train_result=tres, train_s=0.0 if shared_from else t1 - t0, eval_s=t2 - t1)
