@@ -1,13 +1,16 @@
 """``ood``: the paper's generalization table: SPHINX against Diffusion Policy off the training distribution.
 
-{SPHINX, DP} x {Drawer, Cup Stack, Can} x {in distribution, unseen drawer height, a novel
-viewpoint at 15 / 30 / 60 degrees, 1 / 3 / 5 distractors}. Every perturbation is an
-*evaluation-time* config (``eval.perturb``, :mod:`sphinx_lab.perturb`): the models are trained on the
-unperturbed task once per (task, method, seed) and every column evaluates that same model (the
-sweep's shared models, ``<out>/models``), on the same initial states, paired episode by episode.
+{SPHINX, SPHINX trained on demos with distractors, DP} x {Drawer, Cup Stack, Can} x {in
+distribution, unseen drawer height, a novel viewpoint at 15 / 30 / 60 degrees, 1 / 3 / 5
+distractors}. Every column's perturbation is an *evaluation-time* config (``eval.perturb``,
+:mod:`sphinx_lab.perturb`): a model is trained once per (task, method, seed), on the unperturbed
+task except in the distractor-demos row, and every column evaluates that same model (the sweep's
+shared models, ``<out>/models``), on the same initial states, paired episode by episode.
 
 * SPHINX is the hybrid policy on Cup Stack (waypoints from the cloud, then the wrist-image dense
   policy) and the waypoint policy on Drawer and Can.
+* *SPHINX, demos with distractors*: the same SPHINX, trained on demos recorded with 3 distractors
+  (``gen.perturb``; other shapes and colours than the evaluation's), a training-time augmentation.
 * DP sees the two external cameras and the wrist camera, dense-only for the whole episode.
 * *Viewpoint*: both external cameras turn about the vertical axis through their target. SPHINX
   fuses its cloud in the world frame, so it sees the same scene from elsewhere; DP's images change.
@@ -22,6 +25,7 @@ import dataclasses
 from ablations import CAN, DRAWER, teach_two_seeds
 from sphinx_lab.ablation import DEFAULT_BUDGETS, Ablation, Axis, Bars, Check, Curve, Table, modifier, setter
 from sphinx_lab.ablation.grid import CellConfig
+from sphinx_lab.perturb import PerturbConfig
 
 CUP_STACK = setter("cup_stack", {"task": "cup_stack", "demos": 30}, label="Cup Stack (30 demos)")
 """Cup Stack with the paper's 30 demos (a hybrid task: SPHINX runs its dense phase)."""
@@ -36,6 +40,15 @@ def sphinx(cfg: CellConfig) -> None:
     cfg.train.policy.method = "sphinx"
     cfg.train.data.alpha = 0.2
     cfg.policy = "hybrid" if cfg.task in HYBRID_TASKS else "waypoint"
+
+
+@modifier(label="SPHINX, demos with distractors")
+def sphinx_dd(cfg: CellConfig) -> None:
+    """SPHINX trained on demos recorded with 3 distractors on the table (``gen.perturb``), shapes and
+    colours other than the evaluation's (perturb seed 1 against 0): does seeing clutter in
+    training teach the salient head to ignore it?"""
+    sphinx(cfg)
+    cfg.gen.perturb = PerturbConfig(distractors=3, seed=1)
 
 
 DP = setter("dp", {"policy": "dp", "gen.store_external_rgb": True}, label="Diffusion Policy")
@@ -67,12 +80,12 @@ DIST1, DIST3, DIST5 = distractors(1), distractors(3), distractors(5)
 
 SMOKE = dataclasses.replace(
     DEFAULT_BUDGETS["smoke"],
-    select={"condition": ["in_dist", "height", "az30", "dist3"]},
+    select={"method": ["sphinx", "dp"], "condition": ["in_dist", "height", "az30", "dist3"]},
     est_gen_s_per_demo=1.0,
     est_train_s=10.0,
     est_eval_s_per_episode=2.0,
 )
-"""smoke (CI): Drawer, 3 demos, the smoke models, four columns, 2 episodes per cell."""
+"""smoke (CI): Drawer, 3 demos, the smoke models, SPHINX and DP, four columns, 2 episodes per cell."""
 
 TEACH = teach_two_seeds(est_gen_s_per_demo=4.0, est_train_s=1500.0, est_eval_s_per_episode=8.0)
 """teach: 2 seeds x 50 episodes per cell (>= 100); one training per (task, method, seed), shared by
@@ -83,7 +96,7 @@ ABLATION = Ablation(
     description="Generalization: SPHINX vs DP under unseen drawer heights, novel viewpoints and distractors (paper OOD table)",
     axes=[
         Axis("task", [DRAWER, CUP_STACK, CAN]),
-        Axis("method", [sphinx, DP]),
+        Axis("method", [sphinx, sphinx_dd, DP]),
         Axis("condition", [IN_DIST, height, AZ15, AZ30, AZ60, DIST1, DIST3, DIST5]),
     ],
     table=Table(rows=["task", "method"], cols=["condition"], title="Generalization (evaluation-time perturbations)"),
@@ -121,6 +134,10 @@ ABLATION = Ablation(
             ratio=0.8,
         ),
         Check("SPHINX ≥ DP with 3 distractors", [(f"{t}-sphinx-dist3", f"{t}-dp-dist3") for t in ("drawer", "cup_stack", "can")]),
+        Check(
+            "Demos with distractors: SPHINX trained on them ≥ SPHINX with 3 distractors",
+            [(f"{t}-sphinx_dd-dist3", f"{t}-sphinx-dist3") for t in ("drawer", "cup_stack", "can")],
+        ),
         Check("SPHINX ≥ DP at the unseen drawer height", [("drawer-sphinx-height", "drawer-dp-height")]),
     ],
     notes="Every column evaluates the same trained models (one per task, method and seed) on the same initial "

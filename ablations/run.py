@@ -26,6 +26,7 @@ import tyro
 import ablations
 from sphinx_lab import ablation as ab
 from sphinx_lab.ablation.executors import Executor, PoolExecutor, RayExecutor
+from sphinx_lab.ablation.kept import restore
 from sphinx_lab.errors import ConfigError, SphinxLabError
 
 
@@ -71,6 +72,10 @@ class RunArgs:
     """Evaluate the models another sweep trained (its --out folder) wherever a cell's training config
     matches one of its finished cells (same dataset, policy, training configs and seed), instead of
     training again; e.g. `ood --models-from runs/ablations/hybrid/teach`."""
+    restore_from: Optional[str] = None
+    """Before running, write the cells kept in this results folder (its `cells.json`, e.g.
+    `benchmarks/results/ood_teach`) into --out as finished cells, so the run adds only the missing
+    cells and the report covers both; with --report-only, rebuild a kept report without a sweep."""
     report_only: bool = False
     """Only rebuild the report from the cells saved in --out; run nothing."""
     dry_run: bool = False
@@ -141,6 +146,9 @@ def _main(args: RunArgs) -> int:
         )
     abl = ablations.get(args.name)
     out = resolve_out(args)
+    if args.restore_from:
+        got = restore(args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base={"backend": args.backend})
+        print(f"[ablation] {len(got)} kept cell-seed(s) restored from {args.restore_from} into {out}", flush=True)
     if args.report_only:
         rep = ab.write_report(abl, out)
         print(open(rep["report"]).read())

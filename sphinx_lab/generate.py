@@ -36,6 +36,7 @@ from typing import Any, Dict, Optional, Tuple
 from sphinx_lab import io
 from sphinx_lab.controller import ControllerConfig
 from sphinx_lab.errors import ConfigError, DiskFullError
+from sphinx_lab.perturb import PerturbConfig
 
 
 @dataclass
@@ -77,10 +78,18 @@ class GenerateConfig:
     cloud resolves; the baseline that shows why a dense phase is needed)."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     """The linear waypoint controller that executes the demonstrator's waypoints."""
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    """Perturb the demonstrations' scenes, the same config as an evaluation's ``--perturb.*``
+    (``sphinx_lab.perturb``): e.g. ``--perturb.distractors 3 --perturb.seed 1`` records every demo
+    with three distractor objects on the table, a training-time augmentation. Give it a ``seed``
+    other than the evaluation's, so the evaluation's distractors are objects the policy never saw.
+    The default changes nothing, and the stored task spec hash stays the task's own."""
     progress: bool = True
     """Show a progress bar with the running success rate."""
 
     def __post_init__(self):
+        if isinstance(self.perturb, dict):
+            self.perturb = PerturbConfig(**self.perturb)
         self.validate()
 
     def validate(self) -> "GenerateConfig":
@@ -161,16 +170,18 @@ def check_out(out: str) -> None:
 _WORKER: Dict[str, Any] = {}  # per-process simulator of a worker (set by _worker_init only)
 
 
-def _make_sim(task: str, backend: str, sim_cfg: Dict[str, Any]):
+def _make_sim(task: str, backend: str, sim_cfg: Dict[str, Any], perturb_cfg: Optional[Dict[str, Any]] = None):
+    """The task (perturbed by ``perturb_cfg``, a :class:`PerturbConfig` as a dict, when given) and its simulator."""
     from sphinx_lab import tasks
+    from sphinx_lab.perturb import perturb
     from sphinx_lab.sim.base import SimConfig, make_backend
 
-    spec = tasks.get(task)
+    spec = perturb(tasks.get(task), PerturbConfig(**perturb_cfg) if perturb_cfg else None)
     return spec, make_backend(backend, spec, SimConfig(**sim_cfg))
 
 
-def _worker_init(task: str, backend: str, sim_cfg: Dict[str, Any]) -> None:
-    _WORKER["spec"], _WORKER["sim"] = _make_sim(task, backend, sim_cfg)
+def _worker_init(task: str, backend: str, sim_cfg: Dict[str, Any], perturb_cfg: Optional[Dict[str, Any]] = None) -> None:
+    _WORKER["spec"], _WORKER["sim"] = _make_sim(task, backend, sim_cfg, perturb_cfg)
 
 
 def _record(spec, sim, seed: int, ctl: Dict[str, Any], keep_failures: bool, demonstrator: str = "hybrid"):
@@ -327,7 +338,7 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         if done() or n_attempts >= budget:
             pass  # nothing left to do (a finished run resumed)
         elif cfg.workers == 1:
-            spec_w, sim = _make_sim(cfg.task, cfg.backend, sim_cfg)
+            spec_w, sim = _make_sim(cfg.task, cfg.backend, sim_cfg, asdict(cfg.perturb))
             try:
                 while not done() and n_attempts < budget:
                     seed = next(seeds)
@@ -339,9 +350,8 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited simulator state
-            with ProcessPoolExecutor(
-                cfg.workers, mp_context=ctx, initializer=_worker_init, initargs=(cfg.task, cfg.backend, sim_cfg)
-            ) as pool:
+            init = (cfg.task, cfg.backend, sim_cfg, asdict(cfg.perturb))
+            with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init, initargs=init) as pool:
                 inflight: Dict[Any, int] = {}
                 ready: Dict[int, Tuple] = {}
                 order = []  # seeds submitted, in order; results are committed in this order
@@ -383,6 +393,8 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         "elapsed_s": round(elapsed, 2),
         "size_mb": round(os.path.getsize(out) / 2**20, 2),
     }
+    if cfg.perturb.active:
+        summary["perturb"] = cfg.perturb.describe()
     if not summary["complete"]:
         print(
             f"warning: only {n_success} of {target} demos succeeded within {budget} attempts "

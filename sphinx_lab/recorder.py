@@ -227,13 +227,14 @@ def record_episode(
     info.update(task_success=task_success, success=success, num_steps=len(buf))
     if not observe:
         return None, info
+    task = getattr(spec, "inner", spec)  # a perturbed scene (sphinx_lab.perturb) runs its task's demonstrator
     ep = Episode(
         steps=buf.arrays(),
         seed=int(seed),
         success=success,
         task=spec.name,
         backend=sim.name,
-        demonstrator=f"{type(spec).__module__}.{type(spec).__name__}.{solver}",
+        demonstrator=f"{type(task).__module__}.{type(task).__name__}.{solver}",
         demonstrator_version=str(spec.demonstrator_version),
         controller=ctl_cfg.to_dict(),
         cameras=sim.camera_info(),

@@ -216,6 +216,7 @@ def test_failed_cell_is_reported_and_retried(tmp_path):
     res = ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == ["can-vanilla-no_ta/seed0"]
     assert io.read_json(d / "eval.json")["timing"]["attempts"] == 2
+    assert not (d / "error.txt").exists()  # the retry's success clears the earlier failure
 
 
 def test_second_sweep_on_same_folder_is_refused(tmp_path):

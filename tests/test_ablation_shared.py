@@ -35,7 +35,7 @@ def test_model_key_is_shared_by_evaluation_only_differences():
         groups.setdefault(c.cfg.model_key(), set()).add((c.cfg.task, c.cfg.policy, c.seed))
     # one model per (task, method, seed), whatever the condition column
     assert all(len(v) == 1 for v in groups.values())
-    assert len(groups) == 3 * 2 * 2
+    assert len(groups) == 3 * 3 * 2  # tasks x methods (SPHINX, SPHINX on distractor demos, DP) x seeds
     # the perturbation reached the evaluation config, not the training
     az = next(c for c in cells if c.name == "drawer-sphinx-az30" and c.seed == 0)
     base = next(c for c in cells if c.name == "drawer-sphinx-in_dist" and c.seed == 0)
@@ -69,9 +69,9 @@ def test_spread_shared_puts_each_first_training_first():
     cells = [c for c in _cells("ood", "teach", seeds=1, tasks=["drawer"]) if c.cfg.runnable]
     order = spread_shared(cells)
     assert sorted(c.key for c in order) == sorted(c.key for c in cells)
-    firsts = order[:2]
-    assert {c.cfg.model_key() for c in firsts} == {c.cfg.model_key() for c in cells}  # both trainings first
-    assert [c.name for c in firsts] == ["drawer-sphinx-in_dist", "drawer-dp-in_dist"]
+    firsts = order[:3]
+    assert {c.cfg.model_key() for c in firsts} == {c.cfg.model_key() for c in cells}  # the three trainings first
+    assert [c.name for c in firsts] == ["drawer-sphinx-in_dist", "drawer-sphinx_dd-in_dist", "drawer-dp-in_dist"]
 
 
 _CALLS = {"train": [], "eval": []}

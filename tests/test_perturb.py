@@ -201,3 +201,45 @@ def test_maniskill_builds_the_perturbed_scene():
             assert np.allclose(st.object_poses[k].p, want[k].p, atol=2e-3)
         xyz = np.asarray(sim.capture().points_xyz)
         assert np.min(np.linalg.norm(xyz - np.asarray(want["distractor_0"].p), axis=1)) < 0.03
+
+
+def test_dataset_key_ignores_an_inactive_generation_perturbation():
+    """`gen.perturb` at its default leaves every dataset key as it was; an active one makes a new dataset."""
+    import ablations
+    from sphinx_lab import ablation as ab
+
+    abl = ablations.get("ood")
+    cell = ab.expand(abl, abl.budget("teach"), tasks=["can"])[0].cfg
+    req = cell.dataset_request()
+    assert "perturb" not in req["gen"]
+    moved = cell.copy()
+    moved.gen.perturb = PerturbConfig(distractors=3, seed=1)
+    assert moved.dataset_request()["gen"]["perturb"]["distractors"] == 3
+    assert moved.model_key() != cell.model_key()
+
+
+@pytest.mark.sim
+def test_demos_recorded_with_distractors_have_them_in_their_clouds(tmp_path):
+    """`generate --perturb.distractors 3`: the task's own demonstrator still succeeds, and the
+    stored clouds have points on every distractor, where the plain demo of the same seed has none."""
+    from sphinx_lab import generate
+    from sphinx_lab.data.reader import HybridDataset
+
+    with_d = PerturbConfig(distractors=3, seed=1)
+    eps = {}
+    for name, p in (("plain", PerturbConfig()), ("distractors", with_d)):
+        out = str(tmp_path / f"{name}.h5")
+        s = generate.run(generate.GenerateConfig(task="can", backend="pybullet", episodes=1, out=out, perturb=p, progress=False))
+        assert s["stored"] == 1 and s["success_rate"] == 1.0
+        assert s.get("perturb") == (None if name == "plain" else "3 distractors")
+        eps[name] = HybridDataset(out).load(0)
+    assert eps["plain"].demonstrator == eps["distractors"].demonstrator == "sphinx_lab.tasks.can.Task.solve"
+    spec = perturb(tasks.get("can"), with_d)
+    poses = spec.initial_state(eps["distractors"].seed).object_poses
+    for i in range(3):
+        p = np.asarray(poses[f"distractor_{i}"].p)
+        near = {}
+        for name, ep in eps.items():
+            xyz = ep.steps["points_xyz"][0][: int(ep.steps["points_count"][0])]
+            near[name] = int((np.linalg.norm(xyz[:, :2] - p[:2], axis=1) < 0.015).sum())
+        assert near["distractors"] >= 3 and near["plain"] == 0, (i, near)

@@ -12,6 +12,7 @@ The package is split along its seams (each module imports only the ones above it
 ``results``                :class:`CellResult`, :func:`collect` (read back from the cell folders)
 ``plots``                  bar and curve plots
 ``report``                 the table, the paper's orderings, the CSVs, the protocol, ``report.md``
+``kept``                   results kept in the repository (``cells.json``) and restored into a sweep
 =========================  ====================================================================
 
 An ablation file in ``ablations/`` imports what it needs from here; see docs/extending.md for

@@ -120,6 +120,8 @@ class CellConfig:
         """The part of the config that decides the dataset content (the cache key's input)."""
         run_only = {"task", "backend", "episodes", "seed", "out", "workers", "progress"}
         gen = {k: v for k, v in sorted(to_dict(self.gen).items()) if k not in run_only}
+        if not self.gen.perturb.active:  # datasets made before the field existed keep their keys
+            gen.pop("perturb")
         return {
             "task": self.task,
             "demos": int(self.demos),

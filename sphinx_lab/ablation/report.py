@@ -313,6 +313,16 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
     length_txt = training_length_text(cfgs, done_dirs)
+    kept: Dict[str, int] = {}  # cells restored from kept results (``--restore-from``): where from
+    for d in done_dirs:
+        src = io.read_json(d / "done").get("restored_from")
+        if src:
+            kept[src] = kept.get(src, 0) + 1
+    kept_txt = "".join(
+        f" {n} cell-seed(s) were measured by an earlier run and restored from `{src}`; the wall time counts "
+        "only this folder's invocations, the work sums include theirs."
+        for src, n in sorted(kept.items())
+    )
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
@@ -325,7 +335,7 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
         f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
         f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s){interrupted} "
         f"(work: generation {fmt_s(gen_s)}, training {fmt_s(train_s)}, evaluation {fmt_s(eval_s)}, summed over "
-        f"processes). Machine: {mach.get('cpu', '?')}, {mach.get('cores', '?')} cores, GPU {mach.get('gpu', '?')}, "
+        f"processes).{kept_txt} Machine: {mach.get('cpu', '?')}, {mach.get('cores', '?')} cores, GPU {mach.get('gpu', '?')}, "
         f"{mach.get('os', '?')}, Python {mach.get('python', '?')}, torch {mach.get('torch', '?')}."
     )
 

@@ -109,10 +109,10 @@ def axis_label(ablation: Ablation, axis: str, mod: str, results: Dict[str, CellR
             for r in results.values()
             if r.cfg is not None and r.status != "not run" and r.mods[[a.name for a in ablation.axes].index(axis)] == mod
         }
-        paper = {
+        paper = {  # a cell that is not run has no paper count of its own (0): it says nothing
             r.cfg.paper_demos
             for r in results.values()
-            if r.cfg is not None and r.mods[[a.name for a in ablation.axes].index(axis)] == mod
+            if r.cfg is not None and r.cfg.paper_demos and r.mods[[a.name for a in ablation.axes].index(axis)] == mod
         }
         if ours and paper and ours != paper:
             label += f" [here {', '.join(str(x) for x in sorted(ours))} demos]"

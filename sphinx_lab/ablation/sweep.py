@@ -192,6 +192,7 @@ def cell_job(cfg_dict: Dict[str, Any], cell_dir: str, dataset: str, cell_fn: Cal
         res["timing"]["attempts"] = attempts
         io.write_json(d / "eval.json", res)
         io.write_json(d / "done", {"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        (d / "error.txt").unlink(missing_ok=True)  # an earlier attempt's failure is no longer the cell's state
         return res
 
 

@@ -1,0 +1,140 @@
+"""Kept results: an ablation run's measurements saved in the repository, and read back into a sweep.
+
+A sweep's folder (``runs/ablations/<name>/<budget>``) holds trained models and is not committed.
+:func:`keep` copies what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
+its CSVs and plots, and ``cells.json`` (one record per finished cell and seed: its cell config,
+successes, failure reasons, steps, time to success, training steps and time, its perturbation).
+
+:func:`restore` is the way back. It writes each kept record into a sweep folder as a finished
+cell (``config.json``, ``eval.json``, ``done``), so a later sweep can add the cells that are
+missing, e.g. Diffusion Policy's columns beside SPHINX's kept ones, and its report and its
+ordering checks cover both. A record is restored only into the cell that today's grid builds for
+it, and only when the record agrees with that cell (its whole config where the record kept it;
+otherwise its policy, evaluation backend, speed and perturbation), so a kept number never lands
+in a cell that would now measure something else.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Dict, List
+
+from sphinx_lab import io
+from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, CellConfig
+from sphinx_lab.ablation.sweep import make_plan
+
+KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
+KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from")
+"""The ``eval.json`` fields a kept record holds (per-episode lists and large blobs stay behind)."""
+
+
+def keep(src, dst) -> int:
+    """Copy the report files of sweep folder ``src`` into ``dst`` and write ``dst/cells.json``.
+
+    Returns the number of finished cell-seeds kept."""
+    src, dst = Path(src), Path(dst)
+    if not (src / "report.md").exists():
+        raise AblationError(f"{src} has no report.md; run the ablation (or `--report-only`) into it first")
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in sorted(src.glob("*")):
+        if p.suffix in (".md", ".csv", ".png") and p.is_file():
+            with io.atomic_path(str(dst / p.name)) as tmp:
+                shutil.copyfile(p, tmp)
+    cells: Dict[str, Any] = {}
+    for d in sorted(src.glob("cells/*/seed*")):
+        if not (d / "done").exists():
+            continue
+        e = io.read_json(d / "eval.json")
+        rec = {k: e[k] for k in KEEP if k in e}
+        tr = e.get("train_result", {})
+        rec["train"] = {k: tr[k] for k in ("steps", "phase_s", "wall_s", "policy") if k in tr}
+        rec["cell"] = io.read_json(d / "config.json")["cell"]
+        if e.get("restored_from"):
+            rec["restored_from"] = e["restored_from"]
+        cells[f"{d.parent.name}/{d.name}"] = rec
+    old = dst / "cells.json"
+    if old.exists():  # records kept earlier whose cell folders are gone stay kept
+        for k, v in io.read_json(old).get("cells", {}).items():
+            cells.setdefault(k, v)
+    io.write_json(old, {"source": str(src), "cells": dict(sorted(cells.items()))})
+    return len(cells)
+
+
+def _disagreement(rec: Dict[str, Any], cfg: CellConfig) -> str:
+    """Why kept record ``rec`` does not describe today's cell ``cfg`` ('' when it does)."""
+    if "cell" in rec:
+        now = json.loads(io.dumps(cfg.to_dict()))  # tuples as JSON lists, as the record has them
+        default = json.loads(io.dumps(CellConfig().to_dict()))
+        diff = _first_diff(rec["cell"], now, default)
+        return f"its config differs at `{diff}`" if diff else ""
+    checks = [
+        ("perturb", rec.get("perturb"), cfg.eval.perturb.describe()),
+        ("speed", rec.get("speed"), float(cfg.eval.speed)),
+        ("backend", rec.get("backend"), cfg.eval_backend or cfg.backend),
+        ("policy", rec.get("train", {}).get("policy"), cfg.policy),
+    ]
+    for name, then, now in checks:
+        if then is not None and then != now:
+            return f"its {name} was {then!r}, today's cell has {now!r}"
+    return ""
+
+
+def _first_diff(then: Any, now: Any, default: Any, path: str = "") -> str:
+    """The first dotted key where ``then`` and ``now`` differ ('' if none). A key that ``then``
+    lacks is a field added since the record was kept; it only counts when today's value is not
+    the field's default (the record ran without it, i.e. as the default does)."""
+    if isinstance(then, dict) and isinstance(now, dict):
+        for k in sorted(set(then) | set(now)):
+            sub = default.get(k) if isinstance(default, dict) else None
+            if k not in then and now[k] == sub:
+                continue
+            d = _first_diff(then.get(k), now.get(k), sub, f"{path}.{k}" if path else k)
+            if d:
+                return d
+        return ""
+    return "" if then == now else (path or "<root>")
+
+
+def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, base=None) -> List[str]:
+    """Write the records of ``kept_dir/cells.json`` into the sweep folder ``out`` as finished cells.
+
+    Each record goes into the cell that today's grid of ``ablation`` at ``budget`` builds for its
+    key (every task, as many seeds as the records have). A cell already finished in ``out`` is
+    left alone. Nothing is written unless every record matches its cell. Returns the restored keys."""
+    f = Path(kept_dir) / "cells.json"
+    if not f.exists():
+        raise AblationError(f"{kept_dir} has no cells.json; keep a run first (scripts/save_ablation_results.py)")
+    records = io.read_json(f).get("cells", {})
+    seeds = max([budget.seeds] + [int(k.rsplit("/seed", 1)[1]) + 1 for k in records])
+    plan = make_plan(ablation, dataclasses.replace(budget, max_tasks=None), out, datasets_dir, seeds=seeds, base=base)
+    cells = {c.key: c for c in plan.cells}
+    for key, rec in sorted(records.items()):  # check every record before writing any
+        cell = cells.get(key)
+        if cell is None or not cell.cfg.runnable:
+            raise AblationError(
+                f"{f}: cell {key} is not in ablation '{plan.ablation.name}' at budget '{plan.budget.name}' "
+                f"today; restore it into the sweep it came from ({io.read_json(f).get('source', '?')})"
+            )
+        why = _disagreement(rec, cell.cfg)
+        if why:
+            raise AblationError(f"{f}: cell {key} no longer measures what was kept ({why}); re-run it instead")
+    restored: List[str] = []
+    for key, rec in sorted(records.items()):
+        cell = cells[key]
+        d = cell.dir(plan.out)
+        d.mkdir(parents=True, exist_ok=True)
+        with io.file_lock(d / ".lock", f"cell {d}"):
+            if (d / "done").exists():
+                continue
+            ev = {k: v for k, v in rec.items() if k not in ("train", "cell")}
+            ev["train_result"] = dict(rec.get("train", {}))
+            ev["restored_from"] = str(f)
+            io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": plan.cell_dataset.get(key, "")})
+            io.write_json(d / "eval.json", ev)
+            io.write_json(d / "done", {"restored_from": str(f), "restored": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+            restored.append(key)
+    return restored

@@ -1,0 +1,129 @@
+"""Kept results (``sphinx_lab.ablation.kept``): a sweep's measurements saved to a results folder and
+restored into another sweep folder as finished cells, so that a later sweep adds only its missing
+cells. The policy's train / evaluate are injected (no simulator)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+from helpers import fake_dataset
+
+import ablations
+from ablations import run as run_cli
+from sphinx_lab import ablation as ab
+from sphinx_lab import io, registry
+from sphinx_lab.ablation.kept import keep, restore
+
+ROOT = Path(__file__).resolve().parents[1]
+FP = lambda task: "fixed-fingerprint"  # noqa: E731
+TRAINED = []
+
+
+def _fake_train(cfg):
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ckpt.pt").write_text("weights")
+    TRAINED.append(str(out))
+    return {"ckpt": str(out / "ckpt.pt"), "steps": 3, "policy": "waypoint"}
+
+
+def _fake_eval(ecfg):  # 2 of 2 in distribution, 1 of 2 perturbed
+    ok = 1 if ecfg.perturb.active else 2
+    return {"episodes": [{"success": i < ok} for i in range(ecfg.episodes)], "mean_steps_success": 40.0}
+
+
+@pytest.fixture
+def swept(tmp_path, monkeypatch):
+    """A finished ood smoke sweep of three SPHINX columns, its report, and its kept results."""
+    real = registry.get_policy("waypoint")
+    monkeypatch.setitem(registry._POLICIES, "waypoint", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "a", tmp_path / "datasets", fingerprint=FP)
+    ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    rep = ab.write_report(abl, plan.out)
+    kept = tmp_path / "kept"
+    assert keep(plan.out, kept) == 3
+    return abl, budget, plan, rep, kept
+
+
+def _table(report_md: Path):
+    return [ln for ln in report_md.read_text().splitlines() if ln.startswith("|")]
+
+
+def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_path):
+    abl, budget, plan, rep, kept = swept
+    got = restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
+    assert sorted(got) == sorted(c.key for c in plan.cells if c.cfg.runnable)
+    rep_b = ab.write_report(abl, tmp_path / "b")
+    a = {k: (r.status, r.rates, r.episodes) for k, r in rep["results"].items()}
+    b = {k: (r.status, r.rates, r.episodes) for k, r in rep_b["results"].items()}
+    assert a == b and a["drawer-sphinx-az30"][1] == [0.5]
+    assert _table(Path(rep_b["report"])) == _table(Path(rep["report"]))
+    assert "3 cell-seed(s) were measured by an earlier run and restored from" in Path(rep_b["report"]).read_text()
+    # a sweep into the restored folder finds every cell finished: nothing trains or evaluates again
+    TRAINED.clear()
+    plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=FP)
+    res = ab.run_sweep(plan_b, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert res["ran"] == [] and TRAINED == []
+    # restoring again leaves the finished cells alone; keeping the restored folder keeps the source
+    assert restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets") == []
+    keep(tmp_path / "b", tmp_path / "kept2")
+    recs = io.read_json(tmp_path / "kept2" / "cells.json")["cells"]
+    assert all(r["restored_from"] == str(kept / "cells.json") for r in recs.values())
+
+
+def test_a_record_that_no_longer_matches_its_cell_is_refused(swept, tmp_path):
+    abl, _, _, _, kept = swept
+    f = kept / "cells.json"
+    good = io.read_json(f)
+    # a kept config that differs from today's cell names the field
+    bad = io.read_json(f)
+    bad["cells"]["drawer-sphinx-az30/seed0"]["cell"]["eval"]["perturb"]["camera_azimuth_deg"] = 45.0
+    io.write_json(f, bad)
+    with pytest.raises(ab.AblationError, match="eval.perturb.camera_azimuth_deg"):
+        restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
+    assert not (tmp_path / "b" / "cells").exists()  # nothing written, not even the matching cells
+    # an old record without its config is checked on its perturbation, speed, backend and policy
+    old = io.read_json(f)
+    for r in old["cells"].values():
+        r.pop("cell")
+    old["cells"]["drawer-sphinx-az30/seed0"] = dict(good["cells"]["drawer-sphinx-az30/seed0"], perturb="azimuth +45°")
+    old["cells"]["drawer-sphinx-az30/seed0"].pop("cell")
+    io.write_json(f, old)
+    with pytest.raises(ab.AblationError, match="its perturb was 'azimuth \\+45°'"):
+        restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
+    old["cells"]["drawer-sphinx-az30/seed0"]["perturb"] = "azimuth +30°"
+    io.write_json(f, old)
+    assert len(restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")) == 3
+
+
+def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, capsys):
+    abl, _, _, _, kept = swept
+    f = kept / "cells.json"
+    d = io.read_json(f)
+    d["cells"]["drawer-sphinx-az45/seed0"] = d["cells"]["drawer-sphinx-az30/seed0"]
+    io.write_json(f, d)
+    argv = ["ood", "--restore-from", str(kept), "--report-only", "--out", str(tmp_path / "b")]
+    assert run_cli.main(argv + ["--datasets", str(tmp_path / "datasets")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "drawer-sphinx-az45/seed0 is not in ablation 'ood'" in err
+    assert run_cli.main(["ood", "--restore-from", str(tmp_path / "nothing"), "--report-only"]) == 2
+    assert "has no cells.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["hybrid", "ood", "speed", "transfer"])
+def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, tmp_path):
+    """benchmarks/results/<name>_teach was written by a real teach run; restored into an empty
+    folder, today's report code rebuilds the very table that run wrote."""
+    kept = ROOT / "benchmarks" / "results" / f"{name}_teach"
+    abl = ablations.get(name)
+    got = restore(kept, abl, abl.budget("teach"), tmp_path / "out", tmp_path / "datasets")
+    assert len(got) == len(io.read_json(kept / "cells.json")["cells"]) > 0
+    rep = ab.write_report(abl, tmp_path / "out")
+    assert _table(Path(rep["report"])) == _table(kept / "report.md")
+    # every teach cell ran the paper's demo count, so no task label adds "[here N demos]" (a cell that
+    # is not run, e.g. ood's Can at the drawer's unseen height, has no count of its own)
+    assert "[here" not in Path(rep["report"]).read_text()
