@@ -218,11 +218,32 @@ def _load_attempts(out: str, spec_hash: str) -> Dict[int, Dict[str, Any]]:
         return {}
 
 
-def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]]) -> None:
+def _save_attempts(out: str, task: str, spec_hash: str, attempts: Dict[int, Dict[str, Any]], perturb: PerturbConfig) -> None:
     io.write_json(
         _attempts_path(out),
-        {"task": task, "task_spec_hash": spec_hash, "attempts": {str(k): v for k, v in sorted(attempts.items())}},
+        {
+            "task": task,
+            "task_spec_hash": spec_hash,
+            "perturb": asdict(perturb),
+            "attempts": {str(k): v for k, v in sorted(attempts.items())},
+        },
     )
+
+
+def _check_same_perturb(out: str, cfg: "GenerateConfig") -> None:
+    """A dataset is resumed with the perturbation it was made with (its side file records it; a
+    file made before perturbations existed was made without one)."""
+    p = _attempts_path(out)
+    try:
+        then = PerturbConfig(**io.read_json(p).get("perturb", {})) if os.path.exists(p) else PerturbConfig()
+    except (OSError, ValueError, TypeError, ConfigError):
+        return  # an unreadable side file is reported by _load_attempts
+    if then != cfg.perturb:
+        raise ConfigError(
+            f"--out {out} was generated with perturbation '{then.describe()}' (seed {then.seed}), not "
+            f"'{cfg.perturb.describe()}' (seed {cfg.perturb.seed}); resume it with the same --perturb.* options, "
+            "or choose another --out"
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -269,6 +290,8 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         raise ConfigError(
             f"--out {out} was generated {how} --store-external-rgb; resume it with the same setting, or choose another --out"
         )
+    if committed:
+        _check_same_perturb(out, cfg)
     # a seed marked committed in the side file but missing from the dataset is tried again
     attempts = {s: v for s, v in attempts.items() if not v.get("committed") or s in committed}
     for s, ok in committed.items():
@@ -323,7 +346,7 @@ def _run_locked(cfg: GenerateConfig, spec, spec_hash: str, out: str, writer, sta
         attempts[seed] = {"success": bool(info["success"]), "committed": stored, "error": info.get("error")}
         started[0] = True
         try:
-            _save_attempts(out, spec.name, spec_hash, attempts)
+            _save_attempts(out, spec.name, spec_hash, attempts, cfg.perturb)
         except OSError as e:
             if e.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
                 raise

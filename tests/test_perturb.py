@@ -243,3 +243,8 @@ def test_demos_recorded_with_distractors_have_them_in_their_clouds(tmp_path):
             xyz = ep.steps["points_xyz"][0][: int(ep.steps["points_count"][0])]
             near[name] = int((np.linalg.norm(xyz[:, :2] - p[:2], axis=1) < 0.015).sum())
         assert near["distractors"] >= 3 and near["plain"] == 0, (i, near)
+    # resuming that dataset without its perturbation would mix two scenes: refused, nothing changes
+    out = str(tmp_path / "distractors.h5")
+    with pytest.raises(ConfigError, match="generated with perturbation '3 distractors' \\(seed 1\\)"):
+        generate.run(generate.GenerateConfig(task="can", backend="pybullet", episodes=2, out=out, progress=False))
+    assert len(HybridDataset(out)) == 1
