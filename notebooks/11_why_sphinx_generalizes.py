@@ -270,7 +270,10 @@ for name, row in table.items():
 # never held a distractor may have learned something cruder (e.g. "the reddest blob on the
 # table"), and a distractor of a similar colour then pulls its salient point away: look at the
 # last row of the table. The paper reports SPHINX, trained far longer on more demos, as robust
-# to both; the `ood` ablation below measures it with the kit.
+# to both; the `ood` ablation below measures it with the kit. It also tests the obvious remedy:
+# the same `PerturbConfig` at generation time (`GenerateConfig.perturb`) records the demos with
+# clutter on the table, so the model learns that a distractor is never salient (its row
+# *SPHINX, demos with distractors*; the measured numbers are in docs/generalization.md).
 
 # %% [markdown]
 # ## 3. A short closed-loop check
