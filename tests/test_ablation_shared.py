@@ -116,6 +116,30 @@ def test_run_cell_trains_once_per_shared_model(tmp_path, monkeypatch):
     assert ab.estimate(plan, 1)["train_s"] == 0.0
 
 
+def test_a_cell_that_trained_then_was_interrupted_keeps_its_training(tmp_path, monkeypatch):
+    """The training cell dies after training, before its evaluation is saved: on the re-run it
+    evaluates its own recorded model, not as a shared one, and keeps its training time."""
+    real = registry.get_policy("waypoint")
+    monkeypatch.setitem(registry._POLICIES, "waypoint", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
+    _CALLS["train"].clear()
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    owner = plan.out / "cells" / "drawer-sphinx-in_dist" / "seed0"
+    first = io.read_json(owner / "eval.json")
+    rec = io.read_json(next((plan.out / "models").glob("*.json")))
+    assert rec["cell"] == str(owner) and rec["train_s"] == pytest.approx(first["timing"]["train_s"])
+    (owner / "done").unlink()
+    (owner / "eval.json").unlink()
+    res = ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert res["ran"] == ["drawer-sphinx-in_dist/seed0"] and len(_CALLS["train"]) == 1  # not trained again
+    again = io.read_json(owner / "eval.json")
+    assert "train_shared_from" not in again and again["timing"]["train_s"] == pytest.approx(first["timing"]["train_s"])
+    other = io.read_json(plan.out / "cells" / "drawer-sphinx-az30" / "seed0" / "eval.json")
+    assert other["train_shared_from"] == str(owner / "train") and other["timing"]["train_s"] == 0.0
+
+
 def test_only_option_selects_and_checks_names(capsys):
     abl = ablations.get("hybrid")
     assert run_cli.parse_only(abl, "method=hybrid,waypoint_only; task=cup_stack") == {

@@ -61,11 +61,15 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     t0 = time.time()
     rec_path = models_dir(cell_dir) / f"{cfg.model_key()}.json"
     rec_path.parent.mkdir(parents=True, exist_ok=True)
-    shared_from = None
+    shared_from, train_s = None, None
     with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}", blocking=True):
         rec = io.read_json(rec_path) if rec_path.exists() else None
         if rec is not None and Path(rec["train_dir"]).exists():
-            tres, shared_from = dict(rec["train_result"]), rec["train_dir"]
+            tres = dict(rec["train_result"])
+            if rec.get("cell") == str(cell_dir):  # this cell trained it in an earlier, interrupted attempt
+                train_s = float(rec.get("train_s", 0.0))
+            else:
+                shared_from = rec["train_dir"]
         else:
             # progress off (the sweep shows one bar); threads: this worker's share of the cores
             tcfg = dataclasses.replace(
@@ -77,14 +81,16 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
             )
             tres = entry.train(tcfg) or {}
             tres = {k: v for k, v in tres.items() if _small(v)}
-            io.write_json(rec_path, {"train_dir": str(cell_dir / "train"), "train_result": tres, "cell": str(cell_dir)})
+            train_s = time.time() - t0
+            rec = {"train_dir": str(cell_dir / "train"), "train_result": tres, "cell": str(cell_dir), "train_s": train_s}
+            io.write_json(rec_path, rec)
     t1 = time.time()
     ecfg = dataclasses.replace(
         cfg.eval, ckpt=str(tres.get("ckpt") or shared_from or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
     )
     eres = entry.evaluate(ecfg) or {}
     t2 = time.time()
-    out = normalise_eval(eres, train_result=tres, train_s=0.0 if shared_from else t1 - t0, eval_s=t2 - t1)
+    out = normalise_eval(eres, train_result=tres, train_s=0.0 if shared_from else train_s, eval_s=t2 - t1)
     if shared_from:
         out["train_shared_from"] = shared_from
     return out
