@@ -64,12 +64,15 @@ def keep(src, dst) -> int:
     return len(cells)
 
 
-def _disagreement(rec: Dict[str, Any], cfg: CellConfig) -> str:
-    """Why kept record ``rec`` does not describe today's cell ``cfg`` ('' when it does)."""
+def _as_json(cfg: CellConfig) -> Dict[str, Any]:
+    return json.loads(io.dumps(cfg.to_dict()))  # tuples as JSON lists, as a kept record has them
+
+
+def _disagreement(rec: Dict[str, Any], cfg: CellConfig, default: Dict[str, Any]) -> str:
+    """Why kept record ``rec`` does not describe today's cell ``cfg`` ('' when it does);
+    ``default`` is the default cell config as JSON (fields a record lacks are compared with it)."""
     if "cell" in rec:
-        now = json.loads(io.dumps(cfg.to_dict()))  # tuples as JSON lists, as the record has them
-        default = json.loads(io.dumps(CellConfig().to_dict()))
-        diff = _first_diff(rec["cell"], now, default)
+        diff = _first_diff(rec["cell"], _as_json(cfg), default)
         return f"its config differs at `{diff}`" if diff else ""
     checks = [
         ("perturb", rec.get("perturb"), cfg.eval.perturb.describe()),
@@ -108,18 +111,20 @@ def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, bas
     f = Path(kept_dir) / "cells.json"
     if not f.exists():
         raise AblationError(f"{kept_dir} has no cells.json; keep a run first (scripts/save_ablation_results.py)")
-    records = io.read_json(f).get("cells", {})
+    kept = io.read_json(f)
+    records = kept.get("cells", {})
     seeds = max([budget.seeds] + [int(k.rsplit("/seed", 1)[1]) + 1 for k in records])
     plan = make_plan(ablation, dataclasses.replace(budget, max_tasks=None), out, datasets_dir, seeds=seeds, base=base)
     cells = {c.key: c for c in plan.cells}
+    default = _as_json(CellConfig())
     for key, rec in sorted(records.items()):  # check every record before writing any
         cell = cells.get(key)
         if cell is None or not cell.cfg.runnable:
             raise AblationError(
                 f"{f}: cell {key} is not in ablation '{plan.ablation.name}' at budget '{plan.budget.name}' "
-                f"today; restore it into the sweep it came from ({io.read_json(f).get('source', '?')})"
+                f"today; restore it into the sweep it came from ({kept.get('source', '?')})"
             )
-        why = _disagreement(rec, cell.cfg)
+        why = _disagreement(rec, cell.cfg, default)
         if why:
             raise AblationError(f"{f}: cell {key} no longer measures what was kept ({why}); re-run it instead")
     restored: List[str] = []
