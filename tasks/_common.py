@@ -8,12 +8,12 @@ in a backend: table size, camera poses and intrinsics, crop box (the home joint 
 
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
 from sphinx_lab.geometry import top_down_quat
-from sphinx_lab.spec import PANDA_REST_QPOS, ROBOT_BASE_POS, Body, Box, CameraSpec, Pose
+from sphinx_lab.spec import PANDA_REST_QPOS, ROBOT_BASE_POS, Body, Box, CameraSpec, Pose, SimState
 
 # ----------------------------------------------------------------------------------------------
 # Robot
@@ -140,6 +140,111 @@ def disc_point(rng: np.random.Generator, radius: float) -> np.ndarray:
     return np.array([r * np.cos(a), r * np.sin(a)])
 
 
+def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """``v`` scaled down to a norm of at most ``limit``."""
+    n = float(np.linalg.norm(v))
+    return v if n <= limit else v * (limit / n)
+
+
+class DenseSeat:
+    """The closed-loop dense phase of a hybrid demonstrator that seats a held part on a target's
+    axis (the cup into the cup, the peg into the hole): ``act(state)`` for a
+    :class:`~sphinx_lab.spec.DenseSegment`. A subclass says what it measures (:meth:`measure`) and
+    sets the tolerances.
+
+    It keeps its own commanded TCP position, starting at the last waypoint's, and moves it by at
+    most :attr:`max_step` per control step, human-like Gaussian noise included. Each step it reads
+    the held part's and the target's poses: the TCP target that puts the part's bottom centre on
+    the target's axis is the *measured* TCP plus that xy error (stable under the arm's tracking
+    lag on both backends). With a ``yaw`` at construction it also servos the top-down tool yaw by
+    the measured yaw error, at most :attr:`max_turn` per step; without one the orientation stays
+    the waypoint's.
+
+    Phases: ``align`` (centre, and square, the part while hovering, :attr:`align_steps` steps in a
+    row within tolerance), :attr:`descend_phase` (descend :attr:`descend` a step while the errors
+    stay small or the part is already inside, never commanding more than 12 mm below the measured
+    TCP, so a jam is not pushed through), ``release`` (open the gripper and wait
+    :attr:`release_steps` steps), then ``None``.
+    """
+
+    max_step = 0.005
+    """Largest TCP target translation per step (m)."""
+    max_turn = 0.1
+    """Largest TCP target rotation per step (rad): the waypoint controller's bound."""
+    descend = 0.004
+    """Descent per step (m) in the descending phase."""
+    align_tol = 0.0015
+    """``align`` ends after :attr:`align_steps` steps with the xy error below this (m) ..."""
+    yaw_tol = float("inf")
+    """... and the yaw error below this (rad; no bound without a yaw servo)."""
+    align_steps = 3
+    descend_tol = 0.003
+    """The part only descends while the xy error is below this (m) and the yaw error below twice
+    :attr:`yaw_tol`, until it is inside."""
+    descend_phase = "lower"
+    """The descending phase's name."""
+    floor = 0.0
+    """Height (m) of the target's floor above the target's origin."""
+    inside_below = 0.0
+    """The part counts as inside once its bottom is below this height (m) above the target's origin."""
+    release_gap = 0.008
+    """The part is let go with its bottom this far above the target's floor (m)."""
+    release_steps = 10
+    """Steps the gripper is given to open."""
+
+    def __init__(
+        self, start: Pose, rng: np.random.Generator, noise: float = 0.001, yaw: Optional[float] = None, turn_noise: float = 0.005
+    ):
+        self.p = start.pa.copy()
+        self.q = start.qa.copy()
+        self.yaw = None if yaw is None else float(yaw)
+        self.rng = rng
+        self.noise = float(noise)
+        self.turn_noise = float(turn_noise)
+        self.phase = "align"
+        self.count = 0
+
+    def measure(self, st: SimState) -> Tuple[np.ndarray, float, float]:
+        """(the xy error from the held part's bottom centre to the target's axis (2,), the yaw
+        error target - part (rad, 0 without a yaw servo), the part's bottom above the target's
+        origin (m))."""
+        raise NotImplementedError
+
+    def __call__(self, st: SimState) -> Optional[Tuple[Pose, float]]:
+        err, e_yaw, bottom = self.measure(st)
+        ee = st.ee_pose.pa
+        e = float(np.linalg.norm(err))
+        want = self.p.copy()
+        want[:2] = ee[:2] + err
+        want_yaw = None if self.yaw is None else yaw_of(st.ee_pose.q) + e_yaw
+        grip = 0.0
+        if self.phase == "align":
+            ok = e < self.align_tol and abs(e_yaw) < self.yaw_tol
+            self.count = self.count + 1 if ok else 0
+            if self.count >= self.align_steps:
+                self.phase, self.count = self.descend_phase, 0
+        if self.phase == self.descend_phase:
+            stop_z = ee[2] + (self.floor + self.release_gap - bottom)  # the TCP height that puts the bottom there
+            inside = bottom < self.inside_below
+            if (e < self.descend_tol and abs(e_yaw) < 2 * self.yaw_tol) or inside:
+                want[2] = max(self.p[2] - self.descend, stop_z, ee[2] - 0.012)
+            if bottom <= self.floor + self.release_gap + 0.002 or (self.p[2] <= stop_z + 1e-4 and abs(ee[2] - stop_z) < 0.002):
+                self.phase = "release"
+        if self.phase == "release":
+            want, want_yaw = self.p.copy(), self.yaw
+            grip = 1.0
+            self.count += 1
+            if self.count > self.release_steps:
+                return None
+        d = want - self.p + self.rng.normal(0.0, self.noise, 3)
+        self.p = self.p + clip_norm(d, self.max_step)
+        if self.yaw is None:
+            return Pose.from_arrays(self.p, self.q), grip
+        turn = wrap_pi(want_yaw - self.yaw) + self.rng.normal(0.0, self.turn_noise)
+        self.yaw += float(np.clip(turn, -self.max_turn, self.max_turn))
+        return grasp_pose(self.p, self.yaw), grip
+
+
 __all__ = [
     "HOME_QPOS",
     "GRIPPER_OPEN_WIDTH",
@@ -157,4 +262,6 @@ __all__ = [
     "in_box",
     "uniform",
     "disc_point",
+    "clip_norm",
+    "DenseSeat",
 ]

@@ -17,7 +17,7 @@ deliberately imprecise xy (1-2 cm off, what a cloud resolves), then a closed-loo
 
 from __future__ import annotations
 
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 import numpy as np
 
@@ -138,78 +138,24 @@ def crest_point(pose: Pose, angle: float, z: float) -> np.ndarray:
     return pose.transform_point([CUP_OUTER_R * np.cos(local), CUP_OUTER_R * np.sin(local), z])
 
 
-def _clip(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v if n <= limit else v * (limit / n)
-
-
-class DenseStack:
-    """The closed-loop dense phase of the Cup Stack demonstrator: ``act(state)`` for a
-    :class:`~sphinx_lab.spec.DenseSegment`.
-
-    It keeps its own commanded TCP pose, starting at the last waypoint's pose, and moves it by at
-    most :attr:`max_step` (5 mm, human-like Gaussian noise included) per control step; the
-    orientation stays that of the waypoint. Each step it reads the held cup's and the target cup's
-    poses: the TCP target that would put the cup's bottom centre on the target's axis is the
-    *measured* TCP plus that xy error (stable under the arm's tracking lag on both backends).
-
-    Phases: ``align`` (centre the cup while hovering), ``lower`` (descend 4 mm a step while the xy
-    error stays small, never commanding more than 12 mm below the measured TCP, so a jam is not
-    pushed through), ``release`` (open the gripper and wait), then ``None``.
+class DenseStack(C.DenseSeat):
+    """The closed-loop dense phase of the Cup Stack demonstrator (:class:`~sphinx_lab.tasks._common.DenseSeat`):
+    centre the held cup's bottom over the target cup's axis while hovering (``align``), ``lower``
+    it in 4 mm a step while the xy error stays below 3 mm, and let go with its bottom 8 mm above
+    the target's base (``release``). The tool's orientation stays the last waypoint's.
     """
 
-    max_step = 0.005
-    """Largest TCP target change per step (m)."""
-    descend = 0.004
-    """Descent per step (m) in the ``lower`` phase."""
     align_tol = 0.0015
-    """``align`` ends after :attr:`align_steps` steps with the xy error below this (m)."""
-    align_steps = 3
-    lower_tol = 0.003
-    """``lower`` only descends while the xy error is below this (m) (until the cup is inside)."""
-    release_gap = 0.008
-    """The cup is let go with its bottom this far above the target's base (m)."""
-    release_steps = 10
-    """Steps the gripper is given to open."""
+    descend_tol = 0.003
+    descend_phase = "lower"
+    floor = TARGET_BASE
+    inside_below = TARGET_HEIGHT - 0.01
 
-    def __init__(self, start: Pose, rng: np.random.Generator, noise: float = 0.001):
-        self.p = start.pa.copy()
-        self.q = start.qa.copy()
-        self.rng = rng
-        self.noise = float(noise)
-        self.phase = "align"
-        self.count = 0
-
-    def __call__(self, st: SimState) -> Optional[Tuple[Pose, float]]:
+    def measure(self, st: SimState) -> Tuple[np.ndarray, float, float]:
         cup, tgt = st.object_poses["cup"], st.object_poses["target_cup"]
-        ee = st.ee_pose.pa
         axis = tgt.transform_point([0.0, 0.0, TARGET_HEIGHT])  # the target's axis at its rim (3,)
         err = axis[:2] - cup.pa[:2]  # the held cup's bottom centre -> the target's axis (2,)
-        e = float(np.linalg.norm(err))
-        bottom = float(cup.pa[2] - tgt.pa[2])  # the held cup's bottom above the target's bottom
-        want = self.p.copy()
-        want[:2] = ee[:2] + err
-        grip = 0.0
-        if self.phase == "align":
-            self.count = self.count + 1 if e < self.align_tol else 0
-            if self.count >= self.align_steps:
-                self.phase, self.count = "lower", 0
-        if self.phase == "lower":
-            stop_z = ee[2] + (TARGET_BASE + self.release_gap - bottom)  # TCP height that puts the bottom there
-            inside = bottom < TARGET_HEIGHT - 0.01
-            if e < self.lower_tol or inside:
-                want[2] = max(self.p[2] - self.descend, stop_z, ee[2] - 0.012)
-            if bottom <= TARGET_BASE + self.release_gap + 0.002 or (self.p[2] <= stop_z + 1e-4 and abs(ee[2] - stop_z) < 0.002):
-                self.phase = "release"
-        if self.phase == "release":
-            want = self.p.copy()
-            grip = 1.0
-            self.count += 1
-            if self.count > self.release_steps:
-                return None
-        d = want - self.p + self.rng.normal(0.0, self.noise, 3)
-        self.p = self.p + _clip(d, self.max_step)
-        return Pose.from_arrays(self.p, self.q), grip
+        return err, 0.0, float(cup.pa[2] - tgt.pa[2])  # the held cup's bottom above the target's bottom
 
 
 @register_task

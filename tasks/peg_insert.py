@@ -14,7 +14,7 @@ segment (:class:`DenseInsert`) centres the peg's bottom over the hole, squares i
 
 from __future__ import annotations
 
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 import numpy as np
 
@@ -100,89 +100,29 @@ def facing_side(yaw: float) -> float:
     return yaw - (np.pi / 2) * np.round(yaw / (np.pi / 2))
 
 
-def _clip(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v if n <= limit else v * (limit / n)
-
-
-class DenseInsert:
-    """The closed-loop dense phase of the Peg Insert demonstrator: ``act(state)`` for a
-    :class:`~sphinx_lab.spec.DenseSegment`.
-
-    It keeps its own commanded top-down TCP pose (position and tool yaw), starting at the last
-    waypoint's, and moves it by at most :attr:`max_step` (5 mm) and :attr:`max_turn` (0.1 rad) per
-    control step, human-like Gaussian noise included. Each step it reads the held peg's and the
-    block's poses: the TCP target that puts the peg's bottom centre on the hole's axis is the
-    *measured* TCP plus that xy error, and the tool yaw that squares the peg to the hole is the
-    measured tool yaw plus the peg-to-hole yaw error (stable under the arm's tracking lag).
-
-    Phases: ``align`` (centre and square the peg while hovering), ``insert`` (descend 4 mm a step
-    while the errors stay small, never commanding more than 12 mm below the measured TCP, so a jam
-    is not pushed through), ``release`` (open the gripper and wait), then ``None``.
+class DenseInsert(C.DenseSeat):
+    """The closed-loop dense phase of the Peg Insert demonstrator (:class:`~sphinx_lab.tasks._common.DenseSeat`):
+    centre the peg's bottom over the hole's axis and square its yaw to the hole's while hovering
+    (``align``: 1 mm, 0.03 rad), ``insert`` it 4 mm a step while the errors stay below 2 mm and
+    0.06 rad, and let go with its bottom 8 mm above the hole's floor, the table (``release``).
     """
 
-    max_step = 0.005
-    """Largest TCP target translation per step (m)."""
-    max_turn = 0.1
-    """Largest TCP target rotation per step (rad): the waypoint controller's bound."""
-    descend = 0.004
-    """Descent per step (m) in the ``insert`` phase."""
     align_tol = 0.001
-    """``align`` ends after :attr:`align_steps` steps with the xy error below this (m) ..."""
     yaw_tol = 0.03
-    """... and the yaw error below this (rad)."""
-    align_steps = 3
-    insert_tol = 0.002
-    """``insert`` only descends while the xy error is below this (m), until the peg is in the hole."""
-    release_gap = 0.008
-    """The peg is let go with its bottom this far above the hole's floor (the table) (m)."""
-    release_steps = 10
-    """Steps the gripper is given to open."""
+    descend_tol = 0.002
+    descend_phase = "insert"
+    floor = 0.0
+    inside_below = BLOCK_HEIGHT - 0.005
 
     def __init__(self, start: Pose, start_yaw: float, rng: np.random.Generator, noise: float = 0.001, turn_noise: float = 0.005):
-        self.p = start.pa.copy()
-        self.yaw = float(start_yaw)
-        self.rng = rng
-        self.noise = float(noise)
-        self.turn_noise = float(turn_noise)
-        self.phase = "align"
-        self.count = 0
+        super().__init__(start, rng, noise, yaw=start_yaw, turn_noise=turn_noise)
 
-    def __call__(self, st: SimState) -> Optional[Tuple[Pose, float]]:
+    def measure(self, st: SimState) -> Tuple[np.ndarray, float, float]:
         peg, block = st.object_poses["peg"], st.object_poses["block"]
-        ee = st.ee_pose.pa
         axis = block.transform_point([0.0, 0.0, BLOCK_HEIGHT])  # the hole's axis at the block's top (3,)
         err = axis[:2] - peg.pa[:2]  # the peg's bottom centre -> the hole's axis (2,)
-        e = float(np.linalg.norm(err))
         e_yaw = wrap_quarter(C.yaw_of(block.q) - C.yaw_of(peg.q))
-        bottom = float(peg.pa[2] - block.pa[2])  # the peg's bottom above the hole's floor
-        want = self.p.copy()
-        want[:2] = ee[:2] + err
-        want_yaw = C.yaw_of(st.ee_pose.q) + e_yaw
-        grip = 0.0
-        if self.phase == "align":
-            ok = e < self.align_tol and abs(e_yaw) < self.yaw_tol
-            self.count = self.count + 1 if ok else 0
-            if self.count >= self.align_steps:
-                self.phase, self.count = "insert", 0
-        if self.phase == "insert":
-            stop_z = ee[2] + (self.release_gap - bottom)  # the TCP height that puts the bottom there
-            inside = bottom < BLOCK_HEIGHT - 0.005
-            if (e < self.insert_tol and abs(e_yaw) < 2 * self.yaw_tol) or inside:
-                want[2] = max(self.p[2] - self.descend, stop_z, ee[2] - 0.012)
-            if bottom <= self.release_gap + 0.002 or (self.p[2] <= stop_z + 1e-4 and abs(ee[2] - stop_z) < 0.002):
-                self.phase = "release"
-        if self.phase == "release":
-            want, want_yaw = self.p.copy(), self.yaw
-            grip = 1.0
-            self.count += 1
-            if self.count > self.release_steps:
-                return None
-        d = want - self.p + self.rng.normal(0.0, self.noise, 3)
-        self.p = self.p + _clip(d, self.max_step)
-        turn = C.wrap_pi(want_yaw - self.yaw) + self.rng.normal(0.0, self.turn_noise)
-        self.yaw += float(np.clip(turn, -self.max_turn, self.max_turn))
-        return C.grasp_pose(self.p, self.yaw), grip
+        return err, e_yaw, float(peg.pa[2] - block.pa[2])  # the peg's bottom above the hole's floor
 
 
 @register_task
