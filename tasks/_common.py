@@ -8,12 +8,12 @@ in a backend: table size, camera poses and intrinsics, crop box (the home joint 
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from sphinx_lab.geometry import top_down_quat
-from sphinx_lab.spec import PANDA_REST_QPOS, ROBOT_BASE_POS, Body, Box, CameraSpec, Pose, SimState
+from sphinx_lab.spec import PANDA_REST_QPOS, ROBOT_BASE_POS, Body, Box, CameraSpec, Pose, SimState, WaypointSegment
 
 # ----------------------------------------------------------------------------------------------
 # Robot
@@ -140,6 +140,17 @@ def disc_point(rng: np.random.Generator, radius: float) -> np.ndarray:
     return np.array([r * np.cos(a), r * np.sin(a)])
 
 
+def pick(xy, yaw: float, approach_z: float, grasp_z: float, lift_z: float, click) -> List[WaypointSegment]:
+    """The three waypoints of a top-down pick at ``xy`` with tool ``yaw``: ``approach`` above it
+    (gripper open), ``grasp`` (close) and ``lift`` (closed), all anchored to the same ``click``."""
+    c = tuple(click)
+    return [
+        WaypointSegment(grasp_pose([*xy, approach_z], yaw), 1.0, c, "approach"),
+        WaypointSegment(grasp_pose([*xy, grasp_z], yaw), 0.0, c, "grasp"),
+        WaypointSegment(grasp_pose([*xy, lift_z], yaw), 0.0, c, "lift"),
+    ]
+
+
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """``v`` scaled down to a norm of at most ``limit``."""
     n = float(np.linalg.norm(v))
@@ -262,6 +273,7 @@ __all__ = [
     "in_box",
     "uniform",
     "disc_point",
+    "pick",
     "clip_norm",
     "DenseSeat",
 ]

@@ -218,9 +218,7 @@ class Task(TaskSpec):
         place_z = BIN_FLOOR + 2 * CAN_HALF_HEIGHT - grip_depth + rng.uniform(0.015, 0.03)
         yaw2 = yaw + rng.uniform(-0.3, 0.3)
         return [
-            WaypointSegment(C.grasp_pose([*g_xy, approach_z], yaw), 1.0, tuple(click_can), "approach"),
-            WaypointSegment(C.grasp_pose([*g_xy, grasp_z], yaw), 0.0, tuple(click_can), "grasp"),
-            WaypointSegment(C.grasp_pose([*g_xy, lift_z], yaw), 0.0, tuple(click_can), "lift"),
+            *C.pick(g_xy, yaw, approach_z, grasp_z, lift_z, click_can),
             WaypointSegment(C.grasp_pose([*above_xy, lift_z], yaw2), 0.0, tuple(click_bin), "above_bin"),
             WaypointSegment(C.grasp_pose([*above_xy, place_z], yaw2), 1.0, tuple(click_bin), "release"),
         ]

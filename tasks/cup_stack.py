@@ -248,13 +248,7 @@ class Task(TaskSpec):
         g_xy = cup.pa[:2] + off
         approach_z = CUP_HEIGHT + rng.uniform(0.05, 0.09)
         lift_z = TARGET_HEIGHT + grip_h + rng.uniform(0.045, 0.07)  # the cup's bottom clears the rim
-        c = tuple(click_cup)
-        segs = [
-            WaypointSegment(C.grasp_pose([*g_xy, approach_z], yaw), 1.0, c, "approach"),
-            WaypointSegment(C.grasp_pose([*g_xy, grip_h], yaw), 0.0, c, "grasp"),
-            WaypointSegment(C.grasp_pose([*g_xy, lift_z], yaw), 0.0, c, "lift"),
-        ]
-        return segs, yaw, off, grip_h
+        return C.pick(g_xy, yaw, approach_z, grip_h, lift_z, click_cup), yaw, off, grip_h
 
     def _rim_click(self, tgt: Pose, rng: np.random.Generator) -> tuple:
         """A click on the target cup's rim (its wall's top face) on the side facing the cameras."""

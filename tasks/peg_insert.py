@@ -220,13 +220,7 @@ class Task(TaskSpec):
         g_xy = peg.pa[:2] + off
         approach_z = PEG_HEIGHT + rng.uniform(0.05, 0.09)
         lift_z = BLOCK_HEIGHT + grip_h + rng.uniform(0.045, 0.07)  # the peg's bottom clears the block
-        c = tuple(click)
-        segs = [
-            WaypointSegment(C.grasp_pose([*g_xy, approach_z], yaw), 1.0, c, "approach"),
-            WaypointSegment(C.grasp_pose([*g_xy, grip_h], yaw), 0.0, c, "grasp"),
-            WaypointSegment(C.grasp_pose([*g_xy, lift_z], yaw), 0.0, c, "lift"),
-        ]
-        return segs, yaw, off, grip_h
+        return C.pick(g_xy, yaw, approach_z, grip_h, lift_z, click), yaw, off, grip_h
 
     def _block_click(self, block: Pose, rng: np.random.Generator) -> tuple:
         """A click on the block's top face, between the hole and the block's side facing the cameras."""

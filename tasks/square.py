@@ -322,9 +322,7 @@ class Task(TaskSpec):
         # while the nut hovers over the peg its top is hidden: click the peg's side facing the cameras
         click_side = peg.transform_point([g_.peg_half, rng.uniform(-0.7, 0.7) * g_.peg_half, peg_top - rng.uniform(0.02, 0.05)])
         return [
-            WaypointSegment(C.grasp_pose([*g_xy, approach_z], g_yaw), 1.0, tuple(click_handle), "approach"),
-            WaypointSegment(C.grasp_pose([*g_xy, grasp_z], g_yaw), 0.0, tuple(click_handle), "grasp"),
-            WaypointSegment(C.grasp_pose([*g_xy, lift_z], g_yaw), 0.0, tuple(click_handle), "lift"),
+            *C.pick(g_xy, g_yaw, approach_z, grasp_z, lift_z, click_handle),
             WaypointSegment(C.grasp_pose([*above_xy, above_z], t_yaw), 0.0, tuple(click_peg), "above_peg"),
             WaypointSegment(C.grasp_pose([*above_xy, low_z], t_yaw), 1.0, tuple(click_side), "lower_release"),
             WaypointSegment(C.grasp_pose([*above_xy, retreat_z], t_yaw), 1.0, tuple(click_peg), "retreat"),
