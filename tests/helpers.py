@@ -62,6 +62,8 @@ def slow_train(cfg):
     (out / "ckpt.pt").write_text("weights")
     with open(out.parents[3] / "trained.txt", "a") as f:
         f.write(f"{out}\n")
+    with open(out.parents[3] / "trained_at.txt", "a") as f:  # when the training ended (seconds since the epoch)
+        f.write(f"{time.time()}\n")
     return {"ckpt": str(out / "ckpt.pt"), "steps": 1}
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+import time
+import types
 from pathlib import Path
 
 import pytest
@@ -17,7 +19,7 @@ import ablations
 from ablations import run as run_cli
 from sphinx_lab import ablation as ab
 from sphinx_lab import io, registry
-from sphinx_lab.ablation.sweep import spread_shared
+from sphinx_lab.ablation.sweep import shared_after, spread_shared
 
 ROOT = Path(__file__).resolve().parents[1]
 FP = lambda task: "fixed-fingerprint"  # noqa: E731
@@ -258,6 +260,8 @@ def _shared_cell(cfg, cell_dir, dataset):
 
     from sphinx_lab.ablation.sweep import run_cell
 
+    with open(Path(cell_dir).parents[2] / "starts.txt", "a") as f:  # when this cell's job started
+        f.write(f"{Path(cell_dir).parent.name} {time.time()}\n")
     real = registry.get_policy("waypoint")
     registry._POLICIES["waypoint"] = dataclasses.replace(real, train=slow_train, evaluate=quick_eval)
     try:
@@ -280,3 +284,37 @@ def test_two_workers_wait_for_one_shared_training(tmp_path):
     owners = [n for n, e in evs.items() if not e.get("train_shared_from")]
     assert len(owners) == 1 and str(plan.out / "cells" / owners[0] / "seed0" / "train") == trained[0]
     assert all(e["train_shared_from"] == trained[0] for n, e in evs.items() if n != owners[0])
+    # no worker sat on the model's lock: the cells that evaluate the shared model started after its training ended
+    ended = float((plan.out / "trained_at.txt").read_text().split()[0])
+    starts = dict(line.split() for line in (plan.out / "starts.txt").read_text().splitlines())
+    assert sorted(starts) == sorted(evs) and float(starts[owners[0]]) < ended
+    assert all(float(t) >= ended for n, t in starts.items() if n != owners[0]), (starts, ended)
+
+
+def test_ready_queue_releases_a_job_once_its_training_cell_ended():
+    from sphinx_lab.ablation.executors import Job, ReadyQueue
+
+    def job(key, after=None):
+        return Job(types.SimpleNamespace(key=key), print, (), after)
+
+    q = ReadyQueue([job("a"), job("b", "a"), job("c"), job("d", "c"), job("e", "gone")])
+    assert [j.cell.key for j in q.take()] == ["a", "c", "e"]  # "gone" is not in this run: e is ready at once
+    assert q.take() == []
+    q.end("c")
+    assert [j.cell.key for j in q.take()] == ["d"]
+    q.end("a")
+    assert [j.cell.key for j in q.take()] == ["b"] and q.waiting == []
+
+
+def test_shared_after_names_each_models_training_cell_unless_it_is_recorded(tmp_path):
+    cells = spread_shared([c for c in _cells("ood", "teach", seeds=1, tasks=["drawer"]) if c.cfg.runnable])
+    after = shared_after(cells, tmp_path)
+    first = {}
+    for c in cells:
+        first.setdefault(c.cfg.model_key(), c.key)
+    assert after == {c.key: first[c.cfg.model_key()] for c in cells if first[c.cfg.model_key()] != c.key}
+    assert len(after) == len(cells) - 3  # three models (SPHINX, SPHINX on demos with distractors, DP)
+    dp = next(c for c in cells if c.name == "drawer-dp-in_dist")
+    io.write_json(tmp_path / "models" / f"{dp.cfg.model_key()}.json", {"train_dir": "x"})  # trained by an earlier run
+    after2 = shared_after(cells, tmp_path)
+    assert set(after) - set(after2) == {c.key for c in cells if c.cfg.model_key() == dp.cfg.model_key()} - {dp.key}

@@ -43,6 +43,30 @@ class Job:
     cell: Any  # sphinx_lab.ablation.grid.Cell
     fn: Callable[..., Dict[str, Any]]
     args: Tuple[Any, ...]
+    after: Optional[str] = None
+    """The key of another job of the same run that must end first (the cell that trains the shared
+    model this one evaluates): the executors start this job only once that one has ended, so a
+    worker never sits on a model lock while other cells could run."""
+
+
+class ReadyQueue:
+    """The jobs in their order, released as their :attr:`Job.after` ends (a job whose ``after`` is
+    not in this run is ready at once)."""
+
+    def __init__(self, jobs: Sequence[Job]):
+        self.waiting = list(jobs)
+        self.keys = {j.cell.key for j in jobs}
+        self.ended: set = set()
+
+    def take(self) -> List[Job]:
+        """The waiting jobs that may start now, in order (removed from the queue)."""
+        ready = [j for j in self.waiting if j.after is None or j.after not in self.keys or j.after in self.ended]
+        self.waiting = [j for j in self.waiting if not any(j is r for r in ready)]
+        return ready
+
+    def end(self, key: str) -> None:
+        """The job ``key`` ended (finished or failed)."""
+        self.ended.add(key)
 
 
 class Executor(Protocol):
@@ -120,9 +144,16 @@ class PoolExecutor:
             initializer=worker_init,
             initargs=(threads,),
         ) as pool:
-            futures = {pool.submit(j.fn, *j.args): j.cell for j in jobs}
-            pending = set(futures)
-            while pending:
+            queue = ReadyQueue(jobs)
+            futures: Dict[Any, Any] = {}
+            pending: set = set()
+            while True:
+                for j in queue.take():  # only ready jobs enter the pool's FIFO queue
+                    fut = pool.submit(j.fn, *j.args)
+                    futures[fut] = j.cell
+                    pending.add(fut)
+                if not pending:
+                    break
                 done_set, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done_set:
                     try:
@@ -131,6 +162,7 @@ class PoolExecutor:
                         finished(futures[fut], error=e, tb=_format_tb(e))
                     else:
                         finished(futures[fut], res)
+                    queue.end(futures[fut].key)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -265,12 +297,15 @@ class RayExecutor:
             task = ray.remote(ray_cell_task)
             opts = dict(num_cpus=self.cpus_per_cell, num_gpus=self.gpus_per_cell, max_retries=self.max_retries)
             sys_path = [os.path.abspath(p) for p in sys.path if p]
-            for j in jobs:
-                payload = cloudpickle.dumps((j.fn, j.args))
-                ref = task.options(name=f"cell {j.cell.key}", **opts).remote(payload, sys_path, self.threads)
-                refs[ref] = j.cell
-            pending = list(refs)
-            while pending:
+            queue = ReadyQueue(jobs)
+            while True:
+                for j in queue.take():  # a cell waiting for a shared training is submitted once that has ended
+                    payload = cloudpickle.dumps((j.fn, j.args))
+                    ref = task.options(name=f"cell {j.cell.key}", **opts).remote(payload, sys_path, self.threads)
+                    refs[ref] = j.cell
+                    pending.append(ref)
+                if not pending:
+                    break
                 done, pending = ray.wait(pending, num_returns=1)
                 for ref in done:
                     try:
@@ -280,6 +315,7 @@ class RayExecutor:
                         finished(refs[ref], error=err, tb=tb)
                     else:
                         finished(refs[ref], res)
+                    queue.end(refs[ref].key)
         except BaseException:
             for ref in pending:  # Ctrl-C / an error here: the cells still queued or running stop too
                 try:

@@ -149,6 +149,26 @@ def spread_shared(cells: Sequence[Cell]) -> List[Cell]:
     return [c for _, _, c in sorted(order, key=lambda t: (t[0], t[1]))]
 
 
+def shared_after(cells: Sequence[Cell], out) -> Dict[str, str]:
+    """For each cell (in ``cells``' order) that will evaluate a model an earlier cell of ``cells``
+    trains, that cell's key: the executors start it once the training cell has ended
+    (:attr:`~sphinx_lab.ablation.executors.Job.after`). A model already recorded in
+    ``<out>/models`` (an earlier run, ``--models-from``) makes no one wait."""
+    first: Dict[str, str] = {}
+    after: Dict[str, str] = {}
+    for c in cells:
+        if not c.cfg.runnable:
+            continue
+        k = c.cfg.model_key()
+        if (models_root(out) / f"{k}.json").exists():
+            continue
+        if k in first:
+            after[c.key] = first[k]
+        else:
+            first[k] = c.key
+    return after
+
+
 def normalise_eval(
     eres: Dict[str, Any], train_result: Optional[Dict[str, Any]] = None, train_s: float = 0.0, eval_s: float = 0.0
 ) -> Dict[str, Any]:
@@ -412,6 +432,7 @@ def run_sweep(
                 failed[c.key] = bad_data[plan.cell_dataset[c.key]]
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = spread_shared([c for c in todo if c.key not in failed])
+        after = shared_after(jobs, out)  # a cell evaluating a model that another cell trains starts after it
         bar = tqdm(total=len(jobs), desc=f"{plan.ablation.name} cells", unit="cell", disable=not progress)
 
         def finished(cell: Cell, result=None, error: Optional[BaseException] = None, tb: str = ""):
@@ -427,7 +448,11 @@ def run_sweep(
 
         try:
             executor.run(
-                [Job(c, cell_job, (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn)) for c in jobs], finished
+                [
+                    Job(c, cell_job, (c.cfg.to_dict(), str(c.dir(out)), plan.cell_dataset[c.key], cell_fn), after.get(c.key))
+                    for c in jobs
+                ],
+                finished,
             )
         finally:
             bar.close()
