@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # only for the annotation: evaluate imports this module
 KEY_FILE = "eval_key.json"
 """The file in a results folder that names the eval config its episodes belong to."""
 
-NOT_IN_KEY = ("ckpt", "dense_ckpt", "out", "episodes", "resume", "progress", "device", "threads", "gif", "plot")
+NOT_IN_KEY = ("ckpt", "dense_ckpt", "out", "episodes", "resume", "reuse_from", "progress", "device", "threads", "gif", "plot")
 """EvalConfig fields that do not change an episode's result, so they are not part of the key
 (``ckpt`` is replaced by the hash of the checkpoint's weights; ``gif`` is keyed per episode)."""
 
@@ -173,3 +173,19 @@ def _reusable(path: str, seed: int, ep_key: str) -> Optional[dict]:
     if isinstance(rec, dict) and rec.get("eval_key") == ep_key and rec.get("seed") == seed:
         return rec
     return None
+
+
+def find_episode(folders, key: Dict[str, Any], seed: int, ep_key: str) -> Tuple[Optional[dict], Optional[str]]:
+    """The record of episode ``seed`` under ``ep_key`` in the first of ``folders`` (other
+    evaluations' ``--out``) that holds one, and the results folder it came from; ``(None, None)``
+    when none does. It looks where :func:`results_dir` puts ``key``'s results (the folder itself,
+    or its ``config_<hash12>/``) and creates, claims and prints nothing."""
+    for base in folders:
+        for d in (base, os.path.join(base, f"config_{key['hash'][:12]}")):
+            has_key, old = _read_key(d)
+            if not (has_key and isinstance(old, dict) and old.get("hash") == key["hash"]):
+                continue
+            rec = _reusable(os.path.join(d, "episodes", f"ep_{seed:07d}.json"), seed, ep_key)
+            if rec is not None:
+                return rec, d
+    return None, None

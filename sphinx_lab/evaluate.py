@@ -48,6 +48,7 @@ from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, 
     _reusable,
     checkpoint_hash,
     eval_key,
+    find_episode,
     results_dir,
 )
 from sphinx_lab.hybrid import HybridConfig
@@ -114,6 +115,11 @@ class EvalConfig:
     farthest-point-samples its own number of points from it)."""
     resume: bool = True
     """Reuse per-episode results already in the output directory."""
+    reuse_from: Tuple[str, ...] = ()
+    """Other evaluations' output folders whose episode records are copied here instead of run again
+    when they belong to the same eval key and seed: the same checkpoint under the same config (an
+    ablation cell that repeats another ablation's evaluation). A folder that holds no such record
+    is skipped."""
     progress: bool = True
     """Show a tqdm progress bar."""
     device: str = "cpu"
@@ -176,6 +182,9 @@ class EvalConfig:
         if isinstance(self.perturb, dict):
             self.perturb = PerturbConfig(**self.perturb)
         self.perturb.validate()
+        if isinstance(self.reuse_from, (str, os.PathLike)) or not all(isinstance(f, (str, os.PathLike)) for f in self.reuse_from):
+            raise ConfigError(f"--reuse-from must list folders (another evaluation's --out), got {self.reuse_from!r}")
+        self.reuse_from = tuple(str(f) for f in self.reuse_from)
         if self.out is not None and (not isinstance(self.out, (str, os.PathLike)) or not str(self.out)):
             raise ConfigError("--out must name a folder (or be left unset for <run dir>/eval_<backend>)")
         try:
@@ -425,12 +434,18 @@ def run(cfg: EvalConfig) -> dict:
 
     bar = tqdm(range(cfg.episodes), desc=f"eval {task_name}/{cfg.backend}", disable=not cfg.progress, dynamic_ncols=True)
     n_new = 0
+    reused: Dict[str, int] = {}  # episodes copied from each --reuse-from folder
     try:
         for i in bar:
             seed = cfg.seed_offset + i
             path = os.path.join(ep_dir, f"ep_{seed:07d}.json")
             ep_key = _episode_key(key["hash"], i < cfg.gif)
             rec = _reusable(path, seed, ep_key) if cfg.resume else None
+            if rec is None and cfg.reuse_from:  # the same episode, evaluated by another run
+                rec, src = find_episode(cfg.reuse_from, key, seed, ep_key)
+                if rec is not None:
+                    io.write_json(path, rec, indent=1)
+                    reused[src] = reused.get(src, 0) + 1
             if rec is not None:
                 results.append(rec)
                 continue
@@ -490,6 +505,7 @@ def run(cfg: EvalConfig) -> dict:
         "mean_steps_success": float(np.mean([r["steps"] for r in results if r["success"]])) if k else None,
         "mean_decisions": float(np.mean([r["decisions"] for r in results])),
         "new_episodes": n_new,
+        "reused_episodes": reused,
         "wall_s": wall,
         "wall_s_per_new_episode": wall / n_new if n_new else None,
         "seed_offset": cfg.seed_offset,

@@ -76,7 +76,7 @@ def test_spread_shared_puts_each_first_training_first():
     assert [c.name for c in firsts] == ["drawer-sphinx-in_dist", "drawer-sphinx_dd-in_dist", "drawer-dp-in_dist"]
 
 
-_CALLS = {"train": [], "eval": []}
+_CALLS = {"train": [], "eval": [], "reuse": []}
 
 
 def _fake_train(cfg):
@@ -89,6 +89,7 @@ def _fake_train(cfg):
 
 def _fake_eval(ecfg):
     _CALLS["eval"].append((ecfg.ckpt, ecfg.perturb.describe()))
+    _CALLS["reuse"].append((ecfg.out, ecfg.reuse_from))
     ok = 1 if ecfg.perturb.active else 2
     return {"episodes": [{"success": i < ok} for i in range(ecfg.episodes)], "mean_steps_success": 40.0}
 
@@ -96,8 +97,8 @@ def _fake_eval(ecfg):
 def test_run_cell_trains_once_per_shared_model(tmp_path, monkeypatch):
     real = registry.get_policy("waypoint")
     monkeypatch.setitem(registry._POLICIES, "waypoint", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
-    _CALLS["train"].clear()
-    _CALLS["eval"].clear()
+    for v in _CALLS.values():
+        v.clear()
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
     plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
@@ -110,6 +111,10 @@ def test_run_cell_trains_once_per_shared_model(tmp_path, monkeypatch):
     evs = {c.name: io.read_json(c.dir(plan.out) / "eval.json") for c in plan.cells if c.cfg.runnable}
     shared = [n for n, e in evs.items() if e.get("train_shared_from")]
     assert sorted(shared) == ["drawer-sphinx-az30", "drawer-sphinx-dist3"]
+    # the cells that evaluate the shared model may copy the training cell's own episodes (same eval key only)
+    reuse = dict(_CALLS["reuse"])
+    owner_eval = str(Path(owner).parent / "eval")
+    assert reuse[owner_eval] == () and all(r == (owner_eval,) for o, r in reuse.items() if o != owner_eval)
     assert all(evs[n]["timing"]["train_s"] == 0.0 for n in shared)
     assert evs["drawer-sphinx-in_dist"]["success_rate"] == 1.0 and evs["drawer-sphinx-az30"]["success_rate"] == 0.5
     recs = list((plan.out / "models").glob("*.json"))

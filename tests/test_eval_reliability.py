@@ -175,6 +175,31 @@ def test_changed_checkpoint_weights_start_fresh(run_dir, fake_sim, capsys):
     assert "the checkpoint's weights" in capsys.readouterr().err
 
 
+def test_reuse_from_copies_only_the_same_key_and_seed_from_another_evaluation(run_dir, fake_sim, tmp_path):
+    """An evaluation given another's folder copies the episodes that the other ran under the same
+    key (same weights, same config, same seed) and runs the rest; another config copies nothing."""
+    a = evaluate.run(_cfg(run_dir, episodes=3, out=str(tmp_path / "a")))
+    assert a["new_episodes"] == 3 and len(fake_sim) == 3
+    fake_sim.clear()
+    b = evaluate.run(_cfg(run_dir, episodes=5, out=str(tmp_path / "b"), reuse_from=(str(tmp_path / "a"),)))
+    assert b["reused_episodes"] == {str(tmp_path / "a"): 3} and b["new_episodes"] == 2
+    assert len(fake_sim) == 2 and b["eval_key"] == a["eval_key"]  # only the two episodes "a" never ran
+    assert [r["seed"] for r in _records(b)] == [r["seed"] for r in _records(a)] + sorted(fake_sim)
+    assert _records(b)[:3] == _records(a)  # copied as they were
+    assert (tmp_path / "a" / "episodes").is_dir() and len(_records(a)) == 3  # the source is untouched
+    fake_sim.clear()
+    fast = evaluate.run(_cfg(run_dir, episodes=3, speed=2.0, out=str(tmp_path / "c"), reuse_from=(str(tmp_path / "a"),)))
+    assert fast["reused_episodes"] == {} and fast["new_episodes"] == 3 and len(fake_sim) == 3  # another key: nothing copied
+    fake_sim.clear()
+    other = evaluate.run(_cfg(run_dir, episodes=2, out=str(tmp_path / "d"), reuse_from=(str(tmp_path / "nowhere"),)))
+    assert other["new_episodes"] == 2 and other["reused_episodes"] == {}
+
+
+def test_reuse_from_must_be_a_list_of_folders(run_dir):
+    with pytest.raises(ConfigError, match="--reuse-from must list folders"):
+        _cfg(run_dir, reuse_from="runs/a")
+
+
 def test_legacy_results_without_a_key_are_not_reused(run_dir, fake_sim):
     out = run_dir / "eval_pybullet" / "episodes"
     out.mkdir(parents=True)

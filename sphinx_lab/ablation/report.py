@@ -203,7 +203,10 @@ def compute_table(out: Path) -> str:
         ev = np.mean([float(e.get("timing", {}).get("eval_s", 0.0)) / max(int(e.get("num_episodes", 1)), 1) for e in evs])
         shared = sum(1 for e in evs if e.get("train_shared_from"))
         tr_txt = fmt_s(tr) if not shared else ("shared" if shared == len(evs) else f"{fmt_s(tr)} ({shared} shared)")
-        lines.append(f"| {cell} | {evs[0].get('train_result', {}).get('policy', 'waypoint')} | {st} | {tr_txt} | {ev:.1f} s |")
+        n_reused = sum(_reused(e) for e in evs)
+        n_eps = sum(int(e.get("num_episodes", 0)) for e in evs)
+        ev_txt = "reused" if n_eps and n_reused == n_eps else (f"{ev:.1f} s ({n_reused} reused)" if n_reused else f"{ev:.1f} s")
+        lines.append(f"| {cell} | {evs[0].get('train_result', {}).get('policy', 'waypoint')} | {st} | {tr_txt} | {ev_txt} |")
     n_shared = sum(1 for evs in rows.values() for e in evs if e.get("train_shared_from"))
     if n_shared:
         lines += [
@@ -212,7 +215,21 @@ def compute_table(out: Path) -> str:
             "training config and seed; `train_shared_from` in their `eval.json`), so their training cost is counted once, "
             "where it ran.",
         ]
+    total_reused = sum(_reused(e) for evs in rows.values() for e in evs)
+    if total_reused:
+        lines += [
+            "",
+            f"*reused*: {total_reused} episode(s) were not run again but copied from the evaluation of the cell that trained "
+            "the model, which ran them under the same eval key (the same checkpoint, config and seed; `reused_episodes` in "
+            "`eval.json`); their evaluation time is counted there.",
+        ]
     return "\n".join(lines)
+
+
+def _reused(ev: dict) -> int:
+    """Episodes a cell copied from another evaluation (``reused_episodes``: folder -> count)."""
+    r = ev.get("reused_episodes") or {}
+    return int(sum(r.values())) if isinstance(r, dict) else 0
 
 
 def times_table(ablation: Ablation, out: Path) -> str:

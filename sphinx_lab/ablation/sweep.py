@@ -51,7 +51,10 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     Cells whose trained model would be the same (:meth:`CellConfig.model_key`: they differ only in
     their evaluation) train it once: the first one trains into its own ``train/`` folder and
     records it in ``<out>/models/<key>.json``; the others wait for it on that record's lock and
-    evaluate the recorded checkpoint (their ``train_s`` is 0 and ``train_shared_from`` names it)."""
+    evaluate the recorded checkpoint (their ``train_s`` is 0 and ``train_shared_from`` names it).
+    Such a cell copies the episodes that the training cell's own evaluation already ran under the
+    same eval key (``EvalConfig.reuse_from``; e.g. ``speed``'s DP cell repeats ``ood``'s
+    in-distribution DP cell, whose model ``--models-from`` adopted), instead of running them again."""
     import torch
 
     from sphinx_lab import registry
@@ -61,7 +64,7 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     t0 = time.time()
     rec_path = models_dir(cell_dir) / f"{cfg.model_key()}.json"
     rec_path.parent.mkdir(parents=True, exist_ok=True)
-    shared_from, train_s = None, None
+    shared_from, train_s, reuse = None, None, ()
     with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}", blocking=True):
         rec = io.read_json(rec_path) if rec_path.exists() else None
         if rec is not None and Path(rec["train_dir"]).exists():
@@ -70,6 +73,7 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
                 train_s = float(rec.get("train_s", 0.0))
             else:
                 shared_from = rec["train_dir"]
+                reuse = (str(Path(rec["cell"]) / "eval"),) if rec.get("cell") else ()  # the trainer's own evaluation
         else:
             # progress off (the sweep shows one bar); threads: this worker's share of the cores
             tcfg = dataclasses.replace(
@@ -86,7 +90,11 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
             io.write_json(rec_path, rec)
     t1 = time.time()
     ecfg = dataclasses.replace(
-        cfg.eval, ckpt=str(tres.get("ckpt") or shared_from or cell_dir / "train"), out=str(cell_dir / "eval"), progress=False
+        cfg.eval,
+        ckpt=str(tres.get("ckpt") or shared_from or cell_dir / "train"),
+        out=str(cell_dir / "eval"),
+        progress=False,
+        reuse_from=tuple(cfg.eval.reuse_from) + reuse,
     )
     eres = entry.evaluate(ecfg) or {}
     t2 = time.time()
