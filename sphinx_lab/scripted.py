@@ -78,6 +78,16 @@ class ScriptedPolicies:
         chunk[:, 7] = 1.0
         return {"actions": chunk}
 
+    def rollout(self, frames: Optional[list] = None) -> Dict[str, object]:
+        """One episode of the hybrid executor with these policies, run as the recorder runs the
+        demonstrator: the default controller, one dense call per control step, 30 decisions at most
+        (``frames``: a list to collect the wrist images in, for a GIF)."""
+        from sphinx_lab.controller import ControllerConfig
+        from sphinx_lab.hybrid import HybridConfig, rollout
+
+        ctl, hyb, rng = ControllerConfig(), HybridConfig(action_steps=1), np.random.default_rng(0)
+        return rollout(self.sim, self.waypoint, ctl, self.seed, self.spec.max_steps, 30, rng, frames, False, self.dense, hyb)
+
     @property
     def waypoint(self):
         """An object with the waypoint policy's ``predict(obs, rng)``."""

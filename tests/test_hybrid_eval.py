@@ -21,7 +21,7 @@ import pytest
 from sphinx_lab import tasks
 from sphinx_lab.cli import main as cli
 from sphinx_lab.controller import ControllerConfig
-from sphinx_lab.hybrid import HybridConfig, rollout
+from sphinx_lab.hybrid import rollout
 from sphinx_lab.scripted import ScriptedPolicies
 from sphinx_lab.sim.base import SimConfig, make_backend
 
@@ -36,19 +36,7 @@ def test_scripted_policies_solve_the_hybrid_tasks_through_the_executor(task, bac
     with make_backend(backend, spec, SimConfig(num_points=128)) as sim:
         for seed in (0, 1):
             sp = ScriptedPolicies(sim, spec, seed)
-            rec = rollout(
-                sim,
-                sp.waypoint,
-                ControllerConfig(),
-                seed,
-                spec.max_steps,
-                30,
-                np.random.default_rng(0),
-                None,
-                False,
-                sp.dense,
-                HybridConfig(action_steps=1),
-            )
+            rec = sp.rollout()  # hybrid.rollout with one dense call per step, as the recorder runs it
             assert rec["success"], (seed, rec["reason"], rec["timeline"])
             modes = [m for m, _, _ in rec["timeline"]]
             assert modes[:2] == ["waypoint", "dense"]  # waypoints carry the object, the dense phase finishes it
