@@ -28,7 +28,7 @@ from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, CellConfig
 from sphinx_lab.ablation.sweep import make_plan
 
 KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
-KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from")
+KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from", "reused_episodes")
 """The ``eval.json`` fields a kept record holds (per-episode lists and large blobs stay behind)."""
 
 
