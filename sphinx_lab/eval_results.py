@@ -175,17 +175,24 @@ def _reusable(path: str, seed: int, ep_key: str) -> Optional[dict]:
     return None
 
 
-def find_episode(folders, key: Dict[str, Any], seed: int, ep_key: str) -> Tuple[Optional[dict], Optional[str]]:
-    """The record of episode ``seed`` under ``ep_key`` in the first of ``folders`` (other
-    evaluations' ``--out``) that holds one, and the results folder it came from; ``(None, None)``
-    when none does. It looks where :func:`results_dir` puts ``key``'s results (the folder itself,
-    or its ``config_<hash12>/``) and creates, claims and prints nothing."""
+def results_of(folders, key: Dict[str, Any]) -> List[str]:
+    """The results folders of ``key`` inside ``folders`` (other evaluations' ``--out``): where
+    :func:`results_dir` puts them (the folder itself, or its ``config_<hash12>/``), when that folder
+    names ``key``. Creates, claims and prints nothing."""
+    found = []
     for base in folders:
         for d in (base, os.path.join(base, f"config_{key['hash'][:12]}")):
             has_key, old = _read_key(d)
-            if not (has_key and isinstance(old, dict) and old.get("hash") == key["hash"]):
-                continue
-            rec = _reusable(os.path.join(d, "episodes", f"ep_{seed:07d}.json"), seed, ep_key)
-            if rec is not None:
-                return rec, d
+            if has_key and isinstance(old, dict) and old.get("hash") == key["hash"]:
+                found.append(d)
+    return found
+
+
+def find_episode(dirs, seed: int, ep_key: str) -> Tuple[Optional[dict], Optional[str]]:
+    """The record of episode ``seed`` under ``ep_key`` in the first of the results folders ``dirs``
+    (:func:`results_of`) that holds one, and that folder; ``(None, None)`` when none does."""
+    for d in dirs:
+        rec = _reusable(os.path.join(d, "episodes", f"ep_{seed:07d}.json"), seed, ep_key)
+        if rec is not None:
+            return rec, d
     return None, None

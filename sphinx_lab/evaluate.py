@@ -50,6 +50,7 @@ from sphinx_lab.eval_results import (  # noqa: F401 (KEY_FILE, checkpoint_hash, 
     eval_key,
     find_episode,
     results_dir,
+    results_of,
 )
 from sphinx_lab.hybrid import HybridConfig
 from sphinx_lab.hybrid import rollout as hybrid_rollout
@@ -435,14 +436,15 @@ def run(cfg: EvalConfig) -> dict:
     bar = tqdm(range(cfg.episodes), desc=f"eval {task_name}/{cfg.backend}", disable=not cfg.progress, dynamic_ncols=True)
     n_new = 0
     reused: Dict[str, int] = {}  # episodes copied from each --reuse-from folder
+    reuse_dirs = results_of(cfg.reuse_from, key)  # the --reuse-from folders that hold this key's results, read once
     try:
         for i in bar:
             seed = cfg.seed_offset + i
             path = os.path.join(ep_dir, f"ep_{seed:07d}.json")
             ep_key = _episode_key(key["hash"], i < cfg.gif)
             rec = _reusable(path, seed, ep_key) if cfg.resume else None
-            if rec is None and cfg.reuse_from:  # the same episode, evaluated by another run
-                rec, src = find_episode(cfg.reuse_from, key, seed, ep_key)
+            if rec is None and reuse_dirs:  # the same episode, evaluated by another run
+                rec, src = find_episode(reuse_dirs, seed, ep_key)
                 if rec is not None:
                     io.write_json(path, rec, indent=1)
                     reused[src] = reused.get(src, 0) + 1

@@ -60,8 +60,10 @@ class ReadyQueue:
 
     def take(self) -> List[Job]:
         """The waiting jobs that may start now, in order (removed from the queue)."""
-        ready = [j for j in self.waiting if j.after is None or j.after not in self.keys or j.after in self.ended]
-        self.waiting = [j for j in self.waiting if not any(j is r for r in ready)]
+        ready, waiting = [], []
+        for j in self.waiting:
+            (ready if j.after is None or j.after not in self.keys or j.after in self.ended else waiting).append(j)
+        self.waiting = waiting
         return ready
 
     def end(self, key: str) -> None:
