@@ -102,19 +102,27 @@ def _has_results(folder: str) -> bool:
     return bool(glob.glob(os.path.join(folder, "episodes", "ep_*.json"))) or os.path.exists(os.path.join(folder, "summary.json"))
 
 
+def _sub(base: str, key: Dict[str, Any]) -> str:
+    """Where the results of ``key`` go when ``base`` holds another key's: ``base/config_<hash12>``."""
+    return os.path.join(base, f"config_{key['hash'][:12]}")
+
+
+def _names(old: Any, key: Dict[str, Any]) -> bool:
+    """Whether a folder's stored key ``old`` is ``key``."""
+    return isinstance(old, dict) and old.get("hash") == key["hash"]
+
+
 def results_dir(base: str, key: Dict[str, Any]) -> str:
     """The folder for the results of ``key``: ``base`` when it is new, empty or holds the same key,
     else ``base/config_<hash[:12]>`` (a stderr note says why). Creates and claims nothing."""
     has_key, old = _read_key(base)
-    if has_key and isinstance(old, dict) and old.get("hash") == key["hash"]:
+    if has_key and _names(old, key):
         return base
     if not has_key and not _has_results(base):
         return base
-    sub = os.path.join(base, f"config_{key['hash'][:12]}")
+    sub = _sub(base, key)
     has_sub, sub_old = _read_key(sub)
-    if (has_sub and not (isinstance(sub_old, dict) and sub_old.get("hash") == key["hash"])) or (
-        not has_sub and _has_results(sub)
-    ):
+    if (has_sub and not _names(sub_old, key)) or (not has_sub and _has_results(sub)):
         raise ConfigError(f"{sub} holds results of {_key_diff(sub_old, key)}; pass another --out")
     print(f"note: {base} holds {_key_diff(old, key)}; these results go to {sub}", file=sys.stderr)
     return sub
@@ -181,9 +189,9 @@ def results_of(folders, key: Dict[str, Any]) -> List[str]:
     names ``key``. Creates, claims and prints nothing."""
     found = []
     for base in folders:
-        for d in (base, os.path.join(base, f"config_{key['hash'][:12]}")):
+        for d in (base, _sub(base, key)):
             has_key, old = _read_key(d)
-            if has_key and isinstance(old, dict) and old.get("hash") == key["hash"]:
+            if has_key and _names(old, key):
                 found.append(d)
     return found
 

@@ -62,7 +62,10 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     b = {k: (r.status, r.rates, r.episodes) for k, r in rep_b["results"].items()}
     assert a == b and a["drawer-sphinx-az30"][1] == [0.5]
     assert _table(Path(rep_b["report"])) == _table(Path(rep["report"]))
-    assert "3 cell-seed(s) were measured by an earlier run and restored from" in Path(rep_b["report"]).read_text()
+    # tmp_path lies outside the working directory: the report counts it, it does not name it
+    assert "3 cell-seed(s) were measured by earlier runs and restored from kept results (3 from scratch folders" in Path(
+        rep_b["report"]
+    ).read_text()
     # a sweep into the restored folder finds every cell finished: nothing trains or evaluates again
     TRAINED.clear()
     plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=FP)
@@ -127,3 +130,16 @@ def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, tm
     # every teach cell ran the paper's demo count, so no task label adds "[here N demos]" (a cell that
     # is not run, e.g. ood's Can at the drawer's unseen height, has no count of its own)
     assert "[here" not in Path(rep["report"]).read_text()
+
+
+def test_the_protocol_names_kept_sources_inside_the_repository_and_counts_the_others(tmp_path, monkeypatch):
+    from sphinx_lab.ablation.report import _kept_text
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "benchmarks").mkdir()
+    inside = str(tmp_path / "benchmarks" / "cells.json")  # absolute, but under the working directory
+    got = _kept_text([None, "benchmarks/r/cells.json", inside, "/elsewhere/a/cells.json", "/elsewhere/b/cells.json", None])
+    assert got.startswith(" 4 cell-seed(s) were measured by earlier runs")
+    assert "1 from `benchmarks/cells.json`; 1 from `benchmarks/r/cells.json`; 2 from scratch folders" in got
+    assert "/elsewhere" not in got
+    assert _kept_text([None, None]) == ""

@@ -290,6 +290,30 @@ def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     return f"Training (waypoint policy): {' and '.join(parts)}{got}.{extra}"
 
 
+def _kept_text(sources: List[Any]) -> str:
+    """The protocol's sentence on cells restored from kept results (``--restore-from``).
+
+    ``sources`` holds each finished cell's ``restored_from`` (None: measured in this folder). A
+    source inside the working directory is named by its relative path; the others (scratch
+    copies, e.g. under /tmp) are counted together, since a reader of the report cannot open them."""
+    shown: Dict[str, int] = {}
+    here = Path.cwd().resolve()
+    for src in filter(None, sources):
+        p = Path(src)
+        try:
+            name = f"`{p if not p.is_absolute() else p.resolve().relative_to(here)}`"
+        except ValueError:
+            name = "scratch folders outside the repository"
+        shown[name] = shown.get(name, 0) + 1
+    if not shown:
+        return ""
+    parts = "; ".join(f"{n} from {name}" for name, n in sorted(shown.items()))
+    return (
+        f" {sum(shown.values())} cell-seed(s) were measured by earlier runs and restored from kept results "
+        f"({parts}); the wall time counts only this folder's invocations, the work sums include theirs."
+    )
+
+
 def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> str:
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine."""
     sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
@@ -330,16 +354,7 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
     length_txt = training_length_text(cfgs, done_dirs)
-    kept: Dict[str, int] = {}  # cells restored from kept results (``--restore-from``): where from
-    for d in done_dirs:
-        src = io.read_json(d / "done").get("restored_from")
-        if src:
-            kept[src] = kept.get(src, 0) + 1
-    kept_txt = "".join(
-        f" {n} cell-seed(s) were measured by an earlier run and restored from `{src}`; the wall time counts "
-        "only this folder's invocations, the work sums include theirs."
-        for src, n in sorted(kept.items())
-    )
+    kept_txt = _kept_text([io.read_json(d / "done").get("restored_from") for d in done_dirs])
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
