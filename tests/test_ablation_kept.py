@@ -63,9 +63,10 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     assert a == b and a["drawer-sphinx-az30"][1] == [0.5]
     assert _table(Path(rep_b["report"])) == _table(Path(rep["report"]))
     # tmp_path lies outside the working directory: the report counts it, it does not name it
-    assert "3 cell-seed(s) were measured by earlier runs and restored from kept results (3 from scratch folders" in Path(
-        rep_b["report"]
-    ).read_text()
+    assert (
+        "3 cell-seed(s) were measured by earlier runs and restored from kept results (3 from scratch folders"
+        in Path(rep_b["report"]).read_text()
+    )
     # a sweep into the restored folder finds every cell finished: nothing trains or evaluates again
     TRAINED.clear()
     plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=FP)
