@@ -118,7 +118,7 @@ def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, ca
     assert "has no cells.json" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["hybrid", "ood", "speed", "transfer"])
+@pytest.mark.parametrize("name", ["hybrid", "ood", "speed", "temporal_aug", "transfer"])
 def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, tmp_path):
     """benchmarks/results/<name>_teach was written by a real teach run; restored into an empty
     folder, today's report code rebuilds the very table that run wrote."""
