@@ -299,9 +299,8 @@ def _kept_text(sources: List[Any]) -> str:
     shown: Dict[str, int] = {}
     here = Path.cwd().resolve()
     for src in filter(None, sources):
-        p = Path(src)
-        try:
-            name = f"`{p if not p.is_absolute() else p.resolve().relative_to(here)}`"
+        try:  # a relative source resolves against the working directory too ("../x" is outside it)
+            name = f"`{Path(src).resolve().relative_to(here)}`"
         except ValueError:
             name = "scratch folders outside the repository"
         shown[name] = shown.get(name, 0) + 1
