@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Dict, List, Literal, Optional
 
 import tyro
@@ -150,7 +151,7 @@ def _main(args: RunArgs) -> int:
         got = restore(args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base={"backend": args.backend})
         print(f"[ablation] {len(got)} kept cell-seed(s) restored from {args.restore_from} into {out}", flush=True)
     if args.report_only:
-        rep = ab.write_report(abl, out)
+        rep = ab.write_report(abl, out, root=Path.cwd())  # kept sources named as the user's shell sees them
         print(open(rep["report"]).read())
         return 0
     budget = abl.budget(args.budget)
@@ -169,7 +170,7 @@ def _main(args: RunArgs) -> int:
     if args.dry_run:
         return 0
     res = ab.run_sweep(plan, workers=workers, progress=args.progress, executor=executor)
-    rep = ab.write_report(abl, out)
+    rep = ab.write_report(abl, out, root=Path.cwd())  # kept sources named as the user's shell sees them
     print(
         f"\n[ablation] ran {len(res['ran'])} cell(s), skipped {res['skipped']} finished, "
         f"failed {len(res['failed'])}, wall {res['wall_s']:.0f} s"

@@ -60,6 +60,11 @@ class OptimConfig:
     """Run length in epochs (passes over the samples; paper: 2000). Ignored when ``steps`` is set."""
     steps: Optional[int] = None
     """Run length in optimizer steps (wins over ``epochs``)."""
+    min_steps: Optional[int] = None
+    """A floor on an epoch-defined run: ``max(epochs x steps per epoch, min_steps)`` steps (None: no
+    floor; ignored when ``steps`` is set). A budget that cuts the paper's epochs keeps a tiny
+    dataset from being starved: 20 Can demos at alpha = 0 fit in one batch, so 140 epochs would be
+    140 steps."""
     optimizer: str = "adam"
     """'adam' (the waypoint policy) or 'adamw' (the dense diffusion policy)."""
     weight_decay: float = 0.0
@@ -74,6 +79,8 @@ class OptimConfig:
             raise ConfigError("set optim.steps or optim.epochs (both are None)")
         if self.optimizer not in ("adam", "adamw"):
             raise ConfigError(f"optim.optimizer must be 'adam' or 'adamw' (got {self.optimizer!r})")
+        if self.min_steps is not None and self.min_steps < 1:
+            raise ConfigError(f"optim.min_steps must be >= 1 or None (got {self.min_steps})")
         if self.warmup_steps < 0 or self.weight_decay < 0:
             raise ConfigError("optim.warmup_steps and optim.weight_decay must be >= 0")
 
@@ -168,8 +175,12 @@ def batch_order(n: int, batch_size: int, seed: int, epoch: int) -> List[np.ndarr
 
 
 def total_steps(optim: OptimConfig, steps_per_epoch: int) -> int:
-    """The run's length in optimizer steps: ``optim.steps``, else ``optim.epochs`` epochs."""
-    total = int(optim.steps) if optim.steps is not None else int(optim.epochs) * steps_per_epoch
+    """The run's length in optimizer steps: ``optim.steps``, else ``optim.epochs`` epochs, at
+    least ``optim.min_steps``."""
+    if optim.steps is not None:
+        total = int(optim.steps)
+    else:
+        total = max(int(optim.epochs) * steps_per_epoch, int(optim.min_steps or 0))
     if total < 1:
         raise ConfigError("the run has 0 steps; set --optim.steps or --optim.epochs >= 1")
     return total

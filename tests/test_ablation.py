@@ -453,6 +453,7 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     abl = ablations.get("temporal_aug")
     teach = ab.expand(abl, abl.budget("teach"), tasks=["can"], seeds=1)
     assert all(c.cfg.train.optim.steps is None and c.cfg.train.optim.epochs == 140 for c in teach)
+    assert all(c.cfg.train.optim.min_steps == 500 for c in teach)
     steps = ab.expand(abl, abl.budget("teach_steps"), tasks=["can"], seeds=1)
     assert all(c.cfg.train.optim.steps == 1000 for c in steps)
     out = tmp_path / "out"
@@ -465,5 +466,6 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
         io.write_json(d / "done", {})
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
     assert (
-        "Training (waypoint policy): fixed 140 epochs per cell (the paper's protocol" in text and "300–800 steps per cell" in text
+        "Training (waypoint policy): fixed 140 epochs per cell (the paper's protocol" in text
+        and "at least 500 steps (a floor for the smallest datasets), 300–800 steps per cell" in text
     )

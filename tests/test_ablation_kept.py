@@ -136,11 +136,34 @@ def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, tm
 def test_the_protocol_names_kept_sources_inside_the_repository_and_counts_the_others(tmp_path, monkeypatch):
     from sphinx_lab.ablation.report import _kept_text
 
-    monkeypatch.chdir(tmp_path)
     (tmp_path / "benchmarks").mkdir()
-    inside = str(tmp_path / "benchmarks" / "cells.json")  # absolute, but under the working directory
-    got = _kept_text([None, "benchmarks/r/cells.json", inside, "/elsewhere/a/cells.json", "/elsewhere/b/cells.json", None])
-    assert got.startswith(" 4 cell-seed(s) were measured by earlier runs")
-    assert "1 from `benchmarks/cells.json`; 1 from `benchmarks/r/cells.json`; 2 from scratch folders" in got
-    assert "/elsewhere" not in got
-    assert _kept_text([None, None]) == ""
+    inside = str(tmp_path / "benchmarks" / "cells.json")  # absolute, but under the root
+    srcs = [None, "benchmarks/r/cells.json", inside, "/elsewhere/a/cells.json", "/elsewhere/b/cells.json", "../x/cells.json"]
+    monkeypatch.chdir("/")  # the root, not the process's working directory, decides
+    got = _kept_text(srcs, root=tmp_path)
+    assert got.startswith(" 5 cell-seed(s) were measured by earlier runs")
+    assert "1 from `benchmarks/cells.json`; 1 from `benchmarks/r/cells.json`; 3 from scratch folders" in got
+    assert "/elsewhere" not in got and "../x" not in got
+    assert "5 from scratch folders" in _kept_text(srcs)  # no root: nothing is named
+    assert _kept_text([None, None], root=tmp_path) == ""
+
+
+def test_a_step_floor_added_since_a_record_was_kept_refuses_only_the_runs_it_would_lengthen():
+    """A record kept before ``train.optim.min_steps`` existed still describes today's cell when its
+    run was at least the floor's length (``max(epochs x steps per epoch, floor)`` is unchanged); a
+    shorter one, e.g. alpha = 0 Can's 140 steps under a floor of 500, no longer does."""
+    from sphinx_lab.ablation.kept import _as_json, _disagreement
+
+    then = ab.CellConfig()
+    then.train.optim.steps, then.train.optim.epochs = None, 140
+    rec = {"cell": _as_json(then)}
+    rec["cell"]["train"]["optim"].pop("min_steps")  # as a record written before the field existed
+    now = ab.CellConfig()
+    now.train.optim.steps, now.train.optim.epochs, now.train.optim.min_steps = None, 140, 500
+    default = _as_json(ab.CellConfig())
+    assert _disagreement({**rec, "train": {"steps": 1120}}, now, default) == ""
+    assert _disagreement({**rec, "train": {"steps": {"waypoint": 700, "dense": 3000}}}, now, default) == ""
+    assert "train.optim.min_steps" in _disagreement({**rec, "train": {"steps": 140}}, now, default)
+    assert "train.optim.min_steps" in _disagreement(rec, now, default)  # length unknown: not assumed
+    now.train.optim.min_steps = None
+    assert _disagreement({**rec, "train": {"steps": 140}}, now, default) == ""

@@ -63,6 +63,26 @@ def test_interrupted_run_resumes_to_the_same_weights(syn_path, tmp_path):
     assert steps == [2, 4, 6, 8, 10, 12]
 
 
+def test_a_step_floor_lengthens_an_epoch_run_to_the_steps_run_of_that_length(syn_path, tmp_path):
+    """``optim.min_steps`` only lengthens a run whose epochs give fewer steps: 1 epoch with a floor of
+    8 steps trains the same 8 steps (weights and schedule) as ``optim.steps = 8``; a floor below the
+    epochs' steps changes nothing."""
+    kw = {"dataset": syn_path, "progress": False, "threads": 1, "log_every": 1}
+    floor = run(preset("smoke", out=str(tmp_path / "f"), **kw, **{"optim.steps": None, "optim.epochs": 1, "optim.min_steps": 8}))
+    fixed = run(preset("smoke", out=str(tmp_path / "s"), **kw, **{"optim.steps": 8}))
+    spe = floor["steps_per_epoch"]
+    assert spe < 8 and floor["steps"] == fixed["steps"] == 8
+    a, b = load_checkpoint(str(tmp_path / "f")), load_checkpoint(str(tmp_path / "s"))
+    for k in a["ema"]:
+        torch.testing.assert_close(a["ema"][k], b["ema"][k])
+    lr = lambda d: [json.loads(x)["lr"] for x in open(tmp_path / d / "log.jsonl")]  # noqa: E731
+    assert lr("f") == lr("s") and lr("f")[-1] == pytest.approx(cosine_lr(7, 8, PRESETS["smoke"].optim.lr))
+    low = run(preset("smoke", out=str(tmp_path / "l"), **kw, **{"optim.steps": None, "optim.epochs": 3, "optim.min_steps": 1}))
+    assert low["steps"] == 3 * spe
+    with pytest.raises(ConfigError, match="min_steps must be >= 1"):
+        preset("smoke", dataset=syn_path, out=str(tmp_path / "x"), **{"optim.min_steps": 0})
+
+
 @pytest.mark.parametrize("method", ["sphinx", "vanilla"])
 def test_tiny_model_overfits_a_few_samples(syn_path, tmp_path, method):
     """The reducible loss (total minus the salient CE's entropy floor H(p)) falls >= 10x."""

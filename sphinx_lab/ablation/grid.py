@@ -145,7 +145,7 @@ class CellConfig:
             "dataset": self.dataset_request(),
             "policy": self.policy,
             "seed": int(self.seed),
-            "train": {k: v for k, v in sorted(tcfg.items()) if k.rsplit(".", 1)[-1] not in run_only},
+            "train": {k: v for k, v in sorted(tcfg.items()) if k.rsplit(".", 1)[-1] not in run_only and not _unset_new(k, v)},
         }
 
     def model_key(self) -> str:
@@ -480,6 +480,15 @@ class Ablation:
         return cfg
 
 
+_ADDED_FIELDS = ("min_steps",)
+"""Training fields added after models were keyed: left unset (None), they stay out of the model
+key, so the models trained before they existed keep their keys."""
+
+
+def _unset_new(key: str, value: Any) -> bool:
+    return value is None and key.rsplit(".", 1)[-1] in _ADDED_FIELDS
+
+
 DEFAULT_BUDGETS: Dict[str, Budget] = {
     "smoke": Budget(
         "smoke",
@@ -495,14 +504,23 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
     # teach: the paper's demo counts, one seed x 50 episodes, the `teach` model trained a fixed 140
     # epochs as the paper trains fixed epochs (so an alpha = 0.2 cell gets more steps than an alpha = 0
     # one); 140 epochs is the `teach` preset's 1000 steps on Can (143 epochs, 90 % with SPHINX,
-    # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. At most 15 waypoint decisions
-    # per episode (the demos need 5-7).
+    # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. The paper's 2000 epochs give
+    # its smallest datasets enough steps; 140 do not (20 Can demos at alpha = 0 fit one batch: 140
+    # steps, 0/50 for both methods), so no cell trains fewer than 500 steps: on the alpha = 0 Can
+    # learning curve (benchmarks/results/learning_curve_can_alpha0.json) 500 steps already reach what
+    # a 1000-step run scores. The other teach cells run more than 500 steps (the Drawer 700), so the
+    # floor changes only the alpha = 0 ones. At most 15 waypoint decisions per episode (the demos need 5-7).
     "teach": Budget(
         "teach",
         preset="teach",
         seeds=1,
         eval_episodes=50,
-        overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
+        overrides={
+            "eval.max_decisions": 15,
+            "train.optim.steps": None,
+            "train.optim.epochs": 140,
+            "train.optim.min_steps": 500,
+        },
         est_gen_s_per_demo=2.5,
         est_train_s=1000.0,
         est_eval_s_per_episode=1.0,

@@ -72,7 +72,7 @@ def _disagreement(rec: Dict[str, Any], cfg: CellConfig, default: Dict[str, Any])
     """Why kept record ``rec`` does not describe today's cell ``cfg`` ('' when it does);
     ``default`` is the default cell config as JSON (fields a record lacks are compared with it)."""
     if "cell" in rec:
-        diff = _first_diff(rec["cell"], _as_json(cfg), default)
+        diff = _first_diff(_inert_floor(rec, cfg), _as_json(cfg), default)
         return f"its config differs at `{diff}`" if diff else ""
     checks = [
         ("perturb", rec.get("perturb"), cfg.eval.perturb.describe()),
@@ -84,6 +84,22 @@ def _disagreement(rec: Dict[str, Any], cfg: CellConfig, default: Dict[str, Any])
         if then is not None and then != now:
             return f"its {name} was {then!r}, today's cell has {now!r}"
     return ""
+
+
+def _inert_floor(rec: Dict[str, Any], cfg: CellConfig) -> Dict[str, Any]:
+    """``rec``'s cell config, with today's step floor (``train.optim.min_steps``) filled in when the
+    record was kept without one and either trained at least that many steps or was steps-defined:
+    the floor would not have changed its run (``max(epochs x steps per epoch, floor)`` is its own
+    length; a steps-defined run ignores the floor)."""
+    floor = cfg.train.optim.min_steps
+    then = rec["cell"]
+    optim = then.get("train", {}).get("optim", {})
+    ran = rec.get("train", {}).get("steps")
+    ran = ran.get("waypoint") if isinstance(ran, dict) else ran
+    inert = optim.get("steps") is not None or (isinstance(ran, int) and ran >= floor) if floor is not None else False
+    if not inert or optim.get("min_steps") is not None:
+        return then
+    return {**then, "train": {**then["train"], "optim": {**optim, "min_steps": floor}}}
 
 
 def _first_diff(then: Any, now: Any, default: Any, path: str = "") -> str:

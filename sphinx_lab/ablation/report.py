@@ -9,8 +9,9 @@ from __future__ import annotations
 import csv
 import io as _io
 import itertools
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -268,18 +269,37 @@ def times_table(ablation: Ablation, out: Path) -> str:
     return "\n".join(lines)
 
 
-def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
-    """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell."""
+@dataclass
+class _Finished:
+    """One finished cell-seed folder's files, read once: its ``config.json``, ``eval.json`` and ``done``."""
+
+    dir: Path
+    config: Dict[str, Any]
+    eval: Dict[str, Any]
+    done: Dict[str, Any]
+
+
+def _finished(out: Path) -> List[_Finished]:
+    dirs = sorted(p for p in out.glob("cells/*/seed*") if (p / "done").exists())
+    return [_Finished(d, io.read_json(d / "config.json"), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
+
+
+def training_length_text(cfgs: List[CellConfig], evals: List[Dict[str, Any]]) -> str:
+    """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell
+    (``evals``: the finished cells' ``eval.json``)."""
     if not cfgs:
         return ""
     wp = [c for c in cfgs if c.policy in ("waypoint", "hybrid")]  # the cells whose waypoint policy cfg.train trains
     epochs = sorted({c.train.optim.epochs for c in wp if c.train.optim.steps is None})
     steps = sorted({c.train.optim.steps for c in wp if c.train.optim.steps is not None})
-    ran = sorted(_total_steps(io.read_json(d / "eval.json").get("train_result", {}).get("steps", 0)) for d in done_dirs)
+    ran = sorted(_total_steps(e.get("train_result", {}).get("steps", 0)) for e in evals)
     ran = [r for r in ran if r > 0]
     parts = []
+    floors = sorted({c.train.optim.min_steps for c in wp if c.train.optim.steps is None and c.train.optim.min_steps})
     if epochs:
-        parts.append(f"fixed {', '.join(map(str, epochs))} epochs per cell (the paper's protocol: more samples, more steps)")
+        floor = f", at least {', '.join(map(str, floors))} steps (a floor for the smallest datasets)" if floors else ""
+        ep = ", ".join(map(str, epochs))
+        parts.append(f"fixed {ep} epochs per cell (the paper's protocol: more samples, more steps){floor}")
     if steps:
         parts.append(f"fixed {', '.join(map(str, steps))} optimizer steps per cell (steps-matched)")
     got = f", {ran[0]}–{ran[-1]} steps per cell" if ran and ran[0] != ran[-1] else (f", {ran[0]} steps per cell" if ran else "")
@@ -290,17 +310,21 @@ def training_length_text(cfgs: List[CellConfig], done_dirs: List[Path]) -> str:
     return f"Training (waypoint policy): {' and '.join(parts)}{got}.{extra}"
 
 
-def _kept_text(sources: List[Any]) -> str:
+def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
     """The protocol's sentence on cells restored from kept results (``--restore-from``).
 
     ``sources`` holds each finished cell's ``restored_from`` (None: measured in this folder). A
-    source inside the working directory is named by its relative path; the others (scratch
-    copies, e.g. under /tmp) are counted together, since a reader of the report cannot open them."""
+    source inside ``root`` (the folder the report's reader opens paths from: the CLI passes its
+    working directory) is named by its path relative to it; the others (scratch copies, e.g. under
+    /tmp), and every source when ``root`` is None, are counted together, since a reader cannot open
+    them. A relative source is resolved against ``root``."""
     shown: Dict[str, int] = {}
-    here = Path.cwd().resolve()
+    here = Path(root).resolve() if root is not None else None
     for src in filter(None, sources):
-        try:  # a relative source resolves against the working directory too ("../x" is outside it)
-            name = f"`{Path(src).resolve().relative_to(here)}`"
+        try:  # "../x" resolves outside root
+            if here is None:
+                raise ValueError("no root to name paths from")
+            name = f"`{(here / src).resolve().relative_to(here)}`"
         except ValueError:
             name = "scratch folders outside the repository"
         shown[name] = shown.get(name, 0) + 1
@@ -313,14 +337,16 @@ def _kept_text(sources: List[Any]) -> str:
     )
 
 
-def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> str:
-    """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine."""
+def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult], root: Optional[Path] = None) -> str:
+    """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine
+    (``root``: where kept sources are named from, see :func:`_kept_text`)."""
     sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
     cfgs = [r.cfg for r in results.values() if r.cfg is not None and r.status != "not run"]
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
-    done_dirs = [p for p in out.glob("cells/*/seed*") if (p / "done").exists()]
+    finished = _finished(out)
+    done_dirs = [f.dir for f in finished]
     seeds = sorted({int(p.name[4:]) for p in done_dirs})
     per_cell: Dict[str, List[int]] = {}
     for p in done_dirs:
@@ -342,7 +368,7 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     killed = sum(1 for s in sessions if s.get("status") == "running")
     interrupted = f" ({killed} interrupted, counted up to its last finished cell)" if killed else ""
     gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
-    for p in sorted({io.read_json(d / "config.json").get("dataset", "") for d in done_dirs}):
+    for p in sorted({f.config.get("dataset", "") for f in finished}):
         d = dataset_done_path(p)
         if p and d.exists():
             gen_s += float(io.read_json(d).get("gen_s", 0.0))
@@ -352,8 +378,8 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     backends = sorted({c.backend for c in cfgs})
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
-    length_txt = training_length_text(cfgs, done_dirs)
-    kept_txt = _kept_text([io.read_json(d / "done").get("restored_from") for d in done_dirs])
+    length_txt = training_length_text(cfgs, [f.eval for f in finished])
+    kept_txt = _kept_text([f.done.get("restored_from") for f in finished], root)
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
@@ -371,8 +397,9 @@ def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult])
     )
 
 
-def write_report(ablation: Ablation, out) -> Dict[str, Any]:
-    """Rebuild ``report.md``, ``results.csv``, ``summary.csv`` and the plots from ``out``'s cell folders."""
+def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[str, Any]:
+    """Rebuild ``report.md``, ``results.csv``, ``summary.csv`` and the plots from ``out``'s cell
+    folders (``root``: the folder kept sources are named from, see :func:`_kept_text`)."""
     out = Path(out)
     if not (out / "cells").exists():
         raise AblationError(
@@ -394,7 +421,7 @@ def write_report(ablation: Ablation, out) -> Dict[str, Any]:
         ]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
-    md += [protocol_text(ablation, out, results), ""]
+    md += [protocol_text(ablation, out, results, root), ""]
     comp = compute_table(out)
     if comp:
         md += ["**Compute per cell** (means over the finished seeds):", "", comp, ""]
