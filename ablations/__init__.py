@@ -82,7 +82,15 @@ SPHINX = setter("sphinx", {"train.policy.method": "sphinx"}, label="SPHINX")
 """SPHINX: salient point + offset."""
 WAYPOINT_METHODS = [VANILLA, VANILLA_AUXSP, SPHINX]
 
-NO_TA = setter("no_ta", {"train.data.alpha": 0.0}, label="w/o Temp. Aug.")
-"""No temporal augmentation (alpha = 0): waypoint steps only."""
+ALPHA0_MIN_STEPS = 1000
+"""The fewest optimizer steps an alpha = 0 cell trains. Without temporal augmentation the samples
+are the waypoint steps only (about 3 per Can demo: 20 demos fit one batch of 64), so an epoch is
+one step. The paper's 2000 epochs give such a cell 2000 steps; a budget that cuts the epochs
+(`teach` 140, `cpu` 300) would give it 140-300, and at 140 both methods scored 0/50 on Can. On the
+alpha = 0 Can learning curve (benchmarks/results/learning_curve_can_alpha0.json) SPHINX climbs
+until 1000 steps. At the paper's epochs the floor changes nothing."""
+
+NO_TA = setter("no_ta", {"train.data.alpha": 0.0, "train.optim.min_steps": ALPHA0_MIN_STEPS}, label="w/o Temp. Aug.")
+"""No temporal augmentation (alpha = 0): waypoint steps only, at least ``ALPHA0_MIN_STEPS`` steps."""
 TA = setter("ta", {"train.data.alpha": 0.2}, label="w/ Temp. Aug.")
 """Temporal augmentation with the paper's alpha = 0.2."""

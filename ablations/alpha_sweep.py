@@ -5,11 +5,15 @@ observations so late in a waypoint segment that the policy confuses the current 
 with the next one; alpha = 0 trains on waypoint steps only, alpha = 1 on whole segments.
 """
 
-from ablations import CAN, SPHINX, SQUARE
+from ablations import ALPHA0_MIN_STEPS, CAN, SPHINX, SQUARE
 from sphinx_lab.ablation import Ablation, Axis, Check, Curve, Table, setter
 
 ALPHAS = [0.0, 0.1, 0.2, 0.5, 1.0]
-ALPHA_MODS = [setter(f"alpha{a:g}", {"train.data.alpha": a}, label=f"α = {a:g}") for a in ALPHAS]
+# every alpha trains at least the alpha = 0 floor (ablations.ALPHA0_MIN_STEPS), so that a budget's
+# cut epochs do not starve the small-alpha cells; it changes nothing where the epochs give more steps
+ALPHA_MODS = [
+    setter(f"alpha{a:g}", {"train.data.alpha": a, "train.optim.min_steps": ALPHA0_MIN_STEPS}, label=f"α = {a:g}") for a in ALPHAS
+]
 
 ABLATION = Ablation(
     name="alpha_sweep",

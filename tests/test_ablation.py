@@ -453,7 +453,12 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     abl = ablations.get("temporal_aug")
     teach = ab.expand(abl, abl.budget("teach"), tasks=["can"], seeds=1)
     assert all(c.cfg.train.optim.steps is None and c.cfg.train.optim.epochs == 140 for c in teach)
-    assert all(c.cfg.train.optim.min_steps == 500 for c in teach)
+    # an alpha = 0 cell has a step floor (its epoch is one step on Can); the alpha = 0.2 cells have none
+    assert {c.name: c.cfg.train.optim.min_steps for c in teach} == {
+        f"can-{m}-{ta}": (1000 if ta == "no_ta" else None)
+        for m in ("vanilla", "vanilla_auxsp", "sphinx")
+        for ta in ("no_ta", "ta")
+    }
     steps = ab.expand(abl, abl.budget("teach_steps"), tasks=["can"], seeds=1)
     assert all(c.cfg.train.optim.steps == 1000 for c in steps)
     out = tmp_path / "out"
@@ -467,5 +472,5 @@ def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     text = ab.protocol_text(abl, out, ab.collect(abl, out))
     assert (
         "Training (waypoint policy): fixed 140 epochs per cell (the paper's protocol" in text
-        and "at least 500 steps (a floor for the smallest datasets), 300–800 steps per cell" in text
+        and "with a floor of 1000 steps in 3 of 6 cells (`optim.min_steps`), 300–800 steps per cell" in text
     )

@@ -504,23 +504,15 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
     # teach: the paper's demo counts, one seed x 50 episodes, the `teach` model trained a fixed 140
     # epochs as the paper trains fixed epochs (so an alpha = 0.2 cell gets more steps than an alpha = 0
     # one); 140 epochs is the `teach` preset's 1000 steps on Can (143 epochs, 90 % with SPHINX,
-    # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. The paper's 2000 epochs give
-    # its smallest datasets enough steps; 140 do not (20 Can demos at alpha = 0 fit one batch: 140
-    # steps, 0/50 for both methods), so no cell trains fewer than 500 steps: on the alpha = 0 Can
-    # learning curve (benchmarks/results/learning_curve_can_alpha0.json) 500 steps already reach what
-    # a 1000-step run scores. The other teach cells run more than 500 steps (the Drawer 700), so the
-    # floor changes only the alpha = 0 ones. At most 15 waypoint decisions per episode (the demos need 5-7).
+    # benchmarks/results/ablation_teach.json) and ~3000 steps on Square. (An alpha = 0 cell has a
+    # 1000-step floor of its own: ablations.NO_TA.) At most 15 waypoint decisions per episode (the
+    # demos need 5-7).
     "teach": Budget(
         "teach",
         preset="teach",
         seeds=1,
         eval_episodes=50,
-        overrides={
-            "eval.max_decisions": 15,
-            "train.optim.steps": None,
-            "train.optim.epochs": 140,
-            "train.optim.min_steps": 500,
-        },
+        overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
         est_gen_s_per_demo=2.5,
         est_train_s=1000.0,
         est_eval_s_per_episode=1.0,

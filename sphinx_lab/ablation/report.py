@@ -295,9 +295,15 @@ def training_length_text(cfgs: List[CellConfig], evals: List[Dict[str, Any]]) ->
     ran = sorted(_total_steps(e.get("train_result", {}).get("steps", 0)) for e in evals)
     ran = [r for r in ran if r > 0]
     parts = []
-    floors = sorted({c.train.optim.min_steps for c in wp if c.train.optim.steps is None and c.train.optim.min_steps})
+    epoch_cells = [c for c in wp if c.train.optim.steps is None]
+    floors = sorted({c.train.optim.min_steps for c in epoch_cells if c.train.optim.min_steps})
     if epochs:
-        floor = f", at least {', '.join(map(str, floors))} steps (a floor for the smallest datasets)" if floors else ""
+        n_floor = sum(1 for c in epoch_cells if c.train.optim.min_steps)
+        floor = (
+            f", with a floor of {', '.join(map(str, floors))} steps in {n_floor} of {len(epoch_cells)} cells (`optim.min_steps`)"
+            if floors
+            else ""
+        )
         ep = ", ".join(map(str, epochs))
         parts.append(f"fixed {ep} epochs per cell (the paper's protocol: more samples, more steps){floor}")
     if steps:
