@@ -140,7 +140,10 @@ def plot_curve(ablation: Ablation, out: Path, results: Dict[str, CellResult]) ->
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if len(ax.get_legend_handles_labels()[0]) > 4:  # many lines: the legend beside the axes, where it hides no point
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=8)
     ax.set_title(f"{ablation.name}: success vs {curve.label or xfield} (mean ± std over seeds)", fontsize=10)
     path = out / f"{xax}_curve.png"
     save_fig(fig, path)
