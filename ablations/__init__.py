@@ -88,7 +88,8 @@ are the waypoint steps only (about 3 per Can demo: 20 demos fit one batch of 64)
 one step. The paper's 2000 epochs give such a cell 2000 steps; a budget that cuts the epochs
 (`teach` 140, `cpu` 300) would give it 140-300, and at 140 both methods scored 0/50 on Can. On the
 alpha = 0 Can learning curve (benchmarks/results/learning_curve_can_alpha0.json) SPHINX climbs
-until 1000 steps. At the paper's epochs the floor changes nothing."""
+from 63 % at 500 steps to 93 % at 1000; the floor stops there so that Can's alpha = 0 cells get no
+more steps than its alpha = 0.2 cells (1120 at 140 epochs). At the paper's epochs it changes nothing."""
 
 NO_TA = setter("no_ta", {"train.data.alpha": 0.0, "train.optim.min_steps": ALPHA0_MIN_STEPS}, label="w/o Temp. Aug.")
 """No temporal augmentation (alpha = 0): waypoint steps only, at least ``ALPHA0_MIN_STEPS`` steps."""

@@ -96,8 +96,10 @@ def _inert_floor(rec: Dict[str, Any], cfg: CellConfig) -> Dict[str, Any]:
     optim = then.get("train", {}).get("optim", {})
     ran = rec.get("train", {}).get("steps")
     ran = ran.get("waypoint") if isinstance(ran, dict) else ran
-    inert = optim.get("steps") is not None or (isinstance(ran, int) and ran >= floor) if floor is not None else False
-    if not inert or optim.get("min_steps") is not None:
+    if floor is None or optim.get("min_steps") is not None:
+        return then
+    inert = optim.get("steps") is not None or (isinstance(ran, int) and ran >= floor)
+    if not inert:
         return then
     return {**then, "train": {**then["train"], "optim": {**optim, "min_steps": floor}}}
 
