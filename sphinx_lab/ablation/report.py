@@ -86,9 +86,31 @@ def axis_columns(ablation: Ablation) -> List[str]:
     return [f"axis_{a.name}" for a in ablation.axes]
 
 
-def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> None:
+@dataclass
+class _Finished:
+    """One finished cell-seed folder's files, read once: its ``config.json`` ({} if absent),
+    ``eval.json`` and ``done``."""
+
+    dir: Path
+    config: Dict[str, Any]
+    eval: Dict[str, Any]
+    done: Dict[str, Any]
+
+
+def _finished(out: Path) -> List[_Finished]:
+    """Every finished cell-seed folder under ``out``, its files read (the report's one pass over them)."""
+    dirs = sorted(p for p in out.glob("cells/*/seed*") if (p / "done").exists())
+    conf = lambda d: io.read_json(d / "config.json") if (d / "config.json").exists() else {}  # noqa: E731
+    return [_Finished(d, conf(d), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
+
+
+def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], finished: Optional[List[_Finished]] = None) -> None:
     """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point.
-    Every column name is unique, so ``csv.DictReader`` reads every value."""
+    Every column name is unique, so ``csv.DictReader`` reads every value. ``finished``: the
+    folders' files, if the caller has read them (:func:`_finished`)."""
+    by_cell: Dict[str, List[_Finished]] = {}
+    for f in _finished(out) if finished is None else finished:
+        by_cell.setdefault(f.dir.parent.name, []).append(f)
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(
@@ -113,11 +135,8 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
         ]
     )
     for name, r in results.items():
-        for sd in sorted((out / "cells" / name).glob("seed*")) if (out / "cells" / name).exists() else []:
-            if not (sd / "done").exists():
-                continue
-            cfg = CellConfig.from_dict(io.read_json(sd / "config.json")["cell"])
-            e = io.read_json(sd / "eval.json")
+        for f in by_cell.get(name, []):
+            cfg, e = CellConfig.from_dict(f.config["cell"]), f.eval
             w.writerow(
                 [
                     ablation.name,
@@ -184,13 +203,12 @@ def _total_steps(steps) -> int:
     return int(sum(steps.values())) if isinstance(steps, dict) else int(steps or 0)
 
 
-def compute_table(out: Path) -> str:
+def compute_table(out: Path, finished: Optional[List[_Finished]] = None) -> str:
     """Markdown table of what every finished cell cost: its policy, optimizer steps (per part for a
     hybrid bundle), training and evaluation wall time per seed; so that columns compare at stated cost."""
     rows: Dict[str, List[dict]] = {}
-    for d in sorted(out.glob("cells/*/seed*")):
-        if (d / "done").exists():
-            rows.setdefault(d.parent.name, []).append(io.read_json(d / "eval.json"))
+    for f in _finished(out) if finished is None else finished:
+        rows.setdefault(f.dir.parent.name, []).append(f.eval)
     if not rows:
         return ""
     lines = ["| cell | policy | optimizer steps per seed | training per seed | evaluation per episode |", "|---|---|---|---|---|"]
@@ -233,7 +251,7 @@ def _reused(ev: dict) -> int:
     return int(sum(r.values())) if isinstance(r, dict) else 0
 
 
-def times_table(ablation: Ablation, out: Path) -> str:
+def times_table(ablation: Ablation, out: Path, finished: Optional[List[_Finished]] = None) -> str:
     """Markdown table of the time to success per finished cell (see :class:`Times`): successful
     episodes' mean control steps, seconds at ``hz`` and the speed-up over the reference cell."""
     t = ablation.times
@@ -242,14 +260,12 @@ def times_table(ablation: Ablation, out: Path) -> str:
     names = [a.name for a in ablation.axes]
     i_ax = names.index(t.axis)
     steps: Dict[str, Tuple[float, int, int]] = {}  # cell -> (mean steps of successes, successes, episodes)
-    for d in sorted(out.glob("cells/*/seed*")):
-        if not (d / "done").exists():
-            continue
-        e = io.read_json(d / "eval.json")
+    for f in _finished(out) if finished is None else finished:
+        e, cell = f.eval, f.dir.parent.name
         k, n = int(e.get("successes", 0)), int(e.get("num_episodes", 0))
-        s0, k0, n0 = steps.get(d.parent.name, (0.0, 0, 0))
+        s0, k0, n0 = steps.get(cell, (0.0, 0, 0))
         m = e.get("mean_steps_success")
-        steps[d.parent.name] = (s0 + (float(m) * k if m is not None and k else 0.0), k0 + k, n0 + n)
+        steps[cell] = (s0 + (float(m) * k if m is not None and k else 0.0), k0 + k, n0 + n)
     if not steps:
         return ""
     lines = [
@@ -269,33 +285,18 @@ def times_table(ablation: Ablation, out: Path) -> str:
     return "\n".join(lines)
 
 
-@dataclass
-class _Finished:
-    """One finished cell-seed folder's files, read once: its ``config.json``, ``eval.json`` and ``done``."""
-
-    dir: Path
-    config: Dict[str, Any]
-    eval: Dict[str, Any]
-    done: Dict[str, Any]
-
-
-def _finished(out: Path) -> List[_Finished]:
-    dirs = sorted(p for p in out.glob("cells/*/seed*") if (p / "done").exists())
-    return [_Finished(d, io.read_json(d / "config.json"), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
-
-
 def training_length_text(cfgs: List[CellConfig], evals: List[Dict[str, Any]]) -> str:
     """Which training protocol ran: fixed epochs (the paper's) or fixed steps, and the steps per cell
     (``evals``: the finished cells' ``eval.json``)."""
     if not cfgs:
         return ""
     wp = [c for c in cfgs if c.policy in ("waypoint", "hybrid")]  # the cells whose waypoint policy cfg.train trains
-    epochs = sorted({c.train.optim.epochs for c in wp if c.train.optim.steps is None})
+    epoch_cells = [c for c in wp if c.train.optim.steps is None]
+    epochs = sorted({c.train.optim.epochs for c in epoch_cells})
     steps = sorted({c.train.optim.steps for c in wp if c.train.optim.steps is not None})
     ran = sorted(_total_steps(e.get("train_result", {}).get("steps", 0)) for e in evals)
     ran = [r for r in ran if r > 0]
     parts = []
-    epoch_cells = [c for c in wp if c.train.optim.steps is None]
     floors = sorted({c.train.optim.min_steps for c in epoch_cells if c.train.optim.min_steps})
     if epochs:
         n_floor = sum(1 for c in epoch_cells if c.train.optim.min_steps)
@@ -327,12 +328,12 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
     shown: Dict[str, int] = {}
     here = Path(root).resolve() if root is not None else None
     for src in filter(None, sources):
-        try:  # "../x" resolves outside root
-            if here is None:
-                raise ValueError("no root to name paths from")
-            name = f"`{(here / src).resolve().relative_to(here)}`"
-        except ValueError:
-            name = "scratch folders outside the repository"
+        name = "scratch folders outside the repository"
+        if here is not None:
+            try:  # "../x" resolves outside root
+                name = f"`{(here / src).resolve().relative_to(here)}`"
+            except ValueError:
+                pass
         shown[name] = shown.get(name, 0) + 1
     if not shown:
         return ""
@@ -343,15 +344,22 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
     )
 
 
-def protocol_text(ablation: Ablation, out: Path, results: Dict[str, CellResult], root: Optional[Path] = None) -> str:
+def protocol_text(
+    ablation: Ablation,
+    out: Path,
+    results: Dict[str, CellResult],
+    root: Optional[Path] = None,
+    finished: Optional[List[_Finished]] = None,
+) -> str:
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine
-    (``root``: where kept sources are named from, see :func:`_kept_text`)."""
+    (``root``: where kept sources are named from, see :func:`_kept_text`; ``finished``: the cell
+    folders' files, if the caller has read them)."""
     sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
     cfgs = [r.cfg for r in results.values() if r.cfg is not None and r.status != "not run"]
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
-    finished = _finished(out)
+    finished = _finished(out) if finished is None else finished
     done_dirs = [f.dir for f in finished]
     seeds = sorted({int(p.name[4:]) for p in done_dirs})
     per_cell: Dict[str, List[int]] = {}
@@ -412,7 +420,8 @@ def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[s
             f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first (or pass the --out it used)"
         )
     results = collect(ablation, out)
-    write_csv(ablation, out, results)
+    finished = _finished(out)  # read once, for the CSV, the protocol and the tables
+    write_csv(ablation, out, results, finished)
     bars = plot_bars(ablation, out, results)
     curve = plot_curve(ablation, out, results)
     md = [f"# Ablation `{ablation.name}`", "", ablation.description, ""]
@@ -427,11 +436,11 @@ def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[s
         ]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
-    md += [protocol_text(ablation, out, results, root), ""]
-    comp = compute_table(out)
+    md += [protocol_text(ablation, out, results, root, finished), ""]
+    comp = compute_table(out, finished)
     if comp:
         md += ["**Compute per cell** (means over the finished seeds):", "", comp, ""]
-    times = times_table(ablation, out)
+    times = times_table(ablation, out, finished)
     if times:
         md += ["**Time to success** (successful episodes only, pooled over the finished seeds):", "", times, ""]
     checks = check_results(ablation, results)
