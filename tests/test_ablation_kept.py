@@ -118,13 +118,18 @@ def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, ca
     assert "has no cells.json" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["hybrid", "ood", "speed", "temporal_aug", "transfer"])
-def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, tmp_path):
-    """benchmarks/results/<name>_teach was written by a real teach run; restored into an empty
+KEPT_TEACH = [(n, "teach") for n in ("hybrid", "ood", "speed", "temporal_aug", "transfer")]
+# kept before train.optim.min_steps existed, steps-defined: it restores only through _inert_floor
+KEPT_TEACH.append(("temporal_aug", "teach_steps"))
+
+
+@pytest.mark.parametrize("name,budget", KEPT_TEACH)
+def test_the_repositorys_kept_teach_results_restore_to_their_own_tables(name, budget, tmp_path):
+    """benchmarks/results/<name>_<budget> was written by a real run; restored into an empty
     folder, today's report code rebuilds the very table that run wrote."""
-    kept = ROOT / "benchmarks" / "results" / f"{name}_teach"
+    kept = ROOT / "benchmarks" / "results" / f"{name}_{budget}"
     abl = ablations.get(name)
-    got = restore(kept, abl, abl.budget("teach"), tmp_path / "out", tmp_path / "datasets")
+    got = restore(kept, abl, abl.budget(budget), tmp_path / "out", tmp_path / "datasets")
     assert len(got) == len(io.read_json(kept / "cells.json")["cells"]) > 0
     rep = ab.write_report(abl, tmp_path / "out")
     assert _table(Path(rep["report"])) == _table(kept / "report.md")
@@ -167,3 +172,13 @@ def test_a_step_floor_added_since_a_record_was_kept_refuses_only_the_runs_it_wou
     assert "train.optim.min_steps" in _disagreement(rec, now, default)  # length unknown: not assumed
     now.train.optim.min_steps = None
     assert _disagreement({**rec, "train": {"steps": 140}}, now, default) == ""
+
+
+def test_the_kept_run_from_before_the_alpha0_floor_is_refused_where_the_floor_lengthens_it(tmp_path):
+    """``temporal_aug_teach_140epochs`` trained its alpha = 0 Can cells 140 steps; today's ``no_ta``
+    cells have a 1000-step floor, so those records no longer describe them and nothing restores."""
+    abl = ablations.get("temporal_aug")
+    kept = ROOT / "benchmarks" / "results" / "temporal_aug_teach_140epochs"
+    with pytest.raises(ab.AblationError, match=r"no_ta/seed0 no longer measures .*train\.optim\.min_steps"):
+        restore(kept, abl, abl.budget("teach"), tmp_path / "out", tmp_path / "datasets")
+    assert not (tmp_path / "out" / "cells").exists()
