@@ -23,7 +23,7 @@ import copy
 import dataclasses
 import difflib
 import typing
-from typing import Any, Dict, Iterable, Mapping, Tuple, Type, TypeVar
+from typing import Any, Dict, Iterable, List, Mapping, Tuple, Type, TypeVar
 
 from sphinx_lab.errors import ConfigError, ConfigKeyError
 
@@ -142,6 +142,19 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> Dict[str, Any]:
         else:
             out[key] = v
     return out
+
+
+def config_diff(old: Mapping[str, Any], new: Mapping[str, Any], defaults: Mapping[str, Any]) -> List[str]:
+    """The dotted keys where the nested configs ``old`` and ``new`` differ, sorted.
+
+    ``old`` was written earlier (a checkpoint's config, a kept record). A key it lacks is a field
+    added since; it counts only when ``new`` sets it to something other than its value in
+    ``defaults``, because ``old`` ran without the field, i.e. as its default does."""
+    o, n, d = flatten(old), flatten(new), flatten(defaults)
+    unset = object()
+    return sorted(
+        k for k in set(o) | set(n) if o.get(k, unset) != n.get(k, unset) and not (k not in o and n[k] == d.get(k, unset))
+    )
 
 
 def pick_preset(presets: Mapping[str, T], name: str, overrides: Mapping[str, Any]) -> T:

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from sphinx_lab import io
-from sphinx_lab.config import flatten, to_dict
+from sphinx_lab.config import config_diff, flatten, to_dict
 from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.errors import CheckpointError, ConfigError, TrainingError
 from sphinx_lab.policies import count_parameters
@@ -292,12 +292,9 @@ def fit(
     cfg_dict = to_dict(cfg)
     if os.path.exists(ckpt_path):
         ck = load_checkpoint(ckpt_path, map_location=dev)
-        old, new = _resume_key(ck["train_config"]), _resume_key(cfg_dict)
-        defaults = flatten(to_dict(type(cfg)()))
-        for k in [k for k in new if k not in old and new[k] == defaults.get(k, object())]:
-            del new[k]  # a field added since the checkpoint was written, left at its default
-        if old != new:
-            diff = sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
+        # a field added since the checkpoint was written, left at its default, is no difference
+        diff = config_diff(_resume_key(ck["train_config"]), _resume_key(cfg_dict), to_dict(type(cfg)()))
+        if diff:
             raise CheckpointError(
                 f"{ckpt_path} was trained with a different config (differs in {diff}); "
                 "use another --out or delete the run directory"

@@ -6,7 +6,7 @@ from typing import Optional
 
 import pytest
 
-from sphinx_lab.config import check_path, flatten, from_dict, get_field, override, set_field, to_dict
+from sphinx_lab.config import check_path, config_diff, flatten, from_dict, get_field, override, set_field, to_dict
 from sphinx_lab.errors import ConfigError, ConfigKeyError
 from sphinx_lab.train import PRESETS, OptimConfig, TrainConfig
 
@@ -67,3 +67,23 @@ def test_round_trip_through_json_of_every_preset():
 
 def test_flatten():
     assert flatten({"a": {"b": 1, "c": {"d": 2}}, "e": [1], "f": {}}) == {"a.b": 1, "a.c.d": 2, "e": [1], "f": {}}
+
+
+def test_config_diff_ignores_a_field_added_since_only_while_it_is_at_its_default():
+    """``old`` is a config written before ``optim.min_steps`` and the whole ``optim.sched`` block
+    existed. Present at their defaults they are no difference; set, they are; a field that ``old``
+    has and ``new`` dropped, and a changed value, always are."""
+    defaults = {"lr": 1.0, "optim": {"epochs": 10, "min_steps": None, "sched": {"kind": "cos", "warm": 0}}}
+    old = {"lr": 1.0, "optim": {"epochs": 10}}
+    assert config_diff(old, defaults, defaults) == []
+    new = {"lr": 1.0, "optim": {"epochs": 10, "min_steps": 500, "sched": {"kind": "cos", "warm": 5}}}
+    assert config_diff(old, new, defaults) == ["optim.min_steps", "optim.sched.warm"]
+    assert config_diff({**old, "gone": 1}, defaults, defaults) == ["gone"]
+    assert config_diff({"lr": 2.0, "optim": {"epochs": 10, "min_steps": None}}, defaults, defaults) == ["lr"]
+    # old wrote the field at its default and new changed it: a difference, not "added since"
+    assert config_diff({"lr": 1.0, "optim": {"epochs": 10, "min_steps": None}}, new, defaults) == [
+        "optim.min_steps",
+        "optim.sched.warm",
+    ]
+    # a key the defaults do not know is never taken for an unset new field
+    assert config_diff(old, {**old, "extra": None}, defaults) == ["extra"]

@@ -26,6 +26,7 @@ from typing import Any, Dict, List
 from sphinx_lab import io
 from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, CellConfig
 from sphinx_lab.ablation.sweep import make_plan
+from sphinx_lab.config import config_diff
 
 KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
 KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from", "reused_episodes")
@@ -72,8 +73,8 @@ def _disagreement(rec: Dict[str, Any], cfg: CellConfig, default: Dict[str, Any])
     """Why kept record ``rec`` does not describe today's cell ``cfg`` ('' when it does);
     ``default`` is the default cell config as JSON (fields a record lacks are compared with it)."""
     if "cell" in rec:
-        diff = _first_diff(_inert_floor(rec, cfg), _as_json(cfg), default)
-        return f"its config differs at `{diff}`" if diff else ""
+        diff = config_diff(_inert_floor(rec, cfg), _as_json(cfg), default)
+        return f"its config differs at `{diff[0]}`" if diff else ""
     checks = [
         ("perturb", rec.get("perturb"), cfg.eval.perturb.describe()),
         ("speed", rec.get("speed"), float(cfg.eval.speed)),
@@ -102,22 +103,6 @@ def _inert_floor(rec: Dict[str, Any], cfg: CellConfig) -> Dict[str, Any]:
     if not inert:
         return then
     return {**then, "train": {**then["train"], "optim": {**optim, "min_steps": floor}}}
-
-
-def _first_diff(then: Any, now: Any, default: Any, path: str = "") -> str:
-    """The first dotted key where ``then`` and ``now`` differ ('' if none). A key that ``then``
-    lacks is a field added since the record was kept; it only counts when today's value is not
-    the field's default (the record ran without it, i.e. as the default does)."""
-    if isinstance(then, dict) and isinstance(now, dict):
-        for k in sorted(set(then) | set(now)):
-            sub = default.get(k) if isinstance(default, dict) else None
-            if k not in then and now[k] == sub:
-                continue
-            d = _first_diff(then.get(k), now.get(k), sub, f"{path}.{k}" if path else k)
-            if d:
-                return d
-        return ""
-    return "" if then == now else (path or "<root>")
 
 
 def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, base=None) -> List[str]:
