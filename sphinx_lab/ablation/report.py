@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import io as _io
 import itertools
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -19,7 +18,7 @@ from sphinx_lab import io
 from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
-from sphinx_lab.ablation.results import CellResult, axis_label, collect
+from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, read_finished
 from sphinx_lab.ablation.sweep import fmt_s, machine_info
 from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
@@ -86,30 +85,12 @@ def axis_columns(ablation: Ablation) -> List[str]:
     return [f"axis_{a.name}" for a in ablation.axes]
 
 
-@dataclass
-class _Finished:
-    """One finished cell-seed folder's files, read once: its ``config.json`` ({} if absent),
-    ``eval.json`` and ``done``."""
-
-    dir: Path
-    config: Dict[str, Any]
-    eval: Dict[str, Any]
-    done: Dict[str, Any]
-
-
-def _finished(out: Path) -> List[_Finished]:
-    """Every finished cell-seed folder under ``out``, its files read (the report's one pass over them)."""
-    dirs = sorted(p for p in out.glob("cells/*/seed*") if (p / "done").exists())
-    conf = lambda d: io.read_json(d / "config.json") if (d / "config.json").exists() else {}  # noqa: E731
-    return [_Finished(d, conf(d), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
-
-
-def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], finished: Optional[List[_Finished]] = None) -> None:
+def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], finished: Optional[List[Finished]] = None) -> None:
     """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point.
     Every column name is unique, so ``csv.DictReader`` reads every value. ``finished``: the
-    folders' files, if the caller has read them (:func:`_finished`)."""
-    by_cell: Dict[str, List[_Finished]] = {}
-    for f in _finished(out) if finished is None else finished:
+    folders' files, if the caller has read them (:func:`read_finished`)."""
+    by_cell: Dict[str, List[Finished]] = {}
+    for f in read_finished(out) if finished is None else finished:
         by_cell.setdefault(f.dir.parent.name, []).append(f)
     buf = _io.StringIO()
     w = csv.writer(buf)
@@ -203,11 +184,11 @@ def _total_steps(steps) -> int:
     return int(sum(steps.values())) if isinstance(steps, dict) else int(steps or 0)
 
 
-def compute_table(out: Path, finished: Optional[List[_Finished]] = None) -> str:
+def compute_table(out: Path, finished: Optional[List[Finished]] = None) -> str:
     """Markdown table of what every finished cell cost: its policy, optimizer steps (per part for a
     hybrid bundle), training and evaluation wall time per seed; so that columns compare at stated cost."""
     rows: Dict[str, List[dict]] = {}
-    for f in _finished(out) if finished is None else finished:
+    for f in read_finished(out) if finished is None else finished:
         rows.setdefault(f.dir.parent.name, []).append(f.eval)
     if not rows:
         return ""
@@ -251,7 +232,7 @@ def _reused(ev: dict) -> int:
     return int(sum(r.values())) if isinstance(r, dict) else 0
 
 
-def times_table(ablation: Ablation, out: Path, finished: Optional[List[_Finished]] = None) -> str:
+def times_table(ablation: Ablation, out: Path, finished: Optional[List[Finished]] = None) -> str:
     """Markdown table of the time to success per finished cell (see :class:`Times`): successful
     episodes' mean control steps, seconds at ``hz`` and the speed-up over the reference cell."""
     t = ablation.times
@@ -260,7 +241,7 @@ def times_table(ablation: Ablation, out: Path, finished: Optional[List[_Finished
     names = [a.name for a in ablation.axes]
     i_ax = names.index(t.axis)
     steps: Dict[str, Tuple[float, int, int]] = {}  # cell -> (mean steps of successes, successes, episodes)
-    for f in _finished(out) if finished is None else finished:
+    for f in read_finished(out) if finished is None else finished:
         e, cell = f.eval, f.dir.parent.name
         k, n = int(e.get("successes", 0)), int(e.get("num_episodes", 0))
         s0, k0, n0 = steps.get(cell, (0.0, 0, 0))
@@ -349,7 +330,7 @@ def protocol_text(
     out: Path,
     results: Dict[str, CellResult],
     root: Optional[Path] = None,
-    finished: Optional[List[_Finished]] = None,
+    finished: Optional[List[Finished]] = None,
 ) -> str:
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine
     (``root``: where kept sources are named from, see :func:`_kept_text`; ``finished``: the cell
@@ -359,7 +340,7 @@ def protocol_text(
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
-    finished = _finished(out) if finished is None else finished
+    finished = read_finished(out) if finished is None else finished
     done_dirs = [f.dir for f in finished]
     seeds = sorted({int(p.name[4:]) for p in done_dirs})
     per_cell: Dict[str, List[int]] = {}
@@ -419,8 +400,8 @@ def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[s
         raise AblationError(
             f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first (or pass the --out it used)"
         )
-    results = collect(ablation, out)
-    finished = _finished(out)  # read once, for the CSV, the protocol and the tables
+    finished = read_finished(out)  # read once, for the results, the CSV, the protocol and the tables
+    results = collect(ablation, out, finished)
     write_csv(ablation, out, results, finished)
     bars = plot_bars(ablation, out, results)
     curve = plot_curve(ablation, out, results)

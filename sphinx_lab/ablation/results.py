@@ -1,7 +1,7 @@
 """Results of an ablation, read back from the saved cell folders (shared by the report and the plots).
 
-:func:`collect` reads ``<out>/cells/<cell>/seed<k>/{config.json, eval.json, done}`` and
-aggregates each grid point over its finished seeds into a :class:`CellResult`.
+:func:`read_finished` reads each finished ``<out>/cells/<cell>/seed<k>/{config.json, eval.json,
+done}`` once; :func:`collect` aggregates each grid point over its finished seeds into a :class:`CellResult`.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -60,10 +60,31 @@ class CellResult:
         return f"{ours} (paper {pap})"
 
 
-def collect(ablation: Ablation, out) -> Dict[str, CellResult]:
+@dataclass
+class Finished:
+    """One finished cell-seed folder's files, read once: its ``config.json`` ({} if absent),
+    ``eval.json`` and ``done``."""
+
+    dir: Path
+    config: Dict[str, Any]
+    eval: Dict[str, Any]
+    done: Dict[str, Any]
+
+
+def read_finished(out: Path) -> List[Finished]:
+    """Every finished cell-seed folder under ``out``, its files read: the report's one pass over
+    them (:func:`collect` and the report's tables take this list)."""
+    dirs = sorted(p for p in out.glob("cells/*/seed*") if (p / "done").exists())
+    conf = lambda d: io.read_json(d / "config.json") if (d / "config.json").exists() else {}  # noqa: E731
+    return [Finished(d, conf(d), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
+
+
+def collect(ablation: Ablation, out, finished: Optional[List[Finished]] = None) -> Dict[str, CellResult]:
     """Read every cell folder under ``out`` and aggregate per grid point (all grid points of the
-    ablation are returned; the ones without results say 'missing' / 'not run')."""
+    ablation are returned; the ones without results say 'missing' / 'not run'). ``finished``: the
+    finished folders' files, if the caller has read them (:func:`read_finished`)."""
     out = Path(out)
+    done = {f.dir: f for f in (read_finished(out) if finished is None else finished)}
     results: Dict[str, CellResult] = {}
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
         mods = tuple(m.name for m in combo)
@@ -73,10 +94,12 @@ def collect(ablation: Ablation, out) -> Dict[str, CellResult]:
         any_failed = False
         seeds_dirs = sorted(cdir.glob("seed*")) if cdir.exists() else []
         for sd in seeds_dirs:
-            if (sd / "config.json").exists() and cfg is None:
-                cfg = CellConfig.from_dict(io.read_json(sd / "config.json")["cell"])
-            if (sd / "done").exists():
-                r = io.read_json(sd / "eval.json")
+            f = done.get(sd)
+            if cfg is None:  # the first seed folder with a config (a running or failed one too)
+                c = f.config if f is not None else io.read_json(sd / "config.json") if (sd / "config.json").exists() else {}
+                cfg = CellConfig.from_dict(c["cell"]) if c else None
+            if f is not None:
+                r = f.eval
                 n = int(r.get("num_episodes", 0))
                 rates.append(float(r["success_rate"]))
                 eps += n
