@@ -38,8 +38,8 @@ class RunArgs:
     name: tyro.conf.Positional[Optional[str]] = None
     """The ablation to run (``--list`` shows them)."""
     budget: str = "smoke"
-    """Compute budget: smoke (a minute, CI), demo (`make demo`, where the ablation has one), teach (about an
-    hour on 2 CPU cores), cpu (>= 100 episodes per cell, 300 epochs: overnight on 2 cores), paper (the
+    """Compute budget: smoke (a minute, CI), demo (`make demo`, where the ablation has one), teach (hours on 2
+    CPU cores: docs/ablations.md), cpu (>= 100 episodes per cell, 300 epochs: overnight on 2 cores), paper (the
     paper's protocol, a GPU); `--dry-run` shows what one costs."""
     tasks: Optional[str] = None
     """Comma-separated task names to run (default: the budget's choice; smoke runs the first task only)."""
