@@ -18,7 +18,7 @@ from sphinx_lab import io
 from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
-from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, read_finished
+from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
 from sphinx_lab.ablation.sweep import fmt_s, machine_info
 from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
@@ -89,9 +89,7 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], fin
     """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point.
     Every column name is unique, so ``csv.DictReader`` reads every value. ``finished``: the
     folders' files, if the caller has read them (:func:`read_finished`)."""
-    by_cell: Dict[str, List[Finished]] = {}
-    for f in read_finished(out) if finished is None else finished:
-        by_cell.setdefault(f.dir.parent.name, []).append(f)
+    by_cell = finished_by_cell(out, finished)
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(
@@ -187,9 +185,7 @@ def _total_steps(steps) -> int:
 def compute_table(out: Path, finished: Optional[List[Finished]] = None) -> str:
     """Markdown table of what every finished cell cost: its policy, optimizer steps (per part for a
     hybrid bundle), training and evaluation wall time per seed; so that columns compare at stated cost."""
-    rows: Dict[str, List[dict]] = {}
-    for f in read_finished(out) if finished is None else finished:
-        rows.setdefault(f.dir.parent.name, []).append(f.eval)
+    rows = {cell: [f.eval for f in fs] for cell, fs in finished_by_cell(out, finished).items()}
     if not rows:
         return ""
     lines = ["| cell | policy | optimizer steps per seed | training per seed | evaluation per episode |", "|---|---|---|---|---|"]
@@ -241,7 +237,7 @@ def times_table(ablation: Ablation, out: Path, finished: Optional[List[Finished]
     names = [a.name for a in ablation.axes]
     i_ax = names.index(t.axis)
     steps: Dict[str, Tuple[float, int, int]] = {}  # cell -> (mean steps of successes, successes, episodes)
-    for f in read_finished(out) if finished is None else finished:
+    for f in finished_of(out, finished):
         e, cell = f.eval, f.dir.parent.name
         k, n = int(e.get("successes", 0)), int(e.get("num_episodes", 0))
         s0, k0, n0 = steps.get(cell, (0.0, 0, 0))
@@ -340,15 +336,12 @@ def protocol_text(
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
-    finished = read_finished(out) if finished is None else finished
-    done_dirs = [f.dir for f in finished]
-    seeds = sorted({int(p.name[4:]) for p in done_dirs})
-    per_cell: Dict[str, List[int]] = {}
-    for p in done_dirs:
-        per_cell.setdefault(p.parent.name, []).append(int(p.name[4:]))
+    finished = finished_of(out, finished)
+    seeds = sorted({int(f.dir.name[4:]) for f in finished})
     seed_sets: Dict[Tuple[int, ...], int] = {}
-    for v in per_cell.values():
-        seed_sets[tuple(sorted(v))] = seed_sets.get(tuple(sorted(v)), 0) + 1
+    for fs in finished_by_cell(out, finished).values():
+        k = tuple(sorted(int(f.dir.name[4:]) for f in fs))
+        seed_sets[k] = seed_sets.get(k, 0) + 1
     if len(seed_sets) <= 1:
         seed_txt = f"{len(seeds)} ({', '.join(map(str, seeds)) or '—'})"
     else:  # cells finished different seeds: say which, never one list for all

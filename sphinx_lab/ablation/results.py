@@ -79,12 +79,25 @@ def read_finished(out: Path) -> List[Finished]:
     return [Finished(d, conf(d), io.read_json(d / "eval.json"), io.read_json(d / "done")) for d in dirs]
 
 
+def finished_of(out: Path, finished: Optional[List[Finished]] = None) -> List[Finished]:
+    """``finished`` if the caller has read it (:func:`read_finished`), else ``out``'s, read now."""
+    return read_finished(Path(out)) if finished is None else finished
+
+
+def finished_by_cell(out: Path, finished: Optional[List[Finished]] = None) -> Dict[str, List[Finished]]:
+    """:func:`finished_of` grouped by cell name (the folder above ``seed<k>``), seeds in order."""
+    by_cell: Dict[str, List[Finished]] = {}
+    for f in finished_of(out, finished):
+        by_cell.setdefault(f.dir.parent.name, []).append(f)
+    return by_cell
+
+
 def collect(ablation: Ablation, out, finished: Optional[List[Finished]] = None) -> Dict[str, CellResult]:
     """Read every cell folder under ``out`` and aggregate per grid point (all grid points of the
     ablation are returned; the ones without results say 'missing' / 'not run'). ``finished``: the
     finished folders' files, if the caller has read them (:func:`read_finished`)."""
     out = Path(out)
-    done = {f.dir: f for f in (read_finished(out) if finished is None else finished)}
+    done = {f.dir: f for f in finished_of(out, finished)}
     results: Dict[str, CellResult] = {}
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
         mods = tuple(m.name for m in combo)
