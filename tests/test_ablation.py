@@ -449,6 +449,17 @@ def test_a_budget_can_select_a_sub_grid():
         ab.expand(ablations.get("alpha_sweep"), abl.budget("demo"))
 
 
+def test_loss_weight_demo_is_sphinx_against_vanilla_at_the_papers_weight():
+    """`make demo`'s grid: Can only, both methods at weight 1 (no weight-1000 cell), alpha 0.2, 600 steps."""
+    abl = ablations.get("loss_weight")
+    cells = ab.expand(abl, abl.budget("demo"))
+    assert [c.name for c in cells] == ["can-vanilla-w1", "can-sphinx-w1"]
+    for c in cells:
+        assert c.cfg.train.policy.position_loss_weight == 1.0 and c.cfg.train.data.alpha == 0.2
+        assert c.cfg.train.optim.steps == 600 and c.cfg.eval.episodes == 30 and c.cfg.demos == 20
+    assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
+
+
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     abl = ablations.get("temporal_aug")
     teach = ab.expand(abl, abl.budget("teach"), tasks=["can"], seeds=1)
