@@ -65,6 +65,23 @@ def teach_two_seeds(**cost: float) -> Budget:
     return dataclasses.replace(DEFAULT_BUDGETS["teach"], seeds=2, **cost)
 
 
+def demo_budget(select: Dict[str, List[str]], est_train_s: float, **fields) -> Budget:
+    """A ``demo`` budget (`make demo`'s size): the teach preset, one seed x 30 episodes, the
+    sub-grid ``select``; ``est_train_s`` is this demo's training cost per cell, ``fields`` any other
+    :class:`~sphinx_lab.ablation.Budget` field (e.g. ``overrides``, ``max_tasks``)."""
+    return Budget(
+        "demo",
+        preset="teach",
+        seeds=1,
+        eval_episodes=30,
+        select=select,
+        est_gen_s_per_demo=2.5,
+        est_train_s=est_train_s,
+        est_eval_s_per_episode=1.0,
+        **fields,
+    )
+
+
 CAN = setter("can", {"task": "can", "demos": 20}, label="Can (20 demos)")
 """Can with the paper's 20 demos."""
 CAN_WIDE = setter("can_wide", {"task": "can_wide", "demos": 20}, label="Can, wide (20 demos)")

@@ -12,25 +12,16 @@ weighted 1 either way) plus a short offset. A small weight starves Vanilla much 
 so the gap between them depends on a hyper-parameter the paper fixes implicitly.
 """
 
-from ablations import CAN, SPHINX, SQUARE, VANILLA
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table, setter
+from ablations import CAN, SPHINX, SQUARE, VANILLA, demo_budget
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table, setter
 
 W1 = setter("w1", {"train.policy.position_loss_weight": 1.0}, label="weight 1 (paper)")
 """The paper's unweighted sum."""
 W1000 = setter("w1000", {"train.policy.position_loss_weight": 1000.0}, label="weight 1000 (teach)")
 """The teach preset's weight."""
 
-DEMO = Budget(
-    "demo",
-    preset="teach",
-    seeds=1,
-    eval_episodes=30,
-    max_tasks=1,
-    select={"weight": ["w1"]},
-    overrides={"eval.max_decisions": 15, "train.optim.steps": 600},
-    est_gen_s_per_demo=2.5,
-    est_train_s=480.0,
-    est_eval_s_per_episode=1.0,
+DEMO = demo_budget(
+    {"weight": ["w1"]}, est_train_s=480.0, max_tasks=1, overrides={"eval.max_decisions": 15, "train.optim.steps": 600}
 )
 """`make demo`: Can, SPHINX against Vanilla at the paper's weight 1 (alpha 0.2), one seed, 30
 episodes per cell, the teach model trained 600 steps: about ten minutes on 2 cores."""

@@ -8,19 +8,10 @@ objects move. Every method uses temporal augmentation (alpha = 0.2). The paper r
 narrow column only.
 """
 
-from ablations import CAN, CAN_WIDE, SPHINX, VANILLA
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table
+from ablations import CAN, CAN_WIDE, SPHINX, VANILLA, demo_budget
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table
 
-DEMO = Budget(
-    "demo",
-    preset="teach",
-    seeds=1,
-    eval_episodes=30,
-    select={"task": ["can_wide"]},
-    est_gen_s_per_demo=2.5,
-    est_train_s=500.0,
-    est_eval_s_per_episode=1.0,
-)
+DEMO = demo_budget({"task": ["can_wide"]}, est_train_s=500.0)
 """`make demo`: SPHINX against Vanilla on the wide Can distribution, one seed, 30 episodes per cell,
 the teach preset: the lesson of salient points in about ten minutes on 2 cores."""
 

@@ -5,20 +5,10 @@
 first ``alpha * k`` interpolation steps of each waypoint segment with that segment's target.
 """
 
-from ablations import CAN, NO_TA, SQUARE, TA, WAYPOINT_METHODS
-from sphinx_lab.ablation import Ablation, Axis, Bars, Budget, Check, Table
+from ablations import CAN, NO_TA, SQUARE, TA, WAYPOINT_METHODS, demo_budget
+from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table
 
-DEMO = Budget(
-    "demo",
-    preset="teach",
-    seeds=1,
-    eval_episodes=30,
-    max_tasks=1,
-    select={"method": ["vanilla", "sphinx"], "ta": ["ta"]},
-    est_gen_s_per_demo=2.5,
-    est_train_s=400.0,
-    est_eval_s_per_episode=1.0,
-)
+DEMO = demo_budget({"method": ["vanilla", "sphinx"], "ta": ["ta"]}, est_train_s=400.0, max_tasks=1)
 """`make demo`: Can, SPHINX against Vanilla with temporal augmentation, one seed, 30 episodes per
 cell, the teach preset; the paper's headline gap in about ten minutes on 2 cores."""
 
