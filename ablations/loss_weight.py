@@ -23,8 +23,9 @@ W1000 = setter("w1000", {"train.policy.position_loss_weight": 1000.0}, label="we
 DEMO = demo_budget(
     {"weight": ["w1"]}, est_train_s=480.0, max_tasks=1, overrides={"eval.max_decisions": 15, "train.optim.steps": 600}
 )
-"""`make demo`: Can, SPHINX against Vanilla at the paper's weight 1 (alpha 0.2), one seed, 30
-episodes per cell, the teach model trained 600 steps: about ten minutes on 2 cores."""
+"""A `make demo` candidate: Can, SPHINX against Vanilla at the paper's weight 1 (alpha 0.2), one
+seed, 30 episodes per cell, the teach model trained 600 steps to fit ten minutes on 2 cores. Measured:
+0/30 against 0/30 (600 steps are too few at weight 1; docs/ablations.md), so `make demo` runs smoke."""
 
 ABLATION = Ablation(
     name="loss_weight",

@@ -450,7 +450,7 @@ def test_a_budget_can_select_a_sub_grid():
 
 
 def test_loss_weight_demo_is_sphinx_against_vanilla_at_the_papers_weight():
-    """`make demo`'s grid: Can only, both methods at weight 1 (no weight-1000 cell), alpha 0.2, 600 steps."""
+    """The demo budget's grid: Can only, both methods at weight 1 (no weight-1000 cell), alpha 0.2, 600 steps."""
     abl = ablations.get("loss_weight")
     cells = ab.expand(abl, abl.budget("demo"))
     assert [c.name for c in cells] == ["can-vanilla-w1", "can-sphinx-w1"]
