@@ -133,3 +133,15 @@ def file_lock(path: PathLike, what: str, blocking: bool = False) -> Iterator[Non
         yield
     finally:
         os.close(fd)
+
+
+def lock_held(path: PathLike) -> bool:
+    """Whether another holder has :func:`file_lock` on ``path`` now (a running sweep, say). Takes
+    and releases the lock at once when it is free; a missing lock file is free."""
+    if not Path(path).exists():
+        return False
+    try:
+        with file_lock(path, str(path)):
+            return False
+    except LockError:
+        return True

@@ -385,6 +385,20 @@ def test_a_killed_invocation_still_counts_in_the_protocol(tmp_path):
     assert "over 3 invocation(s) (1 interrupted" in md
 
 
+def test_a_report_written_while_a_sweep_runs_says_still_running_not_interrupted(tmp_path):
+    """A session marked running is a killed one unless its sweep still holds the folder's lock."""
+    plan = _plan(tmp_path)
+    ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    sweep = io.read_json(plan.out / "sweep.json")
+    sweep["sessions"] += [{**sweep["sessions"][0], "status": "running"}] * 2  # one killed, then the live one
+    io.write_json(plan.out / "sweep.json", sweep)
+    text = lambda: ab.protocol_text(plan.ablation, plan.out, ab.collect(plan.ablation, plan.out))  # noqa: E731
+    assert "(2 interrupted," in text()
+    with io.file_lock(plan.out / ".sweep.lock", "a live sweep"):  # as run_sweep holds it
+        assert "(1 interrupted, 1 still running," in text()
+    assert not io.lock_held(plan.out / ".sweep.lock") and not io.lock_held(tmp_path / "no.lock")
+
+
 def test_ordering_checks_are_honest(tmp_path):
     """'holds' needs evidence: a significant gap, not 0 ≥ 0, not a gap inside the noise."""
     from sphinx_lab.stats import two_proportion_test

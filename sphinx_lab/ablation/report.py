@@ -354,7 +354,9 @@ def protocol_text(
     sessions = sweep.get("sessions", [])
     wall = sum(s["wall_s"] for s in sessions)
     killed = sum(1 for s in sessions if s.get("status") == "running")
-    interrupted = f" ({killed} interrupted, counted up to its last finished cell)" if killed else ""
+    live = int(bool(sessions) and sessions[-1].get("status") == "running" and io.lock_held(out / ".sweep.lock"))
+    parts = [f"{killed - live} interrupted"] * (killed > live) + ["1 still running"] * live
+    interrupted = f" ({', '.join(parts)}, counted up to its last finished cell)" if parts else ""
     gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
     for p in sorted({f.config.get("dataset", "") for f in finished}):
         d = dataset_done_path(p)
