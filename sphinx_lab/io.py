@@ -137,7 +137,8 @@ def file_lock(path: PathLike, what: str, blocking: bool = False) -> Iterator[Non
 
 def lock_held(path: PathLike) -> bool:
     """Whether another holder has :func:`file_lock` on ``path`` now (a running sweep, say). Takes
-    and releases the lock at once when it is free; a missing lock file is free."""
+    and releases the lock at once when it is free; a missing lock file, or one this process may not
+    open for writing (a read-only copy of a folder), counts as free."""
     if not Path(path).exists():
         return False
     try:
@@ -145,3 +146,5 @@ def lock_held(path: PathLike) -> bool:
             return False
     except LockError:
         return True
+    except OSError:
+        return False

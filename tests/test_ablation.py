@@ -399,6 +399,17 @@ def test_a_report_written_while_a_sweep_runs_says_still_running_not_interrupted(
     assert not io.lock_held(plan.out / ".sweep.lock") and not io.lock_held(tmp_path / "no.lock")
 
 
+def test_a_lock_file_that_cannot_be_opened_counts_as_free(tmp_path, monkeypatch):
+    """A read-only copy of a sweep folder: the report is still written (the lock reads free)."""
+    (tmp_path / ".sweep.lock").write_text("1\n")
+
+    def denied(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(io.os, "open", denied)
+    assert io.lock_held(tmp_path / ".sweep.lock") is False
+
+
 def test_ordering_checks_are_honest(tmp_path):
     """'holds' needs evidence: a significant gap, not 0 ≥ 0, not a gap inside the noise."""
     from sphinx_lab.stats import two_proportion_test
