@@ -40,7 +40,7 @@ def main(cfg: SaveConfig) -> Path:
     src = Path(cfg.src or f"runs/ablations/{cfg.name}/{cfg.budget}")
     dst = Path(cfg.dst) / f"{cfg.name}_{cfg.budget}"
     try:
-        n = keep(src, dst)
+        n = keep(src, dst, root=Path.cwd())
     except SphinxLabError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -136,15 +136,32 @@ def file_lock(path: PathLike, what: str, blocking: bool = False) -> Iterator[Non
 
 
 def lock_held(path: PathLike) -> bool:
-    """Whether another holder has :func:`file_lock` on ``path`` now (a running sweep, say). Takes
-    and releases the lock at once when it is free; a missing lock file, or one this process may not
-    open for writing (a read-only copy of a folder), counts as free."""
-    if not Path(path).exists():
-        return False
+    """Whether a holder has :func:`file_lock` on ``path`` now (a running sweep, say).
+
+    The probe opens the file read-only and asks for a *shared* lock without waiting: it fails
+    only while an exclusive holder has it. Nothing is written, so a read-only copy of a folder can
+    be probed, and the probe's hold lasts only the call. A missing or unreadable lock file counts
+    as free."""
+    import fcntl
+
     try:
-        with file_lock(path, str(path)):
-            return False
-    except LockError:
-        return True
+        fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except OSError as e:
+        return e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK)
+    finally:
+        os.close(fd)
+
+
+def path_inside(path: PathLike, root: PathLike) -> Union[Path, None]:
+    """``path`` relative to ``root`` when it lies inside it (a relative ``path`` is read from
+    ``root``), else None: how a results file names a folder so that another clone can open it."""
+    here = Path(root).resolve()
+    try:  # "../x" resolves outside root
+        return (here / path).resolve().relative_to(here)
+    except ValueError:
+        return None

@@ -399,6 +399,18 @@ def test_a_report_written_while_a_sweep_runs_says_still_running_not_interrupted(
     assert not io.lock_held(plan.out / ".sweep.lock") and not io.lock_held(tmp_path / "no.lock")
 
 
+def test_probing_a_lock_writes_nothing_and_never_blocks_its_holder(tmp_path):
+    """The report's probe takes a shared lock on a read-only descriptor: the lock file keeps its
+    holder's pid, and a sweep starting right after the probe gets its lock."""
+    lock = tmp_path / ".sweep.lock"
+    lock.write_text("4242\n")  # the pid a finished sweep left there
+    assert io.lock_held(lock) is False
+    assert lock.read_text() == "4242\n"
+    with io.file_lock(lock, "a live sweep"):
+        mine = lock.read_text()
+        assert io.lock_held(lock) is True and lock.read_text() == mine
+
+
 def test_a_lock_file_that_cannot_be_opened_counts_as_free(tmp_path, monkeypatch):
     """A read-only copy of a sweep folder: the report is still written (the lock reads free)."""
     (tmp_path / ".sweep.lock").write_text("1\n")

@@ -77,6 +77,23 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     keep(tmp_path / "b", tmp_path / "kept2")
     recs = io.read_json(tmp_path / "kept2" / "cells.json")["cells"]
     assert all(r["restored_from"] == str(kept / "cells.json") for r in recs.values())
+    # kept with a root: the folders inside it are named relative to it, the others as they are
+    keep(tmp_path / "b", tmp_path / "kept3", root=tmp_path)
+    kept3 = io.read_json(tmp_path / "kept3" / "cells.json")
+    assert kept3["source"] == "b"
+    assert {r["restored_from"] for r in kept3["cells"].values()} == {str(Path("kept") / "cells.json")}
+    keep(tmp_path / "b", tmp_path / "kept4", root=tmp_path / "b")
+    assert io.read_json(tmp_path / "kept4" / "cells.json")["source"] == "."
+    assert {r["restored_from"] for r in io.read_json(tmp_path / "kept4" / "cells.json")["cells"].values()} == {
+        str(kept / "cells.json")
+    }
+
+
+def test_path_inside_names_a_folder_from_its_root_or_not_at_all(tmp_path):
+    assert io.path_inside(tmp_path / "a" / "b", tmp_path) == Path("a/b")
+    assert io.path_inside("a/../c", tmp_path) == Path("c")  # relative: read from the root
+    assert io.path_inside(tmp_path / ".." / "x", tmp_path) is None
+    assert io.path_inside("../x", tmp_path) is None
 
 
 def test_a_record_that_no_longer_matches_its_cell_is_refused(swept, tmp_path):

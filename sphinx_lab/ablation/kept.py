@@ -33,11 +33,22 @@ KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from", "reused_e
 """The ``eval.json`` fields a kept record holds (per-episode lists and large blobs stay behind)."""
 
 
-def keep(src, dst) -> int:
+PATHS = ("train_shared_from", "restored_from")
+"""The kept fields that name a folder: written relative to ``keep``'s ``root`` when inside it."""
+
+
+def keep(src, dst, root=None) -> int:
     """Copy the report files of sweep folder ``src`` into ``dst`` and write ``dst/cells.json``.
 
-    Returns the number of finished cell-seeds kept."""
+    ``root`` (the script passes its working directory, the repository): paths inside it are
+    kept relative to it, so the file names the same folders in any clone; other paths (scratch
+    folders) are kept as they are. Returns the number of finished cell-seeds kept."""
     src, dst = Path(src), Path(dst)
+
+    def portable(path: str) -> str:
+        inside = io.path_inside(path, root) if root is not None else None
+        return str(inside) if inside is not None else str(path)
+
     if not (src / "report.md").exists():
         raise AblationError(f"{src} has no report.md; run the ablation (or `--report-only`) into it first")
     dst.mkdir(parents=True, exist_ok=True)
@@ -61,7 +72,9 @@ def keep(src, dst) -> int:
     if old.exists():  # records kept earlier whose cell folders are gone stay kept
         for k, v in io.read_json(old).get("cells", {}).items():
             cells.setdefault(k, v)
-    io.write_json(old, {"source": str(src), "cells": dict(sorted(cells.items()))})
+    for rec in cells.values():
+        rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})
+    io.write_json(old, {"source": portable(str(src)), "cells": dict(sorted(cells.items()))})
     return len(cells)
 
 

@@ -303,14 +303,10 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
     /tmp), and every source when ``root`` is None, are counted together, since a reader cannot open
     them. A relative source is resolved against ``root``."""
     shown: Dict[str, int] = {}
-    here = Path(root).resolve() if root is not None else None
+    here = Path(root) if root is not None else None
     for src in filter(None, sources):
-        name = "scratch folders outside the repository"
-        if here is not None:
-            try:  # "../x" resolves outside root
-                name = f"`{(here / src).resolve().relative_to(here)}`"
-            except ValueError:
-                pass
+        inside = io.path_inside(src, here) if here is not None else None
+        name = f"`{inside}`" if inside is not None else "scratch folders outside the repository"
         shown[name] = shown.get(name, 0) + 1
     if not shown:
         return ""
@@ -337,10 +333,10 @@ def protocol_text(
     for c in cfgs:
         demos[c.task] = (c.demos, c.paper_demos)
     finished = finished_of(out, finished)
-    seeds = sorted({int(f.dir.name[4:]) for f in finished})
+    seeds = sorted({f.seed for f in finished})
     seed_sets: Dict[Tuple[int, ...], int] = {}
     for fs in finished_by_cell(out, finished).values():
-        k = tuple(sorted(int(f.dir.name[4:]) for f in fs))
+        k = tuple(sorted(f.seed for f in fs))
         seed_sets[k] = seed_sets.get(k, 0) + 1
     if len(seed_sets) <= 1:
         seed_txt = f"{len(seeds)} ({', '.join(map(str, seeds)) or '—'})"
@@ -355,7 +351,11 @@ def protocol_text(
     wall = sum(s["wall_s"] for s in sessions)
     killed = sum(1 for s in sessions if s.get("status") == "running")
     live = int(bool(sessions) and sessions[-1].get("status") == "running" and io.lock_held(out / ".sweep.lock"))
-    parts = [f"{killed - live} interrupted"] * (killed > live) + ["1 still running"] * live
+    parts = []
+    if killed > live:
+        parts.append(f"{killed - live} interrupted")
+    if live:
+        parts.append("1 still running")
     interrupted = f" ({', '.join(parts)}, counted up to its last finished cell)" if parts else ""
     gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
     for p in sorted({f.config.get("dataset", "") for f in finished}):

@@ -70,6 +70,11 @@ class Finished:
     eval: Dict[str, Any]
     done: Dict[str, Any]
 
+    @property
+    def seed(self) -> int:
+        """The training seed, from the folder's name ``seed<k>`` (see ``CellConfig.dir``)."""
+        return int(self.dir.name[len("seed") :])
+
 
 def read_finished(out: Path) -> List[Finished]:
     """Every finished cell-seed folder under ``out``, its files read: the report's one pass over
