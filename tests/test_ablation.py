@@ -6,6 +6,7 @@ seconds; the real end-to-end smoke sweep is in ``test_ablation_smoke.py``."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import statistics
@@ -241,6 +242,35 @@ def test_cost_estimate_model_then_measured(tmp_path):
     cell_job(c0.cfg.to_dict(), str(c0.dir(plan.out)), str(tmp_path / "x.h5"), _cell_touching_dataset)
     e = ab.estimate(plan, workers=1)
     assert e["measured"] and e["train_s"] == pytest.approx(5 * 1.0) and e["eval_s"] == pytest.approx(5 * 2 * 0.5)
+
+
+def _timed_cell(cfg, cell_dir, dataset):
+    """A finished 'cell' whose costs depend on what it is: DP trains 10x and evaluates 4x SPHINX's
+    time, distractors double an episode's cost."""
+    n = cfg.eval.episodes
+    per_ep = (4.0 if cfg.policy == "dp" else 1.0) * (2.0 if cfg.eval.perturb.distractors else 1.0)
+    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_s=10.0 if cfg.policy == "dp" else 1.0, eval_s=per_ep * n)
+
+
+def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
+    """A pending cell costs what finished cells like it cost, not the folder's mean."""
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx", "dp"], "condition": ["in_dist", "dist3"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    by = {c.name: c for c in plan.cells if c.cfg.runnable}
+    for name in ("drawer-sphinx-in_dist", "drawer-dp-in_dist", "drawer-sphinx-dist3"):
+        c = by[name]
+        cell_job(c.cfg.to_dict(), str(c.dir(plan.out)), str(tmp_path / "x.h5"), _timed_cell)
+    costs = ab.measured_costs(plan.out, plan.budget)
+    dp3 = by["drawer-dp-dist3"].cfg
+    # no DP cell with distractors has finished: its episodes cost what DP's cost, not the mean 7/3
+    assert costs.eval_s_per_episode(dp3) == pytest.approx(4.0)
+    assert costs.eval_s_per_episode(by["drawer-sphinx-dist3"].cfg) == pytest.approx(2.0)
+    # the same training at another seed costs what this one did
+    other_seed = dataclasses.replace(dp3.copy(), seed=1).finalize()
+    assert costs.train_s(other_seed) == pytest.approx(10.0)
+    e = ab.estimate(plan, workers=1)  # only drawer-dp-dist3 is left; its model is DP's, not yet recorded
+    assert e["eval_s"] == pytest.approx(dp3.eval.episodes * 4.0)
 
 
 def _cell_touching_dataset(cfg, cell_dir, dataset):

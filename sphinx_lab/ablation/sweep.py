@@ -13,14 +13,15 @@ process pool of ``workers`` processes (the default) or Ray core tasks; it only s
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 import sys
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -253,39 +254,84 @@ class Plan:
         return dataset_done_path(path).exists()
 
 
-def measured_costs(out: Path, budget: Budget) -> Dict[str, float]:
-    """Per-unit costs measured by finished cells in ``out`` (falls back to the budget's model)."""
-    train, ev = [], []
+def _train_groups(cfg: CellConfig) -> Tuple[str, ...]:
+    """What a cell's training cost is looked up by, the most alike first: the same training but
+    for its seed, then the same task and policy (e.g. another α or method of the same task)."""
+    req = cfg.model_request()
+    req.pop("seed")
+    return (json.dumps(req, sort_keys=True, default=str), f"{cfg.task}/{cfg.policy}")
+
+
+def _eval_groups(cfg: CellConfig) -> Tuple[str, ...]:
+    """What a cell's evaluation cost per episode is looked up by: the same task, policy,
+    perturbation and speed, then the same task and policy (a Cup Stack episode of diffusion costs
+    several times a Can one, so one folder-wide mean misleads)."""
+    return (f"{cfg.task}/{cfg.policy}/{cfg.eval.perturb.describe()}/{cfg.eval.speed}", f"{cfg.task}/{cfg.policy}")
+
+
+@dataclass
+class Costs:
+    """Per-unit costs measured by the finished cells of a folder, grouped (:func:`_train_groups`,
+    :func:`_eval_groups`); a pending cell takes the mean of its most alike group that has a
+    measurement, else the folder's mean, else the budget's model."""
+
+    budget: Budget
+    train: Dict[str, List[float]] = field(default_factory=dict)
+    eval: Dict[str, List[float]] = field(default_factory=dict)
+
+    @property
+    def measured(self) -> bool:
+        return bool(self.train.get("*"))
+
+    def _look(self, table: Dict[str, List[float]], groups: Tuple[str, ...], fallback: float) -> float:
+        for g in groups + ("*",):
+            if table.get(g):
+                return float(np.mean(table[g]))
+        return fallback
+
+    def train_s(self, cfg: CellConfig) -> float:
+        return self._look(self.train, _train_groups(cfg), self.budget.est_train_s)
+
+    def eval_s_per_episode(self, cfg: CellConfig) -> float:
+        return self._look(self.eval, _eval_groups(cfg), self.budget.est_eval_s_per_episode)
+
+
+def measured_costs(out: Path, budget: Budget) -> Costs:
+    """The costs measured by finished cells in ``out`` (see :class:`Costs`)."""
+    costs = Costs(budget)
     for p in Path(out).glob("cells/*/seed*/eval.json"):
         try:
             r = io.read_json(p)
             t = r.get("timing", {})
-            if r.get("num_episodes"):
-                ev.append(float(t["eval_s"]) / r["num_episodes"])
+            conf = p.parent / "config.json"
+            groups: Tuple[Tuple[str, ...], Tuple[str, ...]] = ((), ())
+            if conf.exists():
+                cfg = CellConfig.from_dict(io.read_json(conf)["cell"])
+                groups = (_train_groups(cfg), _eval_groups(cfg))
+            if r.get("num_episodes") and not r.get("reused_episodes"):  # copied episodes cost nothing
+                for g in groups[1] + ("*",):
+                    costs.eval.setdefault(g, []).append(float(t["eval_s"]) / r["num_episodes"])
             if not r.get("train_shared_from"):  # a cell that evaluated another's model cost no training
-                train.append(float(t["train_s"]))
+                for g in groups[0] + ("*",):
+                    costs.train.setdefault(g, []).append(float(t["train_s"]))
         except Exception:
             continue
-    return {
-        "train_s": float(np.mean(train)) if train else budget.est_train_s,
-        "eval_s_per_episode": float(np.mean(ev)) if ev else budget.est_eval_s_per_episode,
-        "gen_s_per_demo": budget.est_gen_s_per_demo,
-        "measured": bool(train),
-    }
+    return costs
 
 
 def estimate(plan: Plan, workers: int) -> Dict[str, float]:
     """Estimated seconds of the pending work: generation, training, evaluation, and wall time."""
     c = measured_costs(plan.out, plan.budget)
-    gen = sum(r["demos"] * c["gen_s_per_demo"] for p, r in plan.datasets.items() if not plan.dataset_done(p))
+    gen = sum(r["demos"] * plan.budget.est_gen_s_per_demo for p, r in plan.datasets.items() if not plan.dataset_done(p))
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
     recorded = models_root(plan.out)
-    to_train = {cl.cfg.model_key() for cl in pending} - {p.stem for p in recorded.glob("*.json")} if recorded.exists() else None
-    train = (len(to_train) if to_train is not None else len({cl.cfg.model_key() for cl in pending})) * c["train_s"]
-    ev = sum(cl.cfg.eval.episodes for cl in pending) * c["eval_s_per_episode"]
+    trained = {p.stem for p in recorded.glob("*.json")} if recorded.exists() else set()
+    models = {cl.cfg.model_key(): cl.cfg for cl in pending if cl.cfg.model_key() not in trained}
+    train = sum(c.train_s(cfg) for cfg in models.values())
+    ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
     ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
     wall = gen / min(workers, ndata) + (train + ev) / max(1, min(workers, max(1, len(pending))))
-    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall, "measured": c["measured"]}
+    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall, "measured": c.measured}
 
 
 def fmt_s(s: float) -> str:
