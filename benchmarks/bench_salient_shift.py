@@ -19,7 +19,8 @@ evaluation seeds and predicts the first waypoint as the evaluation did. Then it 
 The evaluation's own record of that episode holds the predicted first waypoint, so each state is
 also a check that this script reproduced the evaluation: the largest gap between the two is saved
 (``replay_max_m``). Results go to ``benchmarks/results/salient_shift_<task>.json``, with each
-state's episode outcome from the evaluation, so that a miss can be read against a failure; ``pooled`` sums each column over its model seeds.
+state's episode outcome from the evaluation, so that a miss can be read against a failure;
+``pooled`` sums each column over its model seeds.
 """
 
 from __future__ import annotations
@@ -109,7 +110,8 @@ def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
                     "replay_m": replay,
                 }
             )
-    return {"perturb": pc.describe(), "ckpt": ev["ckpt"], "states": rows, **summarize(rows, cfg)}
+    inside = io.path_inside(ckpt, Path.cwd())  # named from the repository when it lies in it
+    return {"perturb": pc.describe(), "ckpt": str(inside or ckpt), "states": rows, **summarize(rows, cfg)}
 
 
 def summarize(rows: List[Dict], cfg: ShiftConfig) -> dict:

@@ -249,7 +249,8 @@ def _timed_cell(cfg, cell_dir, dataset):
     time, distractors double an episode's cost."""
     n = cfg.eval.episodes
     per_ep = (4.0 if cfg.policy == "dp" else 1.0) * (2.0 if cfg.eval.perturb.distractors else 1.0)
-    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_s=10.0 if cfg.policy == "dp" else 1.0, eval_s=per_ep * n)
+    train_s = 10.0 if cfg.policy == "dp" else 1.0
+    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_s=train_s, eval_s=per_ep * n)
 
 
 def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
