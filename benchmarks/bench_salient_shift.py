@@ -16,8 +16,9 @@ evaluation seeds and predicts the first waypoint as the evaluation did. Then it 
 * the predicted first waypoint with the demonstrator's first waypoint;
 * the salient point with the nearest distractor's centre (under distractors).
 
-The evaluation's own record of that episode holds the predicted first waypoint, so each state is
-also a check that this script reproduced the evaluation: the largest gap between the two is saved
+The evaluation's own record of that episode holds the predicted first waypoint (and its mean
+salient point, in evaluations newer than that field), so each state is also a check that this script reproduced
+the evaluation: the largest gap between the two is saved
 (``replay_max_m``). Results go to ``benchmarks/results/salient_shift_<task>.json``, with each
 state's episode outcome from the evaluation, so that a miss can be read against a failure;
 ``pooled`` sums each column over its model seeds.
@@ -97,8 +98,11 @@ def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
             dis = [np.asarray(p.pa) for n, p in state.object_poses.items() if n.startswith("distractor_")]
             rec = _episode(cell_dir / "eval", seed)
             replay = None
-            if rec and rec.get("waypoints"):
-                replay = float(np.abs(np.asarray(rec["waypoints"][0]["pos"]) - np.asarray(pred["pos"])).max())
+            if rec and rec.get("waypoints"):  # the evaluation's first decision: its waypoint, and its
+                was = rec["waypoints"][0]  # salient point where the record keeps one
+                gaps = [np.abs(np.asarray(was["pos"]) - np.asarray(pred["pos"])).max()]
+                gaps += [np.abs(np.asarray(was["salient"]) - sal).max()] if "salient" in was else []
+                replay = float(max(gaps))
             rows.append(
                 {
                     "seed": seed,

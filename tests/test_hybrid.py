@@ -184,6 +184,19 @@ def test_waypoint_then_dense_then_back_then_terminate():
     np.testing.assert_allclose(np.diff(xs), 0.004, atol=1e-9)
 
 
+def test_a_decision_record_keeps_the_mean_salient_point_when_the_policy_has_one():
+    class Salient(ScriptedWaypoints):
+        def predict(self, obs, rng=None):
+            pts = np.array([[0.0, 0.1, 0.2], [0.2, 0.1, 0.0], [0.1, 0.4, 0.3]]) + self.calls
+            return {**super().predict(obs, rng), "salient_xyz": pts}
+
+    rec = _run(PointSim(), Salient([(MODE_WAYPOINT, (0.05, 0.0, 0.2)), (MODE_TERMINATE, None)]), None)
+    got = [np.asarray(d["salient"]) for d in rec["waypoints"]]
+    np.testing.assert_allclose(got, [[0.1, 0.2, 0.5 / 3], [1.1, 1.2, 0.5 / 3 + 1]], atol=1e-12)
+    plain = _run(PointSim(), ScriptedWaypoints([(MODE_TERMINATE, None)]), None)
+    assert all("salient" not in d for d in plain["waypoints"])  # Vanilla has no salient points
+
+
 def test_dense_mode_terminates_on_high_mode_values_and_clips_deltas():
     sim = PointSim()
     wp = ScriptedWaypoints([(MODE_DENSE, None)])
