@@ -18,7 +18,8 @@ evaluation seeds and predicts the first waypoint as the evaluation did. Then it 
 
 The evaluation's own record of that episode holds the predicted first waypoint (and its mean
 salient point, in evaluations newer than that field), so each state is also a check that this
-script reproduced the evaluation: the largest gap between the two is saved (``replay_max_m``). Results go to ``benchmarks/results/salient_shift_<task>.json``, with each
+script reproduced the evaluation: the largest gap between the two is saved (``replay_max_m``).
+Results go to ``benchmarks/results/salient_shift_<task>.json``, with each
 state's episode outcome from the evaluation, so that a miss can be read against a failure;
 ``pooled`` sums each column over its model seeds.
 """
