@@ -3,7 +3,7 @@
 A sweep's folder (``runs/ablations/<name>/<budget>``) holds trained models and is not committed.
 :func:`keep` copies what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
 its CSVs and plots, and ``cells.json`` (one record per finished cell and seed: its cell config,
-successes, failure reasons, steps, time to success, training steps and time, its perturbation).
+successes, failure reasons, steps, time to success, training steps, time and final losses, its perturbation).
 
 :func:`restore` is the way back. It writes each kept record into a sweep folder as a finished
 cell (``config.json``, ``eval.json``, ``done``), so a later sweep can add the cells that are
@@ -63,7 +63,7 @@ def keep(src, dst, root=None) -> int:
         e = io.read_json(d / "eval.json")
         rec = {k: e[k] for k in KEEP if k in e}
         tr = e.get("train_result", {})
-        rec["train"] = {k: tr[k] for k in ("steps", "phase_s", "wall_s", "policy") if k in tr}
+        rec["train"] = {k: tr[k] for k in ("steps", "phase_s", "wall_s", "policy", "final") if k in tr}
         rec["cell"] = io.read_json(d / "config.json")["cell"]
         if e.get("restored_from"):
             rec["restored_from"] = e["restored_from"]
