@@ -81,6 +81,12 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     keep(tmp_path / "b", tmp_path / "kept3", root=tmp_path)
     kept3 = io.read_json(tmp_path / "kept3" / "cells.json")
     assert kept3["source"] == "b"
+    # so are the evaluation folders that episodes were copied from
+    ev_path = plan.out / "cells" / "drawer-sphinx-az30" / "seed0" / "eval.json"
+    io.write_json(ev_path, {**io.read_json(ev_path), "reused_episodes": {str(tmp_path / "other" / "eval"): 2}})
+    keep(plan.out, tmp_path / "kept5", root=tmp_path)
+    rec5 = io.read_json(tmp_path / "kept5" / "cells.json")["cells"]["drawer-sphinx-az30/seed0"]
+    assert rec5["reused_episodes"] == {str(Path("other") / "eval"): 2}
     assert {r["restored_from"] for r in kept3["cells"].values()} == {str(Path("kept") / "cells.json")}
     keep(tmp_path / "b", tmp_path / "kept4", root=tmp_path / "b")
     assert io.read_json(tmp_path / "kept4" / "cells.json")["source"] == "."

@@ -34,7 +34,8 @@ KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from", "reused_e
 
 
 PATHS = ("train_shared_from", "restored_from")
-"""The kept fields that name a folder: written relative to ``keep``'s ``root`` when inside it."""
+"""The kept fields that name a folder (and the keys of ``reused_episodes``): written relative to
+``keep``'s ``root`` when inside it."""
 
 
 def keep(src, dst, root=None) -> int:
@@ -74,6 +75,8 @@ def keep(src, dst, root=None) -> int:
             cells.setdefault(k, v)
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})
+        if rec.get("reused_episodes"):  # {the evaluation folder the episodes were copied from: count}
+            rec["reused_episodes"] = {portable(k): n for k, n in rec["reused_episodes"].items()}
     io.write_json(old, {"source": portable(str(src)), "cells": dict(sorted(cells.items()))})
     return len(cells)
 
