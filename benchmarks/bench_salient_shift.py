@@ -72,10 +72,12 @@ class ShiftConfig:
     """Results file (default ``benchmarks/results/salient_shift_<task>.json``)."""
 
 
-def _episode(ev_dir: Path, seed: int) -> Optional[dict]:
-    """The evaluation's record of the episode with initial-state ``seed`` (None when absent)."""
-    hits = sorted(ev_dir.glob(f"**/episodes/ep_{seed:07d}.json"))
-    return io.read_json(hits[0]) if hits else None
+def _episode_files(ev_dir: Path) -> Dict[str, Path]:
+    """The evaluation's episode records by file name (``ep_<seed>.json``), found in one pass."""
+    files: Dict[str, Path] = {}
+    for f in sorted(ev_dir.glob("**/episodes/ep_*.json")):
+        files.setdefault(f.name, f)
+    return files
 
 
 def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
@@ -88,6 +90,7 @@ def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
     spec = perturb(tasks.get(cfg.task), pc)
     num_points = int(ecfg.get("num_points") or SimConfig().num_points)
     rows: List[Dict] = []
+    episodes = _episode_files(cell_dir / "eval")
     with make_backend(ecfg.get("backend", "pybullet"), spec, SimConfig(num_points=num_points)) as sim:
         for i in range(min(cfg.states, int(ecfg["episodes"]))):
             seed = int(ecfg["seed_offset"]) + i
@@ -96,7 +99,8 @@ def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
             first = next(sg for sg in spec.solve(state, spec.demo_rng(seed)) if isinstance(sg, WaypointSegment))
             sal = np.asarray(pred["salient_xyz"]).reshape(-1, 3).mean(0)  # (3,)
             dis = [np.asarray(p.pa) for n, p in state.object_poses.items() if n.startswith("distractor_")]
-            rec = _episode(cell_dir / "eval", seed)
+            f = episodes.get(f"ep_{seed:07d}.json")
+            rec = io.read_json(f) if f else None
             replay = None
             if rec and rec.get("waypoints"):  # the evaluation's first decision: its waypoint, and its
                 was = rec["waypoints"][0]  # salient point where the record keeps one

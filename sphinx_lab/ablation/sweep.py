@@ -326,7 +326,7 @@ def estimate(plan: Plan, workers: int) -> Dict[str, float]:
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
     recorded = models_root(plan.out)
     trained = {p.stem for p in recorded.glob("*.json")} if recorded.exists() else set()
-    models = {cl.cfg.model_key(): cl.cfg for cl in pending if cl.cfg.model_key() not in trained}
+    models = {k: cfg for k, cfg in ((cl.cfg.model_key(), cl.cfg) for cl in pending) if k not in trained}
     train = sum(c.train_s(cfg) for cfg in models.values())
     ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
     ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
