@@ -97,7 +97,7 @@ def measure_cell(cell_dir: Path, cfg: ShiftConfig) -> dict:
             state = sim.reset(seed)
             pred = policy.predict(sim.capture(), np.random.default_rng([int(ecfg["policy_seed"]), seed]))
             first = next(sg for sg in spec.solve(state, spec.demo_rng(seed)) if isinstance(sg, WaypointSegment))
-            sal = np.asarray(pred["salient_xyz"]).reshape(-1, 3).mean(0)  # (3,)
+            sal = np.asarray(pred["salient_mean"])  # (3,)
             dis = [np.asarray(p.pa) for n, p in state.object_poses.items() if n.startswith("distractor_")]
             f = episodes.get(f"ep_{seed:07d}.json")
             rec = io.read_json(f) if f else None

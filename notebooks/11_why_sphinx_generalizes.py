@@ -202,7 +202,7 @@ from sphinx_lab.spec import WaypointSegment
 demo = [sg for sg in spec.solve(views[A]["state"], spec.demo_rng(SEED)) if isinstance(sg, WaypointSegment)]
 click = np.asarray(demo[0].salient)  # the demonstrator's click for its first waypoint (above the can)
 sal = {name: np.asarray(v["pred"]["salient_xyz"]).reshape(-1, 3) for name, v in views.items()}
-sal_mean = {name: s.mean(0) for name, s in sal.items()}
+sal_mean = {name: np.asarray(v["pred"]["salient_mean"]) for name, v in views.items()}
 wp = {name: np.asarray(v["pred"]["pos"]) for name, v in views.items()}
 
 allpts = np.concatenate([cloud(name)[0] for name in views])
@@ -249,7 +249,7 @@ for name, pc in CONFIGS.items():
         for s in seeds:
             st = sim.reset(s)
             p = policy.predict(sim.capture(), np.random.default_rng(0))
-            row.append(off_can(np.asarray(p["salient_xyz"]).reshape(-1, 3).mean(0), st.object_poses["can"].pa)[0])
+            row.append(off_can(np.asarray(p["salient_mean"]), st.object_poses["can"].pa)[0])
     table[name] = np.array(row)
 print("salient point off the can (cm) at seeds " + ", ".join(str(s) for s in seeds))
 for name, row in table.items():

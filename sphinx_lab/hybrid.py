@@ -185,7 +185,7 @@ def rollout(
 
     ``waypoint_policy.predict(obs, rng)`` returns a dict with ``mode`` (an int of
     ``sphinx_lab.data.format``), ``pos``, ``quat``, ``euler``, ``gripper`` and ``mode_probs``, and
-    for salient variants ``salient_xyz`` (each decision's record keeps their mean as ``salient``);
+    for salient variants ``salient_mean`` (3,), which each decision's record keeps as ``salient``;
     ``dense_policy.predict(obs, rng)`` returns ``{"actions": (H, 8)}`` (see the module docstring);
     its optional ``observation`` attribute (one of :data:`OBSERVATIONS`, default ``wrist``) says
     what ``obs`` must hold.
@@ -264,8 +264,8 @@ def rollout(
                     "mode_probs": pred["mode_probs"],
                 }
             )
-            if "salient_xyz" in pred:  # the mean of the selected salient points (3,), world frame
-                decisions[-1]["salient"] = np.asarray(pred["salient_xyz"]).reshape(-1, 3).mean(0)
+            if "salient_mean" in pred:  # the mean of the selected salient points (3,), world frame
+                decisions[-1]["salient"] = np.asarray(pred["salient_mean"])
             if pred["mode"] == MODE_TERMINATE:
                 reason = "terminate"
                 break

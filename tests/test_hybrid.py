@@ -188,7 +188,7 @@ def test_a_decision_record_keeps_the_mean_salient_point_when_the_policy_has_one(
     class Salient(ScriptedWaypoints):
         def predict(self, obs, rng=None):
             pts = np.array([[0.0, 0.1, 0.2], [0.2, 0.1, 0.0], [0.1, 0.4, 0.3]]) + self.calls
-            return {**super().predict(obs, rng), "salient_xyz": pts}
+            return {**super().predict(obs, rng), "salient_xyz": pts, "salient_mean": pts.mean(0)}
 
     rec = _run(PointSim(), Salient([(MODE_WAYPOINT, (0.05, 0.0, 0.2)), (MODE_TERMINATE, None)]), None)
     got = [np.asarray(d["salient"]) for d in rec["waypoints"]]

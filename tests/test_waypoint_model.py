@@ -106,6 +106,7 @@ def test_predict_outputs(method):
     if method != "vanilla":
         assert out["salient_idx"].shape == (9,)  # top-3 in each of 3 FPS passes
         np.testing.assert_allclose(out["salient_xyz"], obs["points_xyz"][out["salient_idx"]])
+        np.testing.assert_allclose(out["salient_mean"], obs["points_xyz"][out["salient_idx"]].mean(0), atol=1e-12)
     assert m.training  # predict restores the training flag
 
 

@@ -395,7 +395,7 @@ class WaypointPolicy(nn.Module):
         Returns a dict: ``pos`` (3,), ``quat`` (4,) wxyz, ``euler`` (3,) tool-Euler, ``gripper``
         (1.0 open / 0.0 closed), ``gripper_prob``, ``mode`` (int), ``mode_probs`` (3,) and, for
         salient variants, ``salient_idx`` (indices into the observed cloud of the selected points)
-        and ``salient_xyz``; ``points_idx`` (P, N) the FPS samples of each pass.
+        and ``salient_xyz`` with their mean ``salient_mean`` (3,); ``points_idx`` (P, N) the FPS samples of each pass.
         """
         rng = rng if rng is not None else np.random.default_rng()
         o = processor.read_observation(obs)  # the cloud cut to its real points
@@ -424,7 +424,8 @@ class WaypointPolicy(nn.Module):
             top = torch.topk(pred["salient_logit"], min(k, N), dim=1).indices.cpu().numpy()  # (P, k)
             sel = np.take_along_axis(idx, top, axis=1).reshape(-1)  # indices into the observed cloud
             out["salient_idx"] = sel
-            out["salient_xyz"] = xyz_all[sel]
+            out["salient_xyz"] = xyz_all[sel]  # (P * k, 3)
+            out["salient_mean"] = out["salient_xyz"].mean(0)  # (3,): where the policy looks, on average
         eulers = pred["euler"].double().cpu().numpy()  # (P, 3)
         quat = geometry.quat_average([geometry.tool_euler_to_quat(e) for e in eulers])  # sign-aligned mean
         out["quat"] = quat
