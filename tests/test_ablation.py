@@ -327,7 +327,8 @@ def test_report_from_saved_results(tmp_path, capsys):
         expected = f"{statistics.mean(r):.1f} ± {statistics.stdev(r):.1f} (paper {abl.paper[(t, m, ta)]:g})"
         assert cell == expected, (name, cell, expected)
     assert rows[1][col[("square", "vanilla")]] == "— (paper 8)"
-    assert "**Protocol.**" in md and "Seeds: 2" in md and "50 per cell" in md and "cores" in md
+    assert "**Protocol.**" in md and "Seeds: 2" in md and "50 per cell" in md
+    assert "Machine: not recorded" in md  # no invocation wrote a sweep.json here: no machine is guessed
     # results.csv: one row per finished cell x seed, values equal to the saved evals
     with open(out / "results.csv") as f:
         table = list(csv.DictReader(f))

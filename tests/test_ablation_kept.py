@@ -95,6 +95,28 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     }
 
 
+def test_a_report_of_restored_cells_names_their_budget_and_machine_not_todays(swept, tmp_path, monkeypatch):
+    abl, budget, plan, rep, kept = swept
+    measured = io.read_json(plan.out / "sweep.json")["sessions"][-1]["machine"]
+    head = io.read_json(kept / "cells.json")
+    assert head["budget"] == "smoke" and head["machine"] == measured
+    # the report is rebuilt on another machine: its protocol still names the one that measured the cells
+    other = {**measured, "cpu": "Rebuilding CPU 9000", "cores": 64}
+    monkeypatch.setattr("sphinx_lab.ablation.sweep.machine_info", lambda: other)
+    restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
+    text = Path(ab.write_report(abl, tmp_path / "b")["report"]).read_text()
+    assert "Budget `smoke`" in text and "Rebuilding CPU" not in text
+    assert f"Machine (of the kept runs): {measured['cpu']}, {measured['cores']} cores" in text
+    # kept before the machine was recorded: the report says so instead of guessing
+    io.write_json(kept / "cells.json", {k: v for k, v in head.items() if k != "machine"})
+    restore(kept, abl, abl.budget("smoke"), tmp_path / "c", tmp_path / "datasets")
+    text = Path(ab.write_report(abl, tmp_path / "c")["report"]).read_text()
+    assert "Machine: not recorded" in text and "Budget `smoke`" in text
+    # a kept folder re-kept from a restored one keeps what measured it
+    keep(tmp_path / "b", tmp_path / "kept_again")
+    assert io.read_json(tmp_path / "kept_again" / "cells.json")["machine"] == measured
+
+
 def test_path_inside_names_a_folder_from_its_root_or_not_at_all(tmp_path):
     assert io.path_inside(tmp_path / "a" / "b", tmp_path) == Path("a/b")
     assert io.path_inside("a/../c", tmp_path) == Path("c")  # relative: read from the root

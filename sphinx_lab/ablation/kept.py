@@ -3,7 +3,8 @@
 A sweep's folder (``runs/ablations/<name>/<budget>``) holds trained models and is not committed.
 :func:`keep` copies what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
 its CSVs and plots, and ``cells.json`` (one record per finished cell and seed: its cell config,
-successes, failure reasons, steps, time to success, training steps, time and final losses, its perturbation).
+successes, failure reasons, steps, time to success, training steps, time and final losses, its perturbation),
+and the budget and machine of the run that measured them.
 
 :func:`restore` is the way back. It writes each kept record into a sweep folder as a finished
 cell (``config.json``, ``eval.json``, ``done``), so a later sweep can add the cells that are
@@ -70,14 +71,27 @@ def keep(src, dst, root=None) -> int:
             rec["restored_from"] = e["restored_from"]
         cells[f"{d.parent.name}/{d.name}"] = rec
     old = dst / "cells.json"
-    if old.exists():  # records kept earlier whose cell folders are gone stay kept
-        for k, v in io.read_json(old).get("cells", {}).items():
-            cells.setdefault(k, v)
+    before = io.read_json(old) if old.exists() else {}
+    for k, v in before.get("cells", {}).items():  # records kept earlier whose cell folders are gone stay kept
+        cells.setdefault(k, v)
+    sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
+    sessions = sweep.get("sessions", [])
+    # what measured them, for a report rebuilt from these records alone: src's last invocation, else
+    # the one machine its restored records name, else what was kept before
+    from_restored = {json.dumps(r["machine"], sort_keys=True) for r in sweep.get("restored", []) if r.get("machine")}
+    if sessions:
+        machine = sessions[-1].get("machine")
+    elif len(from_restored) == 1:
+        machine = json.loads(from_restored.pop())
+    else:
+        machine = before.get("machine")
+    budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})
         if rec.get("reused_episodes"):  # {the evaluation folder the episodes were copied from: count}
             rec["reused_episodes"] = {portable(k): n for k, n in rec["reused_episodes"].items()}
-    io.write_json(old, {"source": portable(str(src)), "cells": dict(sorted(cells.items()))})
+    head = {"source": portable(str(src)), "budget": budget, "machine": machine}
+    io.write_json(old, {**{k: v for k, v in head.items() if v is not None}, "cells": dict(sorted(cells.items()))})
     return len(cells)
 
 
@@ -147,18 +161,31 @@ def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, bas
         if why:
             raise AblationError(f"{f}: cell {key} no longer measures what was kept ({why}); re-run it instead")
     restored: List[str] = []
-    for key, rec in sorted(records.items()):
-        cell = cells[key]
-        d = cell.dir(plan.out)
-        d.mkdir(parents=True, exist_ok=True)
-        with io.file_lock(d / ".lock", f"cell {d}"):
-            if (d / "done").exists():
-                continue
-            ev = {k: v for k, v in rec.items() if k not in ("train", "cell")}
-            ev["train_result"] = dict(rec.get("train", {}))
-            ev["restored_from"] = str(f)
-            io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": plan.cell_dataset.get(key, "")})
-            io.write_json(d / "eval.json", ev)
-            io.write_json(d / "done", {"restored_from": str(f), "restored": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-            restored.append(key)
+    with io.file_lock(plan.out / ".sweep.lock", f"output folder {plan.out}"):  # not into a running sweep
+        for key, rec in sorted(records.items()):
+            cell = cells[key]
+            d = cell.dir(plan.out)
+            d.mkdir(parents=True, exist_ok=True)
+            with io.file_lock(d / ".lock", f"cell {d}"):
+                if (d / "done").exists():
+                    continue
+                ev = {k: v for k, v in rec.items() if k not in ("train", "cell")}
+                ev["train_result"] = dict(rec.get("train", {}))
+                ev["restored_from"] = str(f)
+                io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": plan.cell_dataset.get(key, "")})
+                io.write_json(d / "eval.json", ev)
+                io.write_json(d / "done", {"restored_from": str(f), "restored": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                restored.append(key)
+        _record_restore(plan.out / "sweep.json", plan, str(f), kept)
     return restored
+
+
+def _record_restore(path: Path, plan, source: str, kept: Dict[str, Any]) -> None:
+    """Note in the sweep's ``sweep.json`` which kept file was restored, with the machine that
+    measured it, and the budget when no invocation has named one yet, so that a report rebuilt
+    from restored cells alone names its budget and never today's machine as theirs."""
+    data = io.read_json(path) if path.exists() else {"ablation": plan.ablation.name, "sessions": []}
+    data.setdefault("budget", dataclasses.asdict(plan.budget))
+    entry = {"from": source, "budget": kept.get("budget"), "machine": kept.get("machine")}
+    data["restored"] = [r for r in data.get("restored", []) if r.get("from") != source] + [entry]
+    io.write_json(path, data)
