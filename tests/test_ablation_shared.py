@@ -147,6 +147,38 @@ def test_a_cell_that_trained_then_was_interrupted_keeps_its_training(tmp_path, m
     assert other["train_shared_from"] == str(owner / "train") and other["timing"]["train_s"] == 0.0
 
 
+def test_a_sweep_from_another_directory_shares_the_models_of_a_relative_out(tmp_path, monkeypatch):
+    """A sweep run with a relative --out, then a column added from another working directory: the
+    added cell evaluates the recorded model, also when the record (as older runs wrote it) names
+    its folders relative to the first run's directory."""
+    real = registry.get_policy("waypoint")
+    monkeypatch.setitem(registry._POLICIES, "waypoint", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
+    for v in _CALLS.values():
+        v.clear()
+    abl = ablations.get("ood")
+    first = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist"]})
+    here, elsewhere = tmp_path / "here", tmp_path / "elsewhere"
+    here.mkdir()
+    elsewhere.mkdir()
+    monkeypatch.chdir(here)
+    plan = ab.make_plan(abl, first, Path("out"), Path("datasets"), fingerprint=FP)
+    ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    owner = (here / "out" / "cells" / "drawer-sphinx-in_dist" / "seed0").resolve()
+    rec_path = next((here / "out" / "models").glob("*.json"))
+    rec = io.read_json(rec_path)
+    assert rec["train_dir"] == str(owner / "train")  # written absolute, whatever --out was
+    rel = lambda p: str(Path(p).relative_to(here.resolve()))  # noqa: E731
+    tres = {**rec["train_result"], "ckpt": rel(rec["train_result"]["ckpt"])}
+    io.write_json(rec_path, {**rec, "train_dir": rel(rec["train_dir"]), "cell": rel(rec["cell"]), "train_result": tres})
+    monkeypatch.chdir(elsewhere)  # "out/cells/..." does not exist from here
+    more = dataclasses.replace(first, select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
+    plan2 = ab.make_plan(abl, more, here / "out", here / "datasets", fingerprint=FP)
+    res = ab.run_sweep(plan2, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    assert res["ran"] == ["drawer-sphinx-az30/seed0"] and len(_CALLS["train"]) == 1  # not trained again
+    ev = io.read_json(here / "out" / "cells" / "drawer-sphinx-az30" / "seed0" / "eval.json")
+    assert ev["train_shared_from"] == str(owner / "train") and _CALLS["eval"][-1][0] == str(owner / "train" / "ckpt.pt")
+
+
 def test_only_option_selects_and_checks_names(capsys):
     abl = ablations.get("hybrid")
     assert run_cli.parse_only(abl, "method=hybrid,waypoint_only; task=cup_stack") == {

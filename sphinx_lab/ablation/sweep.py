@@ -61,13 +61,13 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     from sphinx_lab import registry
 
     entry = registry.get_policy(cfg.policy)
-    cell_dir = Path(cell_dir)
+    cell_dir = Path(cell_dir).resolve()  # records name absolute folders: any working directory reads them
     t0 = time.time()
     rec_path = models_dir(cell_dir) / f"{cfg.model_key()}.json"
     rec_path.parent.mkdir(parents=True, exist_ok=True)
     shared_from, train_s, reuse = None, None, ()
     with io.file_lock(rec_path.with_suffix(".lock"), f"shared model {rec_path.stem}", blocking=True):
-        rec = io.read_json(rec_path) if rec_path.exists() else None
+        rec = _anchored_record(io.read_json(rec_path), cell_dir.parents[2]) if rec_path.exists() else None
         if rec is not None and Path(rec["train_dir"]).exists():
             tres = dict(rec["train_result"])
             if rec.get("cell") == str(cell_dir):  # this cell trained it in an earlier, interrupted attempt
@@ -105,12 +105,36 @@ def run_cell(cfg: CellConfig, cell_dir: str, dataset: str) -> Dict[str, Any]:
     return out
 
 
+def _anchored_record(rec: Dict[str, Any], sweep_root: Path) -> Dict[str, Any]:
+    """A shared-model record with its folders made absolute. Records written with a relative
+    ``--out`` name folders relative to the working directory of that run; such a folder is found
+    again under the sweep that owns it (``adopted_from``, else ``sweep_root``) by its
+    ``cells/<cell>/seed<k>/...`` tail, so that a sweep started from another directory shares the
+    model instead of training it again."""
+    base = Path(rec.get("adopted_from") or sweep_root)
+
+    def anchor(path: str) -> str:
+        p = Path(path)
+        if p.is_absolute():
+            return path
+        if "cells" in p.parts:
+            tail = Path(*p.parts[len(p.parts) - 1 - p.parts[::-1].index("cells") :])
+            if (base / tail).exists():
+                return str((base / tail).resolve())
+        return str(p.resolve())
+
+    out = {k: anchor(rec[k]) if isinstance(rec.get(k), str) and k in ("train_dir", "cell") else v for k, v in rec.items()}
+    if isinstance(out.get("train_result", {}).get("ckpt"), str):
+        out["train_result"] = {**out["train_result"], "ckpt": anchor(out["train_result"]["ckpt"])}
+    return out
+
+
 def adopt_models(src_out, dst_out) -> List[str]:
     """Record the models trained by the finished cells of another sweep (folder ``src_out``) in
     ``dst_out``'s shared-model records, so that a cell of this sweep whose :meth:`CellConfig.model_key`
     matches evaluates that model instead of training it again (e.g. ``ood`` evaluating the models
     ``hybrid`` trained). Records already there win. Returns the adopted keys."""
-    src, dst = Path(src_out), models_root(dst_out)
+    src, dst = Path(src_out).resolve(), models_root(dst_out)
     if not (src / "cells").is_dir():
         raise AblationError(f"--models-from {src} holds no ablation cells; pass the --out folder of a finished sweep")
     dst.mkdir(parents=True, exist_ok=True)
@@ -124,9 +148,11 @@ def adopt_models(src_out, dst_out) -> List[str]:
         if rec.exists() or not _same_task(conf.get("dataset", ""), cfg.task):
             continue
         tres = io.read_json(d / "eval.json").get("train_result", {})
-        if tres.get("ckpt") and not Path(tres["ckpt"]).exists():  # a relative path from another cwd
+        got = _anchored_record({"train_dir": str(d / "train"), "train_result": tres, "cell": str(d)}, src)
+        ckpt = got["train_result"].get("ckpt")
+        if ckpt and not Path(ckpt).exists():  # a checkpoint that is gone
             continue
-        io.write_json(rec, {"train_dir": str(d / "train"), "train_result": tres, "cell": str(d), "adopted_from": str(src)})
+        io.write_json(rec, {**got, "adopted_from": str(src)})
         adopted.append(cfg.model_key())
     return adopted
 
