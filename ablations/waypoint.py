@@ -12,13 +12,21 @@ does not reach them; their training steps and wall time are in each cell's ``eva
 (``train_result``, ``timing``).
 """
 
-from ablations import CAN, DRAWER, SPHINX, SQUARE, VANILLA, VANILLA_AUXSP
+from ablations import CAN, DRAWER, SPHINX, SQUARE, VANILLA, VANILLA_AUXSP, demo_budget
 from sphinx_lab.ablation import Ablation, Axis, Bars, Check, Table, setter
 
 DP = setter("dp", {"policy": "dp", "gen.store_external_rgb": True}, label="Diffusion Policy")
 """DP on three cameras (two external + wrist): its demos store the external cameras' images."""
 DP3 = setter("dp3", {"policy": "dp3"}, label="3D Diffusion Policy")
 """DP3 on the stored fused, cropped point cloud."""
+
+DEMO = demo_budget(
+    {"method": ["vanilla", "sphinx"], "task": ["drawer"]},
+    est_train_s=420.0,
+    overrides={"train.optim.epochs": 80, "train.optim.steps": None, "eval.max_decisions": 15},
+)
+"""A `make demo` candidate: the Drawer, SPHINX against Vanilla (alpha 0.2), one seed, 30 episodes
+per cell, the teach model trained 80 epochs of 20 demos (400 steps) to fit ten minutes on 2 cores."""
 
 ABLATION = Ablation(
     name="waypoint",
@@ -48,6 +56,7 @@ ABLATION = Ablation(
     "appendix table's 'w/ Temp. Aug.' row. The paper's Drawer is a real-robot task; ours is a "
     "simulated analogue, so that column compares loosely.",
     bars=Bars(panel=None, x="task", hue="method"),
+    budgets={"demo": DEMO},
     checks=[
         Check(
             "SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla on every task",
