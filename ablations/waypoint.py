@@ -22,11 +22,12 @@ DP3 = setter("dp3", {"policy": "dp3"}, label="3D Diffusion Policy")
 
 DEMO = demo_budget(
     {"method": ["vanilla", "sphinx"], "task": ["drawer"]},
-    est_train_s=420.0,
-    overrides={"train.optim.epochs": 80, "train.optim.steps": None, "eval.max_decisions": 15},
+    est_train_s=480.0,
+    overrides={"train.optim.epochs": 120, "train.optim.steps": None, "eval.max_decisions": 15},
 )
 """A `make demo` candidate: the Drawer, SPHINX against Vanilla (alpha 0.2), one seed, 30 episodes
-per cell, the teach model trained 80 epochs of 20 demos (400 steps) to fit ten minutes on 2 cores."""
+per cell, the teach model trained 120 epochs of 20 demos (600 steps; the teach budget's 140 do not
+fit ten minutes on 2 cores, 80 under-train both methods: docs/ablations.md)."""
 
 ABLATION = Ablation(
     name="waypoint",
@@ -58,6 +59,7 @@ ABLATION = Ablation(
     bars=Bars(panel=None, x="task", hue="method"),
     budgets={"demo": DEMO},
     checks=[
+        Check("SPHINX ≥ Vanilla on every task", [(f"sphinx-{t}", f"vanilla-{t}") for t in ("can", "square", "drawer")]),
         Check(
             "SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla on every task",
             [(f"sphinx-{t}", f"vanilla_auxsp-{t}") for t in ("can", "square", "drawer")]

@@ -529,12 +529,12 @@ def test_loss_weight_demo_is_sphinx_against_vanilla_at_the_papers_weight():
     assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
 
 
-def test_waypoint_demo_is_sphinx_against_vanilla_on_the_drawer_for_80_epochs():
+def test_waypoint_demo_is_sphinx_against_vanilla_on_the_drawer_for_120_epochs():
     abl = ablations.get("waypoint")
     cells = ab.expand(abl, abl.budget("demo"))
     assert [c.name for c in cells] == ["vanilla-drawer", "sphinx-drawer"]
     for c in cells:
-        assert c.cfg.train.optim.epochs == 80 and c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
+        assert c.cfg.train.optim.epochs == 120 and c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
         assert c.cfg.eval.episodes == 30 and c.cfg.demos == 20 and c.cfg.task == "drawer" and c.seed == 0
     assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
 
