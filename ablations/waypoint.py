@@ -27,7 +27,8 @@ DEMO = demo_budget(
 )
 """A `make demo` candidate: the Drawer, SPHINX against Vanilla (alpha 0.2), one seed, 30 episodes
 per cell, the teach model trained 120 epochs of 20 demos (600 steps; the teach budget's 140 do not
-fit ten minutes on 2 cores, 80 under-train both methods: docs/ablations.md)."""
+fit ten minutes on 2 cores). Measured: 22/30 against Vanilla's 21/30 in 8.7 min, within noise
+(80 epochs: 12/30 against 11/30), so `make demo` runs smoke (docs/ablations.md)."""
 
 ABLATION = Ablation(
     name="waypoint",

@@ -163,7 +163,7 @@ def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, ca
     assert "has no cells.json" in capsys.readouterr().err
 
 
-KEPT_TEACH = [(n, "teach") for n in ("hybrid", "loss_weight", "ood", "speed", "temporal_aug", "transfer")]
+KEPT_TEACH = [(n, "teach") for n in ("hybrid", "loss_weight", "ood", "speed", "temporal_aug", "transfer", "waypoint")]
 # kept before train.optim.min_steps existed, steps-defined: it restores only through _inert_floor
 KEPT_TEACH.append(("temporal_aug", "teach_steps"))
 
