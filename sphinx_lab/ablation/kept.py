@@ -26,7 +26,7 @@ from typing import Any, Dict, List
 
 from sphinx_lab import io
 from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, CellConfig
-from sphinx_lab.ablation.sweep import make_plan
+from sphinx_lab.ablation.sweep import make_plan, measured_machines
 from sphinx_lab.config import config_diff
 
 KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
@@ -75,16 +75,9 @@ def keep(src, dst, root=None) -> int:
     for k, v in before.get("cells", {}).items():  # records kept earlier whose cell folders are gone stay kept
         cells.setdefault(k, v)
     sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
-    sessions = sweep.get("sessions", [])
-    # what measured them, for a report rebuilt from these records alone: src's last invocation, else
-    # the one machine its restored records name, else what was kept before
-    from_restored = {json.dumps(r["machine"], sort_keys=True) for r in sweep.get("restored", []) if r.get("machine")}
-    if sessions:
-        machine = sessions[-1].get("machine")
-    elif len(from_restored) == 1:
-        machine = json.loads(from_restored.pop())
-    else:
-        machine = before.get("machine")
+    # what measured them, for a report rebuilt from these records alone (else what was kept before)
+    machines = measured_machines(sweep)
+    machine = machines[0] if len(machines) == 1 else before.get("machine")
     budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})

@@ -19,7 +19,7 @@ from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
-from sphinx_lab.ablation.sweep import fmt_s
+from sphinx_lab.ablation.sweep import fmt_s, measured_machines
 from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
 
@@ -364,7 +364,7 @@ def protocol_text(
             gen_s += float(io.read_json(d).get("gen_s", 0.0))
     train_s = sum(r.train_s for r in results.values())
     eval_s = sum(r.eval_s for r in results.values())
-    mach_txt = _machine_text(sessions, sweep.get("restored", []))
+    mach_txt = _machine_text(measured_machines(sweep), bool(sessions))
     backends = sorted({c.backend for c in cfgs})
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
@@ -393,12 +393,12 @@ def _describe_machine(m: Dict[str, Any]) -> str:
     )
 
 
-def _machine_text(sessions: List[Dict[str, Any]], restored: List[Dict[str, Any]]) -> str:
+def _machine_text(machines: List[Dict[str, Any]], ran_here: bool) -> str:
     """The machine sentence: the last invocation's machine; in a folder that only restored kept
     results, the machines their records name (never the machine that rebuilds the report)."""
-    if sessions:
-        return f"Machine: {_describe_machine(sessions[-1].get('machine', {}))}."
-    named = sorted({_describe_machine(r["machine"]) for r in restored if r.get("machine")})
+    if ran_here:
+        return f"Machine: {_describe_machine(machines[0])}."
+    named = sorted({_describe_machine(m) for m in machines})
     if named:
         return f"Machine{'s' if len(named) > 1 else ''} (of the kept runs): {'; '.join(named)}."
     return "Machine: not recorded (every cell was restored from kept results that do not name it)."

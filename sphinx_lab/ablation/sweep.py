@@ -437,6 +437,15 @@ def make_plan(
 # ------------------------------------------------------------------------------------------------
 
 
+def measured_machines(sweep: Dict[str, Any]) -> List[Dict[str, Any]]:
+    """The machines that measured a sweep folder's cells, from its ``sweep.json`` content: its last
+    invocation's; in a folder that only restored kept results, the distinct machines those name."""
+    if sweep.get("sessions"):
+        return [sweep["sessions"][-1].get("machine", {})]
+    seen = {json.dumps(r["machine"], sort_keys=True) for r in sweep.get("restored", []) if r.get("machine")}
+    return [json.loads(m) for m in sorted(seen)]
+
+
 def machine_info() -> Dict[str, Any]:
     """The machine a sweep ran on (for the report's protocol paragraph)."""
     cpu = platform.processor() or platform.machine()
