@@ -24,7 +24,7 @@ import dataclasses
 
 from ablations import CAN, DRAWER, teach_two_seeds
 from sphinx_lab.ablation import DEFAULT_BUDGETS, Ablation, Axis, Bars, Check, Curve, Table, modifier, setter
-from sphinx_lab.ablation.grid import CellConfig
+from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.perturb import PerturbConfig
 
 CUP_STACK = setter("cup_stack", {"task": "cup_stack", "demos": 30}, label="Cup Stack (30 demos)")

@@ -318,7 +318,7 @@ def test_checkpoint_loader_predict_round_trip(name, trained, mv_h5):
 def test_cli_and_from_cell(mv_h5, tmp_path):
     cfg = registry.get_policy("dp3").cli(["smoke", "--dataset", mv_h5, "--policy.num-points", "48", "--out", str(tmp_path)])
     assert isinstance(cfg, tb.DP3TrainConfig) and cfg.policy.num_points == 48 and cfg.optim.steps == 10
-    from sphinx_lab.ablation.grid import CellConfig
+    from sphinx_lab.ablation.cell import CellConfig
 
     cell = CellConfig(preset="teach", seed=3)
     for name in NAMES:

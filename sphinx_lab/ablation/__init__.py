@@ -3,7 +3,8 @@
 The package is split along its seams (each module imports only the ones above it in this list):
 
 =========================  ====================================================================
-``grid``                   :class:`CellConfig`, :class:`Modifier` / :func:`setter` / :func:`modifier`,
+``cell``                   :class:`CellConfig`: one cell's knobs and real configs, its dataset / model keys
+``grid``                   :class:`Modifier` / :func:`setter` / :func:`modifier`,
                            :class:`Axis`, :class:`Budget`, :class:`Table`, :class:`Check`,
                            :class:`Bars`, :class:`Curve`, :class:`Ablation`, :func:`expand`
 ``datasets``               the dataset cache: content key, fingerprint, generate-once
@@ -19,6 +20,7 @@ An ablation file in ``ablations/`` imports what it needs from here; see docs/ext
 how a new ablation plugs in.
 """
 
+from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_path, generate_dataset, task_fingerprint
 from sphinx_lab.ablation.grid import (
     CELL_JOIN,
@@ -29,7 +31,6 @@ from sphinx_lab.ablation.grid import (
     Bars,
     Budget,
     Cell,
-    CellConfig,
     Check,
     Curve,
     Modifier,

@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any, Dict, List
 
 from sphinx_lab import io
-from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, CellConfig
+from sphinx_lab.ablation.cell import CellConfig
+from sphinx_lab.ablation.grid import Ablation, AblationError, Budget
 from sphinx_lab.ablation.sweep import make_plan, measured_machines
 from sphinx_lab.config import config_diff
 

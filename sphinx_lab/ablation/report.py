@@ -15,8 +15,9 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from sphinx_lab import io
+from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.datasets import dataset_done_path
-from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, CellConfig
+from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
 from sphinx_lab.ablation.sweep import fmt_s, measured_machines

@@ -14,7 +14,8 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from sphinx_lab import io
-from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, CellConfig
+from sphinx_lab.ablation.cell import CellConfig
+from sphinx_lab.ablation.grid import CELL_JOIN, Ablation
 from sphinx_lab.stats import wilson
 
 

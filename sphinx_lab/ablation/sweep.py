@@ -26,9 +26,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from sphinx_lab import io
+from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_job, dataset_path, generate_dataset, task_fingerprint
 from sphinx_lab.ablation.executors import Executor, Job, PoolExecutor
-from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, Cell, CellConfig, expand
+from sphinx_lab.ablation.grid import Ablation, AblationError, Budget, Cell, expand
 
 # ------------------------------------------------------------------------------------------------
 # One cell: train -> evaluate
