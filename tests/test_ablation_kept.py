@@ -106,7 +106,7 @@ def test_a_report_of_restored_cells_names_their_budget_and_machine_not_todays(sw
     restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
     text = Path(ab.write_report(abl, tmp_path / "b")["report"]).read_text()
     assert "Budget `smoke`" in text and "Rebuilding CPU" not in text
-    assert f"Machine (of the kept runs): {measured['cpu']}, {measured['cores']} cores" in text
+    assert f"Machine: {measured['cpu']}, {measured['cores']} cores" in text
     # kept before the machine was recorded: the report says so instead of guessing
     io.write_json(kept / "cells.json", {k: v for k, v in head.items() if k != "machine"})
     restore(kept, abl, abl.budget("smoke"), tmp_path / "c", tmp_path / "datasets")
@@ -115,6 +115,27 @@ def test_a_report_of_restored_cells_names_their_budget_and_machine_not_todays(sw
     # a kept folder re-kept from a restored one keeps what measured it
     keep(tmp_path / "b", tmp_path / "kept_again")
     assert io.read_json(tmp_path / "kept_again" / "cells.json")["machine"] == measured
+
+
+def test_the_machine_sentence_names_every_measuring_machine_and_admits_unnamed_restores():
+    from sphinx_lab.ablation.report import _machine_text
+    from sphinx_lab.ablation.sweep import measured_machines
+
+    a = {"cpu": "CPU A", "cores": 2, "gpu": "none", "os": "Linux", "python": "3.11", "torch": "2"}
+    b = {**a, "cpu": "CPU B"}
+    # resumed on another machine: both are named, not only the last invocation's
+    sweep = {"sessions": [{"machine": a}, {"machine": b}, {"machine": a}]}
+    machines, unnamed = measured_machines(sweep)
+    assert sorted(m["cpu"] for m in machines) == ["CPU A", "CPU B"] and unnamed == 0
+    assert _machine_text(machines, unnamed).startswith("Machines: CPU A, 2 cores") and "CPU B" in _machine_text(machines)
+    # cells restored from kept results that name no machine, then new cells run here: the sentence
+    # names this machine and says that the restored cells' machine is unknown
+    sweep = {"sessions": [{"machine": a}], "restored": [{"from": "kept/cells.json", "machine": None}]}
+    machines, unnamed = measured_machines(sweep)
+    assert [m["cpu"] for m in machines] == ["CPU A"] and unnamed == 1
+    text = _machine_text(machines, unnamed)
+    assert text.startswith("Machine: CPU A") and "do not name their machine" in text
+    assert _machine_text(*measured_machines({"restored": [{"machine": None}]})).startswith("Machine: not recorded")
 
 
 def test_path_inside_names_a_folder_from_its_root_or_not_at_all(tmp_path):

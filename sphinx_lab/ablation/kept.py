@@ -77,8 +77,8 @@ def keep(src, dst, root=None) -> int:
         cells.setdefault(k, v)
     sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
     # what measured them, for a report rebuilt from these records alone (else what was kept before)
-    machines = measured_machines(sweep)
-    machine = machines[0] if len(machines) == 1 else before.get("machine")
+    machines, unnamed = measured_machines(sweep)
+    machine = machines[0] if len(machines) == 1 and not unnamed else before.get("machine")
     budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})

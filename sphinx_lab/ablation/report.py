@@ -365,7 +365,7 @@ def protocol_text(
             gen_s += float(io.read_json(d).get("gen_s", 0.0))
     train_s = sum(r.train_s for r in results.values())
     eval_s = sum(r.eval_s for r in results.values())
-    mach_txt = _machine_text(measured_machines(sweep), bool(sessions))
+    mach_txt = _machine_text(*measured_machines(sweep))
     backends = sorted({c.backend for c in cfgs})
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
@@ -394,15 +394,16 @@ def _describe_machine(m: Dict[str, Any]) -> str:
     )
 
 
-def _machine_text(machines: List[Dict[str, Any]], ran_here: bool) -> str:
-    """The machine sentence: the last invocation's machine; in a folder that only restored kept
-    results, the machines their records name (never the machine that rebuilds the report)."""
-    if ran_here:
-        return f"Machine: {_describe_machine(machines[0])}."
+def _machine_text(machines: List[Dict[str, Any]], unnamed: int = 0) -> str:
+    """The machine sentence: every machine this folder's invocations and its restored kept results
+    name (never the machine that rebuilds the report), and whether some restored cells name none."""
     named = sorted({_describe_machine(m) for m in machines})
-    if named:
-        return f"Machine{'s' if len(named) > 1 else ''} (of the kept runs): {'; '.join(named)}."
-    return "Machine: not recorded (every cell was restored from kept results that do not name it)."
+    if not named:
+        return "Machine: not recorded (every cell was restored from kept results that do not name it)."
+    txt = f"Machine{'s' if len(named) > 1 else ''}: {'; '.join(named)}."
+    if unnamed:
+        txt += " Some cells were restored from kept results that do not name their machine, which may differ."
+    return txt
 
 
 def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[str, Any]:

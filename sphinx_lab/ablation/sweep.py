@@ -438,13 +438,14 @@ def make_plan(
 # ------------------------------------------------------------------------------------------------
 
 
-def measured_machines(sweep: Dict[str, Any]) -> List[Dict[str, Any]]:
-    """The machines that measured a sweep folder's cells, from its ``sweep.json`` content: its last
-    invocation's; in a folder that only restored kept results, the distinct machines those name."""
-    if sweep.get("sessions"):
-        return [sweep["sessions"][-1].get("machine", {})]
-    seen = {json.dumps(r["machine"], sort_keys=True) for r in sweep.get("restored", []) if r.get("machine")}
-    return [json.loads(m) for m in sorted(seen)]
+def measured_machines(sweep: Dict[str, Any]) -> Tuple[List[Dict[str, Any]], int]:
+    """The machines that measured a sweep folder's cells, from its ``sweep.json`` content: the
+    distinct machines of its invocations and of the kept results restored into it, and how many
+    restores name none (their cells' machine is unknown)."""
+    named = [s.get("machine") for s in sweep.get("sessions", [])] + [r.get("machine") for r in sweep.get("restored", [])]
+    seen = {json.dumps(m, sort_keys=True) for m in named if m}
+    unnamed = sum(1 for r in sweep.get("restored", []) if not r.get("machine"))
+    return [json.loads(m) for m in sorted(seen)], unnamed
 
 
 def machine_info() -> Dict[str, Any]:
