@@ -138,6 +138,26 @@ def test_the_machine_sentence_names_every_measuring_machine_and_admits_unnamed_r
     assert _machine_text(*measured_machines({"restored": [{"machine": None}]})).startswith("Machine: not recorded")
 
 
+def test_keep_names_no_single_machine_for_cells_that_several_measured(tmp_path):
+    a = {"cpu": "CPU A", "cores": 2}
+    src, dst = tmp_path / "src", tmp_path / "kept"
+    src.mkdir()
+    (src / "report.md").write_text("# report\n")
+    io.write_json(dst / "cells.json", {"machine": a, "cells": {}})  # kept earlier, on machine A
+    # resumed on machine B: the kept head must not go on claiming A (nor B) for every cell
+    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}, {"machine": {**a, "cpu": "CPU B"}}]})
+    keep(src, dst)
+    assert "machine" not in io.read_json(dst / "cells.json")
+    # one machine beside restored cells that name none: not claimed either
+    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}], "restored": [{"machine": None}]})
+    keep(src, dst)
+    assert "machine" not in io.read_json(dst / "cells.json")
+    # one machine and nothing else: that one
+    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}]})
+    keep(src, dst)
+    assert io.read_json(dst / "cells.json")["machine"] == a
+
+
 def test_path_inside_names_a_folder_from_its_root_or_not_at_all(tmp_path):
     assert io.path_inside(tmp_path / "a" / "b", tmp_path) == Path("a/b")
     assert io.path_inside("a/../c", tmp_path) == Path("c")  # relative: read from the root

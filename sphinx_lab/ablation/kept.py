@@ -76,9 +76,14 @@ def keep(src, dst, root=None) -> int:
     for k, v in before.get("cells", {}).items():  # records kept earlier whose cell folders are gone stay kept
         cells.setdefault(k, v)
     sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
-    # what measured them, for a report rebuilt from these records alone (else what was kept before)
+    # what measured them, for a report rebuilt from these records alone: the one machine src names;
+    # none when it names several, or one beside restored cells that name none (a single machine
+    # would be claimed for cells it did not measure); what was kept before when src names none
     machines, unnamed = measured_machines(sweep)
-    machine = machines[0] if len(machines) == 1 and not unnamed else before.get("machine")
+    if len(machines) == 1 and not unnamed:
+        machine = machines[0]
+    else:
+        machine = None if machines else before.get("machine")
     budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})
