@@ -106,12 +106,13 @@ def counted_matmul_flops(model: WaypointPolicy, batch: dict) -> float:
 def time_attention(B: int, heads: int, T: int, head_dim: int, repeats: int = 5) -> float:
     """Seconds of forward + backward of one SDPA call at these shapes."""
     q, k, v = (torch.randn(B, heads, T, head_dim, requires_grad=True) for _ in range(3))
-    for _ in range(2):
+    ts = []
+    for i in range(2 + repeats):  # 2 warm-up calls
+        t = time.perf_counter()
         F.scaled_dot_product_attention(q, k, v).sum().backward()
-    t = time.perf_counter()
-    for _ in range(repeats):
-        F.scaled_dot_product_attention(q, k, v).sum().backward()
-    return (time.perf_counter() - t) / repeats
+        if i >= 2:
+            ts.append(time.perf_counter() - t)
+    return float(np.mean(ts))
 
 
 def main(cfg: ProfileConfig) -> dict:
