@@ -77,6 +77,11 @@ class RunArgs:
     """Before running, write the cells kept in this results folder (its `cells.json`, e.g.
     `benchmarks/results/ood_teach`) into --out as finished cells, so the run adds only the missing
     cells and the report covers both; with --report-only, rebuild a kept report without a sweep."""
+    restore_by: Literal["name", "config"] = "name"
+    """How --restore-from places kept cells: `name`, each into the cell of the same name (every record
+    must match it); `config`, each into the cells of this grid whose whole config it agrees with,
+    whatever their names, leaving the others out; e.g. `alpha_sweep --restore-from
+    benchmarks/results/temporal_aug_teach --restore-by config` reuses SPHINX's alpha 0 and 0.2 cells."""
     report_only: bool = False
     """Only rebuild the report from the cells saved in --out; run nothing."""
     dry_run: bool = False
@@ -148,7 +153,9 @@ def _main(args: RunArgs) -> int:
     abl = ablations.get(args.name)
     out = resolve_out(args)
     if args.restore_from:
-        got = restore(args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base={"backend": args.backend})
+        got = restore(
+            args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base={"backend": args.backend}, by=args.restore_by
+        )
         print(f"[ablation] {len(got)} kept cell-seed(s) restored from {args.restore_from} into {out}", flush=True)
     if args.report_only:
         rep = ab.write_report(abl, out, root=Path.cwd())  # kept sources named as the user's shell sees them

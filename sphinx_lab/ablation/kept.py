@@ -68,8 +68,9 @@ def keep(src, dst, root=None) -> int:
         tr = e.get("train_result", {})
         rec["train"] = {k: tr[k] for k in ("steps", "phase_s", "wall_s", "policy", "final") if k in tr}
         rec["cell"] = io.read_json(d / "config.json")["cell"]
-        if e.get("restored_from"):
-            rec["restored_from"] = e["restored_from"]
+        for k in ("restored_from", "restored_cell"):
+            if e.get(k):
+                rec[k] = e[k]
         cells[f"{d.parent.name}/{d.name}"] = rec
     old = dst / "cells.json"
     before = io.read_json(old) if old.exists() else {}
@@ -134,12 +135,18 @@ def _inert_floor(rec: Dict[str, Any], cfg: CellConfig) -> Dict[str, Any]:
     return {**then, "train": {**then["train"], "optim": {**optim, "min_steps": floor}}}
 
 
-def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, base=None) -> List[str]:
+def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, base=None, by: str = "name") -> List[str]:
     """Write the records of ``kept_dir/cells.json`` into the sweep folder ``out`` as finished cells.
 
-    Each record goes into the cell that today's grid of ``ablation`` at ``budget`` builds for its
-    key (every task, as many seeds as the records have). A cell already finished in ``out`` is
-    left alone. Nothing is written unless every record matches its cell. Returns the restored keys."""
+    ``by="name"``: each record goes into the cell that today's grid of ``ablation`` at ``budget``
+    builds for its key (every task, as many seeds as the records have), and nothing is written
+    unless every record matches its cell. ``by="config"``: each record goes into every cell of
+    today's grid, with its seed, whose whole config it agrees with, whatever either cell is named;
+    e.g. ``temporal_aug``'s SPHINX cells are ``alpha_sweep``'s alpha = 0 and 0.2 cells. Records
+    that measure no cell of the grid are left out (an error when that is all of them). A cell
+    already finished in ``out`` is left alone. Returns the restored keys (today's names)."""
+    if by not in ("name", "config"):
+        raise AblationError(f"restore by 'name' or 'config', not {by!r}")
     f = Path(kept_dir) / "cells.json"
     if not f.exists():
         raise AblationError(f"{kept_dir} has no cells.json; keep a run first (scripts/save_ablation_results.py)")
@@ -147,22 +154,11 @@ def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, bas
     records = kept.get("cells", {})
     seeds = max([budget.seeds] + [int(k.rsplit("/seed", 1)[1]) + 1 for k in records])
     plan = make_plan(ablation, dataclasses.replace(budget, max_tasks=None), out, datasets_dir, seeds=seeds, base=base)
-    cells = {c.key: c for c in plan.cells}
     default = _as_json(CellConfig())
-    for key, rec in sorted(records.items()):  # check every record before writing any
-        cell = cells.get(key)
-        if cell is None or not cell.cfg.runnable:
-            raise AblationError(
-                f"{f}: cell {key} is not in ablation '{plan.ablation.name}' at budget '{plan.budget.name}' "
-                f"today; restore it into the sweep it came from ({kept.get('source', '?')})"
-            )
-        why = _disagreement(rec, cell.cfg, default)
-        if why:
-            raise AblationError(f"{f}: cell {key} no longer measures what was kept ({why}); re-run it instead")
+    targets = _by_name(f, kept, records, plan, default) if by == "name" else _by_config(f, records, plan, default)
     restored: List[str] = []
     with io.file_lock(plan.out / ".sweep.lock", f"output folder {plan.out}"):  # not into a running sweep
-        for key, rec in sorted(records.items()):
-            cell = cells[key]
+        for cell, (key, rec) in targets:
             d = cell.dir(plan.out)
             d.mkdir(parents=True, exist_ok=True)
             with io.file_lock(d / ".lock", f"cell {d}"):
@@ -171,12 +167,55 @@ def restore(kept_dir, ablation: Ablation, budget: Budget, out, datasets_dir, bas
                 ev = {k: v for k, v in rec.items() if k not in ("train", "cell")}
                 ev["train_result"] = dict(rec.get("train", {}))
                 ev["restored_from"] = str(f)
-                io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": plan.cell_dataset.get(key, "")})
+                if key != cell.key:  # measured under another ablation's name for the same config
+                    ev["restored_cell"] = key
+                io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": plan.cell_dataset.get(cell.key, "")})
                 io.write_json(d / "eval.json", ev)
                 io.write_json(d / "done", {"restored_from": str(f), "restored": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-                restored.append(key)
+                restored.append(cell.key)
         _record_restore(plan.out / "sweep.json", plan, str(f), kept)
     return restored
+
+
+def _by_name(f: Path, kept, records, plan, default) -> List[tuple]:
+    """(today's cell, (kept key, record)) for every record, each into its own key's cell; an
+    error before anything is written when a record names no cell or no longer matches it."""
+    cells = {c.key: c for c in plan.cells}
+    for key, rec in sorted(records.items()):  # check every record before writing any
+        cell = cells.get(key)
+        if cell is None or not cell.cfg.runnable:
+            raise AblationError(
+                f"{f}: cell {key} is not in ablation '{plan.ablation.name}' at budget '{plan.budget.name}' "
+                f"today; restore it into the sweep it came from ({kept.get('source', '?')}), or with "
+                "--restore-by config into the cells whose config it measures"
+            )
+        why = _disagreement(rec, cell.cfg, default)
+        if why:
+            raise AblationError(f"{f}: cell {key} no longer measures what was kept ({why}); re-run it instead")
+    return [(cells[k], (k, r)) for k, r in sorted(records.items())]
+
+
+def _by_config(f: Path, records, plan, default) -> List[tuple]:
+    """(today's cell, (kept key, record)) for every runnable cell that a kept record with the same
+    seed agrees with on its whole config; the first such record (by key) wins a cell. Records kept
+    without their config cannot be matched and are left out."""
+    pairs, taken = [], set()
+    for key, rec in sorted(records.items()):
+        if "cell" not in rec:
+            continue
+        seed = key.rsplit("/seed", 1)[1]
+        for cell in plan.cells:
+            if cell.key in taken or not cell.cfg.runnable or cell.key.rsplit("/seed", 1)[1] != seed:
+                continue
+            if not _disagreement(rec, cell.cfg, default):
+                pairs.append((cell, (key, rec)))
+                taken.add(cell.key)
+    if not pairs:
+        raise AblationError(
+            f"{f}: none of its {len(records)} record(s) measures a cell of ablation '{plan.ablation.name}' at "
+            f"budget '{plan.budget.name}' (no config agrees); run the ablation instead"
+        )
+    return pairs
 
 
 def _record_restore(path: Path, plan, source: str, kept: Dict[str, Any]) -> None:

@@ -295,14 +295,15 @@ def training_length_text(cfgs: List[CellConfig], evals: List[Dict[str, Any]]) ->
     return f"Training (waypoint policy): {' and '.join(parts)}{got}.{extra}"
 
 
-def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
+def _kept_text(sources: List[Any], root: Optional[Path] = None, renamed: int = 0) -> str:
     """The protocol's sentence on cells restored from kept results (``--restore-from``).
 
     ``sources`` holds each finished cell's ``restored_from`` (None: measured in this folder). A
     source inside ``root`` (the folder the report's reader opens paths from: the CLI passes its
     working directory) is named by its path relative to it; the others (scratch copies, e.g. under
     /tmp), and every source when ``root`` is None, are counted together, since a reader cannot open
-    them. A relative source is resolved against ``root``."""
+    them. A relative source is resolved against ``root``. ``renamed``: how many of them were kept
+    under another cell's name with the same config (``--restore-by config``)."""
     shown: Dict[str, int] = {}
     here = Path(root) if root is not None else None
     for src in filter(None, sources):
@@ -312,9 +313,10 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None) -> str:
     if not shown:
         return ""
     parts = "; ".join(f"{n} from {name}" for name, n in sorted(shown.items()))
+    same = f", {renamed} of them kept under another ablation's name for the same cell config" if renamed else ""
     return (
         f" {sum(shown.values())} cell-seed(s) were measured by earlier runs and restored from kept results "
-        f"({parts}); the wall time counts only this folder's invocations, the work sums include theirs."
+        f"({parts}{same}); the wall time counts only this folder's invocations, the work sums include theirs."
     )
 
 
@@ -370,7 +372,8 @@ def protocol_text(
     presets = sorted({c.preset for c in cfgs})
     demo_txt = ", ".join(f"{t} {d} demos (paper {pd})" for t, (d, pd) in demos.items()) or "—"
     length_txt = training_length_text(cfgs, [f.eval for f in finished])
-    kept_txt = _kept_text([f.done.get("restored_from") for f in finished], root)
+    renamed = sum(1 for f in finished if f.done.get("restored_from") and f.eval.get("restored_cell"))
+    kept_txt = _kept_text([f.done.get("restored_from") for f in finished], root, renamed)
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
