@@ -153,9 +153,8 @@ def _main(args: RunArgs) -> int:
     abl = ablations.get(args.name)
     out = resolve_out(args)
     if args.restore_from:
-        got = restore(
-            args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base={"backend": args.backend}, by=args.restore_by
-        )
+        base = {"backend": args.backend}
+        got = restore(args.restore_from, abl, abl.budget(args.budget), out, args.datasets, base=base, by=args.restore_by)
         print(f"[ablation] {len(got)} kept cell-seed(s) restored from {args.restore_from} into {out}", flush=True)
     if args.report_only:
         rep = ab.write_report(abl, out, root=Path.cwd())  # kept sources named as the user's shell sees them

@@ -274,6 +274,45 @@ def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
     assert e["eval_s"] == pytest.approx(dp3.eval.episodes * 4.0)
 
 
+def _ten_steps_in_five_seconds(cfg, cell_dir, dataset):
+    """A finished 'cell' that trained 10 steps in 5 s (0.5 s per step)."""
+    n = cfg.eval.episodes
+    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_result={"steps": 10}, train_s=5.0, eval_s=1.0)
+
+
+def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, synthetic_dataset):
+    """From the same epochs alpha = 1 trains several times alpha = 0.2's steps: the estimate scales
+    the measured seconds per step by the length the trainer will then run for each pending cell,
+    and the wall time is never less than the longest of them."""
+    from sphinx_lab.ablation.datasets import dataset_done_path
+    from sphinx_lab.ablation.sweep import planned_steps
+    from sphinx_lab.train import run
+
+    abl = ablations.get("alpha_sweep")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=FP)
+    cells = {c.name: c for c in plan.cells}
+    path = plan.cell_dataset[cells["can-sphinx-alpha1"].key]
+    Path(path).parent.mkdir(parents=True)
+    Path(path).write_bytes(Path(synthetic_dataset).read_bytes())
+    for c in cells.values():  # epochs-defined, as the teach budget is: the length follows from alpha
+        o = c.cfg.train.optim
+        o.steps, o.epochs, o.min_steps, o.batch_size = None, 2, None, 8
+    assert planned_steps(cells["can-sphinx-alpha1"].cfg, path) is None  # no length before the dataset is made
+    io.write_json(dataset_done_path(path), {"gen_s": 0.0})
+    length = {n: planned_steps(c.cfg, path) for n, c in cells.items()}
+    for n in ("can-sphinx-alpha0", "can-sphinx-alpha1"):  # what the trainer then runs
+        tcfg = dataclasses.replace(cells[n].cfg.train, dataset=path, out=str(tmp_path / n), progress=False, threads=1)
+        assert run(tcfg)["steps"] == length[n]
+    assert length["can-sphinx-alpha1"] > 2 * length["can-sphinx-alpha0.2"] > 2 * length["can-sphinx-alpha0"]
+    done = cells["can-sphinx-alpha0.2"]
+    cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), path, _ten_steps_in_five_seconds)
+    e = ab.estimate(plan, workers=8)
+    pending = [n for n in length if n != done.name]
+    assert e["train_s"] == pytest.approx(0.5 * sum(length[n] for n in pending))
+    assert e["wall_s"] >= 0.5 * length["can-sphinx-alpha1"] > e["train_s"] / 8
+
+
 def _cell_touching_dataset(cfg, cell_dir, dataset):
     Path(dataset).write_text("x")
     return fake_cell(cfg, cell_dir, dataset)

@@ -4,6 +4,7 @@ cells. The policy's train / evaluate are injected (no simulator)."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 
@@ -202,6 +203,50 @@ def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, ca
     assert err.count("\n") == 1 and "drawer-sphinx-az45/seed0 is not in ablation 'ood'" in err
     assert run_cli.main(["ood", "--restore-from", str(tmp_path / "nothing"), "--report-only"]) == 2
     assert "has no cells.json" in capsys.readouterr().err
+
+
+def test_restore_by_config_places_records_by_what_they_measure_not_their_names(swept, tmp_path):
+    abl, _, plan, _, kept = swept
+    f = kept / "cells.json"
+    d = io.read_json(f)
+    renamed = {f"elsewhere-{k.replace('/', '-')}/seed0": r for k, r in d["cells"].items()}
+    stale = copy.deepcopy(d["cells"]["drawer-sphinx-az30/seed0"])  # a camera no cell of today's grid has
+    stale["cell"]["eval"]["perturb"]["camera_azimuth_deg"] = 45.0
+    io.write_json(f, {**d, "cells": {**renamed, "other-az45/seed0": stale}})
+    with pytest.raises(ab.AblationError, match="--restore-by config"):
+        restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets")
+    got = restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets", by="config")
+    assert sorted(got) == sorted(c.key for c in plan.cells if c.cfg.runnable)  # the stale record is left out
+    for key in got:  # each record landed in the cell it measured under its own name
+        ev = io.read_json(tmp_path / "b" / "cells" / key / "eval.json")
+        assert ev["restored_cell"] == f"elsewhere-{key.replace('/', '-')}/seed0"
+        assert ev["successes"] == d["cells"][key]["successes"]
+    text = Path(ab.write_report(abl, tmp_path / "b")["report"]).read_text()
+    assert "3 of them kept under another ablation's name for the same cell config" in text
+    assert _table(Path(ab.write_report(abl, tmp_path / "b")["report"])) == _table(kept / "report.md")
+    io.write_json(f, {**d, "cells": {"other-az45/seed0": stale}})
+    with pytest.raises(ab.AblationError, match="none of its 1 record"):
+        restore(kept, abl, abl.budget("smoke"), tmp_path / "c", tmp_path / "datasets", by="config")
+    assert not (tmp_path / "c" / "cells").exists()
+
+
+def test_temporal_augs_kept_sphinx_cells_are_alpha_sweeps_alpha_0_and_02_cells(tmp_path):
+    """The repository's kept temporal_aug teach run measured SPHINX at alpha 0 and 0.2 with the
+    very configs alpha_sweep's teach cells have: restored by config, they fill those 8 cell-seeds
+    with the kept counts, and the Vanilla cells (no alpha_sweep cell) are left out."""
+    kept = ROOT / "benchmarks" / "results" / "temporal_aug_teach"
+    recs = io.read_json(kept / "cells.json")["cells"]
+    abl = ablations.get("alpha_sweep")
+    got = restore(kept, abl, abl.budget("teach"), tmp_path / "out", tmp_path / "datasets", by="config")
+    names = {"no_ta": "alpha0", "ta": "alpha0.2"}
+    want = {}  # alpha_sweep's name of each kept SPHINX cell
+    for k in recs:
+        (task, method, ta), seed = k.split("/")[0].split("-"), k.split("/")[1]
+        if method == "sphinx":
+            want[f"{task}-sphinx-{names[ta]}/{seed}"] = k
+    assert sorted(got) == sorted(want) and len(got) == 8
+    for key, src in want.items():
+        assert io.read_json(tmp_path / "out" / "cells" / key / "eval.json")["successes"] == recs[src]["successes"]
 
 
 KEPT_TEACH = [(n, "teach") for n in ("hybrid", "loss_weight", "ood", "speed", "temporal_aug", "transfer", "waypoint")]

@@ -14,6 +14,7 @@ from sphinx_lab.data.waypoint_dataset import (
     WaypointDataset,
     WaypointDatasetConfig,
     collate,
+    count_samples,
     soft_salient_target_np,
     temporal_aug_indices,
 )
@@ -101,6 +102,15 @@ def test_counts_alpha0_and_alpha02(synthetic_dataset, synthetic_spec):
     assert d2.num_waypoint_samples == 3 * n * WPS
     d_no = WaypointDataset(synthetic_dataset, WaypointDatasetConfig(alpha=0.2, mode_only_samples=False), num_points=64)
     assert len(d_no) == d2.num_waypoint_samples
+
+
+@pytest.mark.parametrize("alpha,mode_only", [(0.0, True), (0.2, True), (1.0, True), (0.2, False)])
+def test_count_samples_is_the_datasets_length_without_reading_clouds(synthetic_dataset, alpha, mode_only):
+    """The cost estimate sizes a run from ``count_samples``; it must be the length training sees."""
+    cfg = WaypointDatasetConfig(alpha=alpha, mode_only_samples=mode_only)
+    assert count_samples(synthetic_dataset, cfg) == len(WaypointDataset(synthetic_dataset, cfg, num_points=64))
+    two = WaypointDatasetConfig(alpha=alpha, mode_only_samples=mode_only, max_episodes=2)
+    assert count_samples(synthetic_dataset, two) == len(WaypointDataset(synthetic_dataset, two, num_points=64))
 
 
 def test_sample_fields_labels_and_translation(synthetic_dataset, synthetic_spec):

@@ -173,6 +173,40 @@ class WaypointDatasetConfig:
             raise ConfigError(f"data.color_hue must be a hue range in degrees in [0, 180] (0 = off), got {self.color_hue}")
 
 
+def select_samples(mode, segment_start, segment_len, cfg: WaypointDatasetConfig, counts: Optional[Dict[str, int]] = None) -> list:
+    """One episode's training samples as ``(t, valid, kind)``: the waypoint steps kept by temporal
+    augmentation (valid 1, kind ``"wp"``), then, with ``cfg.mode_only_samples``, the dense steps the
+    same alpha keeps and every terminate step (valid 0: they train only the mode head). ``counts``
+    (optional) is incremented per kind: waypoints, temporal_aug, dense_mode_only, terminate_mode_only."""
+    m = np.asarray(mode).astype(np.int64)
+    counts = counts if counts is not None else {}
+    wpi = temporal_aug_indices(m, segment_start, segment_len, cfg.alpha, (MODE_WAYPOINT,))
+    starts = wpi[wpi == np.asarray(segment_start)[wpi]]
+    counts["waypoints"] = counts.get("waypoints", 0) + len(starts)
+    counts["temporal_aug"] = counts.get("temporal_aug", 0) + len(wpi) - len(starts)
+    sel = [(t, 1, "wp") for t in wpi]
+    if cfg.mode_only_samples:
+        de = temporal_aug_indices(m, segment_start, segment_len, cfg.alpha, (MODE_DENSE,))
+        te = np.nonzero(m == MODE_TERMINATE)[0]
+        counts["dense_mode_only"] = counts.get("dense_mode_only", 0) + len(de)
+        counts["terminate_mode_only"] = counts.get("terminate_mode_only", 0) + len(te)
+        sel += [(t, 0, "dense") for t in de] + [(t, 0, "term") for t in te]
+    return sel
+
+
+def count_samples(path: str, cfg: Optional[WaypointDatasetConfig] = None) -> int:
+    """How many samples :class:`WaypointDataset` builds from ``path`` with ``cfg``, reading only the
+    mode and segment fields (no clouds): what a run's steps per epoch, and so its length, follow from."""
+    cfg = cfg or WaypointDatasetConfig()
+    hd = HybridDataset(str(path))
+    n_eps = len(hd) if cfg.max_episodes is None else min(len(hd), int(cfg.max_episodes))
+    total = 0
+    for e in range(n_eps):
+        s = hd.load(e, fields=("mode", "segment_start", "segment_len")).steps
+        total += len(select_samples(s["mode"], s["segment_start"], s["segment_len"], cfg))
+    return total
+
+
 class WaypointDataset(Dataset):
     """Torch dataset of waypoint-policy samples from a hybrid HDF5 file (see module docstring).
 
@@ -208,17 +242,7 @@ class WaypointDataset(Dataset):
             ep = hd.load(e, fields=NEEDED_FIELDS)
             s = ep.steps
             m = s["mode"].astype(np.int64)
-            wpi = temporal_aug_indices(m, s["segment_start"], s["segment_len"], self.cfg.alpha, (MODE_WAYPOINT,))
-            starts = wpi[wpi == s["segment_start"][wpi]]
-            self.counts["waypoints"] += len(starts)
-            self.counts["temporal_aug"] += len(wpi) - len(starts)
-            sel = [(t, 1, "wp") for t in wpi]
-            if self.cfg.mode_only_samples:
-                de = temporal_aug_indices(m, s["segment_start"], s["segment_len"], self.cfg.alpha, (MODE_DENSE,))
-                te = np.nonzero(m == MODE_TERMINATE)[0]
-                self.counts["dense_mode_only"] += len(de)
-                self.counts["terminate_mode_only"] += len(te)
-                sel += [(t, 0, "dense") for t in de] + [(t, 0, "term") for t in te]
+            sel = select_samples(m, s["segment_start"], s["segment_len"], self.cfg, self.counts)
             for t, v, kd in sel:
                 if v and not np.isfinite(s["salient"][t]).all():
                     raise DatasetError(
