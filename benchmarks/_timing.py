@@ -1,4 +1,5 @@
-"""Step timers shared by the training-speed benchmarks: a bare loop of a model, and the real trainer.
+"""Step timers shared by the training-speed benchmarks: a bare loop of a model, and the real trainer;
+and the ``host`` block that names the machine in their results files.
 
 The bare loop is the model's own cost (forward + loss + backward + AdamW on pre-made batches);
 the trainer's per-step times come from its own log timer (``log.jsonl``'s cumulative
@@ -12,10 +13,25 @@ import os
 import tempfile
 import time
 from dataclasses import replace
-from typing import Callable, List, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
+
+
+def host_block(threads: Optional[int] = None, load_avg_start: Optional[tuple] = None, **extra: Any) -> Dict[str, Any]:
+    """What measured a benchmark, for its results file: the CPU's model name, cores, torch version,
+    torch threads (when the benchmark sets them), ``extra`` fields, and the load average at the start
+    (``load_avg_start``, else now). The caller adds ``load_avg_end`` when the measurement ends, so a
+    reader can tell a busy machine's numbers."""
+    from sphinx_lab.ablation import machine_info
+
+    host: Dict[str, Any] = {"cpu": machine_info()["cpu"], "cores": os.cpu_count(), "torch": torch.__version__}
+    if threads is not None:
+        host["threads"] = threads
+    host.update(extra)
+    host["load_avg_start"] = tuple(load_avg_start) if load_avg_start is not None else os.getloadavg()
+    return host
 
 
 def bare_adamw_steps(model: torch.nn.Module, optim, batches: list, steps: int, warmup: int) -> List[float]:

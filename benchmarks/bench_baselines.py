@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -38,7 +37,7 @@ import torch
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import bare_adamw_steps, sample_batches, trainer_steps  # noqa: E402
+from _timing import bare_adamw_steps, host_block, sample_batches, trainer_steps  # noqa: E402
 
 from sphinx_lab import io, registry
 from sphinx_lab import train_baselines as tb
@@ -131,13 +130,7 @@ def main(cfg: BenchConfig) -> dict:
             os.path.join(tmp.name, "syn.h5"), episodes=8, num_points=2048, seg_lens=(20, 20), dense_len=40, wrist=96, size=192
         )
     res = {
-        "host": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "threads": cfg.threads,
-            "load_avg_start": os.getloadavg(),
-        },
+        "host": host_block(threads=cfg.threads),
         "data": cfg.data
         or "synthetic (8 episodes: two 20-step waypoint segments + 40 dense steps; 96 px wrist, 192 px external, 2048 points)",
         "parameters": {

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import bare_adamw_steps, sample_batches, trainer_steps  # noqa: E402
+from _timing import bare_adamw_steps, host_block, sample_batches, trainer_steps  # noqa: E402
 
 from sphinx_lab import io
 from sphinx_lab.data.dense_dataset import collate
@@ -80,13 +79,7 @@ def main(cfg: BenchConfig) -> dict:
         tmp = tempfile.TemporaryDirectory()
         data = write_synthetic_dataset(os.path.join(tmp.name, "syn.h5"), episodes=8, num_points=64, dense_len=40, wrist=96)
     res = {
-        "host": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "threads": cfg.threads,
-            "load_avg_start": os.getloadavg(),
-        },
+        "host": host_block(threads=cfg.threads),
         "data": cfg.data or "synthetic (8 episodes, 40 dense steps each, 96 px wrist images)",
         "parameters": {name: count_parameters(DensePolicy(p.policy)) for name, p in PRESETS.items()},
     }

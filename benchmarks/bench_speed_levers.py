@@ -15,7 +15,6 @@ fp32's. Results go to ``benchmarks/results/speed_levers.json``.
 from __future__ import annotations
 
 import os
-import platform
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import host_block  # noqa: E402
 from bench_train import _fixed_batch, bare_loop  # noqa: E402
 
 from sphinx_lab import geometry, io  # noqa: E402
@@ -65,6 +65,14 @@ def compiled_loop(tcfg, batch, steps: int, warmup: int) -> Optional[float]:
         if i >= warmup:
             ts.append(time.perf_counter() - t)
     return float(np.mean(ts))
+
+
+def bf16_flags() -> list:
+    """The CPU's bf16 instruction flags from /proc/cpuinfo (none: autocast emulates bf16, slowly)."""
+    if not os.path.exists("/proc/cpuinfo"):
+        return []
+    with open("/proc/cpuinfo") as f:
+        return sorted({flag for flag in f.read().split() if "bf16" in flag})
 
 
 def loss_after(tcfg, batch, steps: int, bf16: bool) -> float:
@@ -125,15 +133,7 @@ def main(cfg: LeverConfig) -> dict:
     torch.set_num_threads(1)
     base = float(np.median(runs["fp32_1thread"]))
     res = {
-        "host": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "bf16_flags": sorted({f for f in open("/proc/cpuinfo").read().split() if "bf16" in f})
-            if os.path.exists("/proc/cpuinfo")
-            else [],
-            "load_avg_start": load0,
-        },
+        "host": host_block(load_avg_start=load0, bf16_flags=bf16_flags()),
         "data": cfg.data,
         "model": {"preset": "teach", "batch_size": tcfg.optim.batch_size, "num_points": tcfg.policy.num_points},
         "s_per_step": {k: (float(np.median(v)) if v else None) for k, v in runs.items()},

@@ -32,10 +32,9 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import bare_adamw_steps, sample_batches  # noqa: E402
+from _timing import bare_adamw_steps, host_block, sample_batches  # noqa: E402
 
 from sphinx_lab import io  # noqa: E402
-from sphinx_lab.ablation import machine_info  # noqa: E402
 from sphinx_lab.data.waypoint_dataset import WaypointDataset, collate  # noqa: E402
 from sphinx_lab.policies.waypoint import WaypointPolicy  # noqa: E402
 from sphinx_lab.train import preset  # noqa: E402
@@ -168,13 +167,7 @@ def main(cfg: ProfileConfig) -> dict:
         "gflops_per_s": flops / s_step / 1e9,
         "attention_fwd_bwd_s_per_layer": attn,
         "attention_speedup_fewer_heads": {k: attn[f"{pc.n_head}x{pc.n_embd // pc.n_head}"] / v for k, v in attn.items()},
-        "host": {
-            "cpu": machine_info()["cpu"],
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "load_avg_start": load0,
-            "load_avg_end": os.getloadavg(),
-        },
+        "host": {**host_block(load_avg_start=load0), "load_avg_end": os.getloadavg()},
     }
     io.write_json(cfg.out, res)
     print(

@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-import platform
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
@@ -34,11 +34,14 @@ from typing import Optional
 import numpy as np
 import torch
 
-from sphinx_lab import io
-from sphinx_lab.data.synthetic import write_synthetic_dataset
-from sphinx_lab.data.waypoint_dataset import WaypointDataset, collate
-from sphinx_lab.policies.waypoint import WaypointPolicy, count_parameters
-from sphinx_lab.train import TrainConfig, preset, run
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import host_block  # noqa: E402
+
+from sphinx_lab import io  # noqa: E402
+from sphinx_lab.data.synthetic import write_synthetic_dataset  # noqa: E402
+from sphinx_lab.data.waypoint_dataset import WaypointDataset, collate  # noqa: E402
+from sphinx_lab.policies.waypoint import WaypointPolicy, count_parameters  # noqa: E402
+from sphinx_lab.train import TrainConfig, preset, run  # noqa: E402
 
 
 @dataclass
@@ -177,13 +180,7 @@ def main(cfg: BenchConfig) -> dict:
         tmp = tempfile.TemporaryDirectory()
         data = write_synthetic_dataset(os.path.join(tmp.name, "syn.h5"), episodes=8, num_points=2048)
     res = {
-        "host": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "threads": cfg.threads or torch.get_num_threads(),
-            "load_avg_start": os.getloadavg(),
-        },
+        "host": host_block(threads=cfg.threads or torch.get_num_threads()),
         "data": cfg.data or "synthetic (8 episodes, 2048 points)",
         "results": [],
     }
