@@ -64,6 +64,7 @@ def main(cfg: BenchConfig) -> dict:
     sys.path.insert(0, str(ROOT))
     import ablations
     from sphinx_lab import ablation as ab
+    from sphinx_lab.ablation.kept import keep
 
     work = ROOT / (cfg.work or f"runs/bench/{cfg.ablation}_{cfg.budget}")
     out, data = work / "out", work / "datasets"
@@ -84,9 +85,9 @@ def main(cfg: BenchConfig) -> dict:
         "--backend",
         cfg.backend,
         "--out",
-        str(out),
+        str(io.path_inside(out, ROOT) or out),  # it runs in ROOT: the report names a path of any clone
         "--datasets",
-        str(data),
+        str(io.path_inside(data, ROOT) or data),
         "--no-progress",
     ]
     load_before = os.getloadavg()
@@ -168,12 +169,8 @@ def main(cfg: BenchConfig) -> dict:
     }
     dest = ROOT / (cfg.result or f"benchmarks/results/ablation_{cfg.ablation}_{cfg.budget}.json")
     io.write_json(dest, res)
-    copy = ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}"
-    if (out / "report.md").exists():
-        copy.mkdir(parents=True, exist_ok=True)
-        for f in ["report.md", "summary.csv", "results.csv", *[p.name for p in out.glob("*.png")]]:
-            if (out / f).exists():
-                shutil.copy(out / f, copy / f)
+    if (out / "report.md").exists():  # the report, its CSVs and plots, and cells.json (restorable)
+        keep(out, ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}", root=ROOT)
     print(json.dumps({k: res[k] for k in ("rc", "wall_s", "meets_target", "work_s", "generation_wall_span_s")}, indent=2))
     print(f"report: {out / 'report.md'}; numbers: {dest}")
     return res

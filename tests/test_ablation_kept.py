@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
@@ -203,6 +204,19 @@ def test_unknown_cells_and_missing_files_are_one_line_errors(swept, tmp_path, ca
     assert err.count("\n") == 1 and "drawer-sphinx-az45/seed0 is not in ablation 'ood'" in err
     assert run_cli.main(["ood", "--restore-from", str(tmp_path / "nothing"), "--report-only"]) == 2
     assert "has no cells.json" in capsys.readouterr().err
+
+
+def test_a_kept_reports_rebuild_command_works_in_a_clone_from_the_kept_cells(swept, tmp_path, monkeypatch, capsys):
+    """The sweep folder holds models and is not committed; the kept report's command restores the kept
+    cells into a scratch folder instead, and rebuilds the same table."""
+    abl, _, plan, rep, kept = swept
+    (line,) = [ln for ln in (kept / "report.md").read_text().splitlines() if "Rebuild this report" in ln]
+    cmd = re.search(r"`python -m ablations\.run ([^`]+)`", line).group(1).split()
+    assert str(plan.out) not in line and cmd[cmd.index("--restore-from") + 1] == str(kept)
+    monkeypatch.chdir(tmp_path)
+    assert run_cli.main(cmd) == 0
+    assert _table(tmp_path / "runs" / "kept" / "ood_smoke" / "report.md") == _table(Path(rep["report"]))
+    assert f"--out {plan.out}" in Path(rep["report"]).read_text()  # the sweep's own report names its folder
 
 
 def test_restore_by_config_places_records_by_what_they_measure_not_their_names(swept, tmp_path):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 import time
 from pathlib import Path
@@ -55,8 +56,14 @@ def keep(src, dst, root=None) -> int:
     if not (src / "report.md").exists():
         raise AblationError(f"{src} has no report.md; run the ablation (or `--report-only`) into it first")
     dst.mkdir(parents=True, exist_ok=True)
+    sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
+    old = dst / "cells.json"
+    before = io.read_json(old) if old.exists() else {}
+    budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for p in sorted(src.glob("*")):
-        if p.suffix in (".md", ".csv", ".png") and p.is_file():
+        if p.name == "report.md" and budget:
+            io.write_text(dst / p.name, kept_rebuild_hint(p.read_text(), budget, portable(str(dst))))
+        elif p.suffix in (".md", ".csv", ".png") and p.is_file():
             with io.atomic_path(str(dst / p.name)) as tmp:
                 shutil.copyfile(p, tmp)
     cells: Dict[str, Any] = {}
@@ -72,11 +79,8 @@ def keep(src, dst, root=None) -> int:
             if e.get(k):
                 rec[k] = e[k]
         cells[f"{d.parent.name}/{d.name}"] = rec
-    old = dst / "cells.json"
-    before = io.read_json(old) if old.exists() else {}
     for k, v in before.get("cells", {}).items():  # records kept earlier whose cell folders are gone stay kept
         cells.setdefault(k, v)
-    sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
     # what measured them, for a report rebuilt from these records alone: the one machine src names;
     # none when it names several, or one beside restored cells that name none (a single machine
     # would be claimed for cells it did not measure); what was kept before when src names none
@@ -85,7 +89,6 @@ def keep(src, dst, root=None) -> int:
         machine = machines[0]
     else:
         machine = None if machines else before.get("machine")
-    budget = sweep.get("budget", {}).get("name") or before.get("budget")
     for rec in cells.values():
         rec.update({k: portable(rec[k]) for k in PATHS if rec.get(k)})
         if rec.get("reused_episodes"):  # {the evaluation folder the episodes were copied from: count}
@@ -93,6 +96,24 @@ def keep(src, dst, root=None) -> int:
     head = {"source": portable(str(src)), "budget": budget, "machine": machine}
     io.write_json(old, {**{k: v for k, v in head.items() if v is not None}, "cells": dict(sorted(cells.items()))})
     return len(cells)
+
+
+_REBUILD = re.compile(r"Rebuild this report with `python -m ablations\.run (\S+) --report-only --out [^`]+`\.")
+
+
+def kept_rebuild_hint(report: str, budget: str, kept_dir: str) -> str:
+    """``report`` with its rebuild command pointed at the kept cells: the sweep folder it names holds
+    trained models and is not in the repository, while ``--restore-from kept_dir`` works in any clone
+    (into a scratch folder of its own, ``runs/kept/<name>_<budget>``, so no sweep folder is touched)."""
+
+    def hint(m: re.Match) -> str:
+        name = m.group(1)
+        return (
+            f"Rebuild this report's tables from the kept cells with `python -m ablations.run {name} --budget {budget} "
+            f"--restore-from {kept_dir} --report-only --out runs/kept/{name}_{budget}`."
+        )
+
+    return _REBUILD.sub(hint, report)
 
 
 def _as_json(cfg: CellConfig) -> Dict[str, Any]:
