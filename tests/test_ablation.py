@@ -208,8 +208,15 @@ def test_parallel_executor(tmp_path):
 
 def test_failed_cell_is_reported_and_retried(tmp_path):
     plan = _plan(tmp_path)
-    res = ab.run_sweep(plan, workers=1, cell_fn=failing_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    lines = []
+    res = ab.run_sweep(plan, workers=1, cell_fn=failing_cell, dataset_fn=fake_dataset, progress=False, log=lines.append)
     assert list(res["failed"]) == ["can-vanilla-no_ta/seed0"] and len(res["ran"]) == 5
+    # without the progress bar (a log file) every cell gets a line: its count, successes and costs
+    cells = [ln for ln in lines if " cells: " in ln or "FAILED" in ln]
+    assert len(cells) == 6 and cells[0].endswith("FAILED: RuntimeError: boom on purpose")
+    n = plan.budget.eval_episodes
+    k = io.read_json(plan.out / "cells" / "can-sphinx-ta" / "seed0" / "eval.json")["successes"]
+    assert any(ln.startswith("[ablation] 6/6 cells: can-sphinx-ta/seed0 ") and f" {k}/{n} (train 1 s" in ln for ln in cells)
     d = plan.out / "cells" / "can-vanilla-no_ta" / "seed0"
     assert "boom on purpose" in (d / "error.txt").read_text() and not (d / "done").exists()
     rep = ab.write_report(plan.ablation, plan.out)

@@ -572,6 +572,8 @@ def run_sweep(
                 ran.append(cell.key)
                 _record_session(plan, workers, t_start, ran, failed, status="running", index=session, executor=ex)
                 bar.set_postfix_str(f"{cell.key}: {100 * float(result.get('success_rate', float('nan'))):.0f}%")
+                if not progress:  # a log file (nohup) gets one line per cell instead of the bar
+                    log(f"[ablation] {len(ran) + len(failed)}/{len(jobs)} cells: {cell_line(cell.key, result, t_start)}")
 
         try:
             executor.run(
@@ -586,6 +588,16 @@ def run_sweep(
         wall = time.time() - t_start
         _record_session(plan, workers, t_start, ran, failed, status="finished", index=session, executor=ex)
     return {"ran": ran, "failed": failed, "skipped": len(plan.cells) - len(todo), "wall_s": wall}
+
+
+def cell_line(key: str, result: Dict[str, Any], t_start: float) -> str:
+    """One finished cell for a log: its successes, training and evaluation time, and the wall time
+    since the invocation started."""
+    t = result.get("timing", {})
+    return (
+        f"{key} {result.get('successes', '?')}/{result.get('num_episodes', '?')} "
+        f"(train {fmt_s(t.get('train_s', 0.0))}, eval {fmt_s(t.get('eval_s', 0.0))}); {fmt_s(time.time() - t_start)} wall so far"
+    )
 
 
 def _record_session(
