@@ -312,6 +312,8 @@ def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, 
         tcfg = dataclasses.replace(cells[n].cfg.train, dataset=path, out=str(tmp_path / n), progress=False, threads=1)
         assert run(tcfg)["steps"] == length[n]
     assert length["can-sphinx-alpha1"] > 2 * length["can-sphinx-alpha0.2"] > 2 * length["can-sphinx-alpha0"]
+    (row,) = [ln for ln in ab.describe_plan(plan, 1).splitlines() if ln.startswith("can-sphinx-alpha1 ")]
+    assert row.split()[-2:] == [str(length["can-sphinx-alpha1"]), "0:todo"]  # the plan prints each length
     done = cells["can-sphinx-alpha0.2"]
     cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), path, _ten_steps_in_five_seconds)
     e = ab.estimate(plan, workers=8)

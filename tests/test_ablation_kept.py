@@ -263,7 +263,9 @@ def test_temporal_augs_kept_sphinx_cells_are_alpha_sweeps_alpha_0_and_02_cells(t
         assert io.read_json(tmp_path / "out" / "cells" / key / "eval.json")["successes"] == recs[src]["successes"]
 
 
-KEPT_TEACH = [(n, "teach") for n in ("hybrid", "loss_weight", "ood", "speed", "temporal_aug", "transfer", "waypoint")]
+KEPT_TEACH = [
+    (n, "teach") for n in ("alpha_sweep", "hybrid", "loss_weight", "ood", "speed", "temporal_aug", "transfer", "waypoint")
+]
 # kept before train.optim.min_steps existed, steps-defined: it restores only through _inert_floor
 KEPT_TEACH.append(("temporal_aug", "teach_steps"))
 

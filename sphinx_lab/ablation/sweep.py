@@ -419,7 +419,7 @@ def describe_plan(plan: Plan, workers: int) -> str:
         lines.append(
             f"  {'cached ' if plan.dataset_done(p) else 'to make'}  {p}  ({r['task']}, {r['demos']} demos, {r['backend']})"
         )
-    lines.append(f"{'cell':40s} {'task':8s} {'demos':>5s} {'method':14s} {'alpha':>5s}  seeds")
+    lines.append(f"{'cell':40s} {'task':8s} {'demos':>5s} {'method':14s} {'alpha':>5s} {'steps':>6s}  seeds")
     by_name: Dict[str, List[Cell]] = {}
     for c in plan.cells:
         by_name.setdefault(c.name, []).append(c)
@@ -429,7 +429,8 @@ def describe_plan(plan: Plan, workers: int) -> str:
             st = f"not run ({cfg.not_run_reason or 'not runnable'})"
         else:
             st = " ".join(f"{c.seed}:{'done' if plan.done(c) else 'todo'}" for c in cs)
-        lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f}  {st}")
+        steps = planned_steps(cfg, plan.cell_dataset.get(cs[0].key, ""))  # '?': known once its dataset is made
+        lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f} {steps or '?':>6}  {st}")
     e = estimate(plan, workers)
     runnable = [c for c in plan.cells if c.cfg.runnable]
     todo = [c for c in runnable if not plan.done(c)]
