@@ -291,8 +291,8 @@ def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, 
     """From the same epochs alpha = 1 trains several times alpha = 0.2's steps: the estimate scales
     the measured seconds per step by the length the trainer will then run for each pending cell,
     and the wall time is never less than the longest of them."""
+    from sphinx_lab.ablation.costs import planned_steps
     from sphinx_lab.ablation.datasets import dataset_done_path
-    from sphinx_lab.ablation.sweep import planned_steps
     from sphinx_lab.train import run
 
     abl = ablations.get("alpha_sweep")

@@ -8,6 +8,7 @@ The package is split along its seams (each module imports only the ones above it
                            :class:`Axis`, :class:`Budget`, :class:`Table`, :class:`Check`,
                            :class:`Bars`, :class:`Curve`, :class:`Ablation`, :func:`expand`
 ``datasets``               the dataset cache: content key, fingerprint, generate-once
+``costs``                  what finished cells cost, per cell and per step; a cell's planned length
 ``sweep``                  one cell (train -> evaluate), the plan and its cost estimate, ``run_sweep``
 ``executors``              where the cells run: a local process pool, or Ray core tasks
 ``results``                :class:`CellResult`, :func:`collect` (read back from the cell folders)
@@ -21,6 +22,7 @@ how a new ablation plugs in.
 """
 
 from sphinx_lab.ablation.cell import CellConfig
+from sphinx_lab.ablation.costs import measured_costs, planned_steps
 from sphinx_lab.ablation.datasets import dataset_done_path, dataset_path, generate_dataset, task_fingerprint
 from sphinx_lab.ablation.grid import (
     CELL_JOIN,
@@ -49,7 +51,6 @@ from sphinx_lab.ablation.sweep import (
     estimate,
     machine_info,
     make_plan,
-    measured_costs,
     normalise_eval,
     run_cell,
     run_sweep,
@@ -87,6 +88,7 @@ __all__ = [
     "machine_info",
     "make_plan",
     "measured_costs",
+    "planned_steps",
     "modifier",
     "normalise_eval",
     "protocol_text",

@@ -16,11 +16,12 @@ import numpy as np
 
 from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
+from sphinx_lab.ablation.costs import fmt_s
 from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
-from sphinx_lab.ablation.sweep import fmt_s, measured_machines
+from sphinx_lab.ablation.sweep import measured_machines
 from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
 

@@ -1,0 +1,129 @@
+"""What a sweep's pending cells will cost: the costs its finished cells measured, and each
+waypoint cell's training length known before it runs.
+
+:func:`measured_costs` reads a sweep folder's finished cells into :class:`Costs` (training seconds
+per cell and per optimizer step, evaluation seconds per episode, grouped by what a cell is);
+:func:`planned_steps` is a pending cell's length from its epochs and its dataset's samples.
+:func:`sphinx_lab.ablation.sweep.estimate` combines the two for the plan printed before a run.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from sphinx_lab import io
+from sphinx_lab.ablation.cell import CellConfig
+from sphinx_lab.ablation.datasets import dataset_done_path
+from sphinx_lab.ablation.grid import Budget
+from sphinx_lab.errors import SphinxLabError
+
+
+def _train_groups(cfg: CellConfig) -> Tuple[str, ...]:
+    """What a cell's training cost is looked up by, the most alike first: the same training but
+    for its seed, then the same task and policy (e.g. another α or method of the same task)."""
+    req = cfg.model_request()
+    req.pop("seed")
+    return (json.dumps(req, sort_keys=True, default=str), f"{cfg.task}/{cfg.policy}")
+
+
+def _eval_groups(cfg: CellConfig) -> Tuple[str, ...]:
+    """What a cell's evaluation cost per episode is looked up by: the same task, policy,
+    perturbation and speed, then the same task and policy (a Cup Stack episode of diffusion costs
+    several times a Can one, so one folder-wide mean misleads)."""
+    return (f"{cfg.task}/{cfg.policy}/{cfg.eval.perturb.describe()}/{cfg.eval.speed}", f"{cfg.task}/{cfg.policy}")
+
+
+@dataclass
+class Costs:
+    """Per-unit costs measured by the finished cells of a folder, grouped (:func:`_train_groups`,
+    :func:`_eval_groups`); a pending cell takes the mean of its most alike group that has a
+    measurement, else the folder's mean, else the budget's model. Training is costed per optimizer
+    step where a cell's length is known beforehand (:func:`planned_steps`), since one budget's
+    cells differ several-fold in length (e.g. alpha = 1 trains 4x the steps of alpha = 0.2)."""
+
+    budget: Budget
+    train: Dict[str, List[float]] = field(default_factory=dict)
+    step: Dict[str, List[float]] = field(default_factory=dict)  # seconds per waypoint training step
+    eval: Dict[str, List[float]] = field(default_factory=dict)
+
+    @property
+    def measured(self) -> bool:
+        return bool(self.train.get("*"))
+
+    def _look(self, table: Dict[str, List[float]], groups: Tuple[str, ...], fallback: Optional[float]) -> Optional[float]:
+        for g in groups + ("*",):
+            if table.get(g):
+                return float(np.mean(table[g]))
+        return fallback
+
+    def train_s(self, cfg: CellConfig, steps: Optional[int] = None) -> float:
+        per_step = self._look(self.step, _train_groups(cfg), None) if steps else None
+        if per_step is not None:
+            return per_step * steps
+        return self._look(self.train, _train_groups(cfg), self.budget.est_train_s)
+
+    def eval_s_per_episode(self, cfg: CellConfig) -> float:
+        return self._look(self.eval, _eval_groups(cfg), self.budget.est_eval_s_per_episode)
+
+
+def planned_steps(cfg: CellConfig, dataset: str) -> Optional[int]:
+    """A waypoint cell's training length in optimizer steps, known before it runs: ``optim.steps``,
+    else its epochs over the samples its dataset gives at its alpha (the trainer's
+    :func:`~sphinx_lab.trainer.total_steps`); None for other policies, or while the dataset is not made."""
+    from sphinx_lab.data.waypoint_dataset import count_samples
+    from sphinx_lab.trainer import batch_order, total_steps
+
+    if cfg.policy != "waypoint":
+        return None
+    optim = cfg.train.optim
+    if optim.steps is not None:
+        return int(optim.steps)
+    if not dataset or not dataset_done_path(dataset).exists():
+        return None
+    try:
+        n = count_samples(dataset, cfg.train.data)
+    except (OSError, SphinxLabError):  # unreadable here: the training reports it; the estimate falls back
+        return None
+    return total_steps(optim, len(batch_order(n, optim.batch_size, 0, 0)))
+
+
+def measured_costs(out: Path, budget: Budget) -> Costs:
+    """The costs measured by finished cells in ``out`` (see :class:`Costs`)."""
+    costs = Costs(budget)
+    for p in Path(out).glob("cells/*/seed*/eval.json"):
+        try:
+            r = io.read_json(p)
+            t = r.get("timing", {})
+            conf = p.parent / "config.json"
+            groups: Tuple[Tuple[str, ...], Tuple[str, ...]] = ((), ())
+            policy = None
+            if conf.exists():
+                cfg = CellConfig.from_dict(io.read_json(conf)["cell"])
+                groups, policy = (_train_groups(cfg), _eval_groups(cfg)), cfg.policy
+            if r.get("num_episodes") and not r.get("reused_episodes"):  # copied episodes cost nothing
+                for g in groups[1] + ("*",):
+                    costs.eval.setdefault(g, []).append(float(t["eval_s"]) / r["num_episodes"])
+            if not r.get("train_shared_from"):  # a cell that evaluated another's model cost no training
+                for g in groups[0] + ("*",):
+                    costs.train.setdefault(g, []).append(float(t["train_s"]))
+                ran = r.get("train_result", {}).get("steps")
+                if policy == "waypoint" and isinstance(ran, int) and ran > 0:
+                    for g in groups[0] + ("*",):
+                        costs.step.setdefault(g, []).append(float(t["train_s"]) / ran)
+        except Exception:
+            continue
+    return costs
+
+
+def fmt_s(s: float) -> str:
+    s = float(s)
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.1f} min"
+    return f"{s / 3600:.1f} h"
