@@ -9,6 +9,7 @@ per cell and per optimizer step, evaluation seconds per episode, grouped by what
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,10 +72,11 @@ class Costs:
         return self._look(self.eval, _eval_groups(cfg), self.budget.est_eval_s_per_episode)
 
 
-def planned_steps(cfg: CellConfig, dataset: str) -> Optional[int]:
+def planned_steps(cfg: CellConfig, dataset: str, counts: Optional[Dict[Tuple[str, str], int]] = None) -> Optional[int]:
     """A waypoint cell's training length in optimizer steps, known before it runs: ``optim.steps``,
     else its epochs over the samples its dataset gives at its alpha (the trainer's
-    :func:`~sphinx_lab.trainer.total_steps`); None for other policies, or while the dataset is not made."""
+    :func:`~sphinx_lab.trainer.total_steps`); None for other policies, or while the dataset is not made.
+    ``counts``: sample counts by (dataset, data config) already read, shared by one plan's calls."""
     from sphinx_lab.data.waypoint_dataset import count_samples
     from sphinx_lab.trainer import batch_order, total_steps
 
@@ -85,11 +87,14 @@ def planned_steps(cfg: CellConfig, dataset: str) -> Optional[int]:
         return int(optim.steps)
     if not dataset or not dataset_done_path(dataset).exists():
         return None
-    try:
-        n = count_samples(dataset, cfg.train.data)
-    except (OSError, SphinxLabError):  # unreadable here: the training reports it; the estimate falls back
-        return None
-    return total_steps(optim, len(batch_order(n, optim.batch_size, 0, 0)))
+    key = (str(dataset), json.dumps(dataclasses.asdict(cfg.train.data), sort_keys=True, default=str))
+    counts = {} if counts is None else counts
+    if key not in counts:  # the plan's table and its estimate ask for every cell: one read per dataset and config
+        try:
+            counts[key] = count_samples(dataset, cfg.train.data)
+        except (OSError, SphinxLabError):  # unreadable here: the training reports it; the estimate falls back
+            return None
+    return total_steps(optim, len(batch_order(counts[key], optim.batch_size, 0, 0)))
 
 
 def measured_costs(out: Path, budget: Budget) -> Costs:
@@ -109,11 +114,11 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
                 for g in groups[1] + ("*",):
                     costs.eval.setdefault(g, []).append(float(t["eval_s"]) / r["num_episodes"])
             if not r.get("train_shared_from"):  # a cell that evaluated another's model cost no training
+                ran = r.get("train_result", {}).get("steps")
+                per_step = policy == "waypoint" and isinstance(ran, int) and ran > 0
                 for g in groups[0] + ("*",):
                     costs.train.setdefault(g, []).append(float(t["train_s"]))
-                ran = r.get("train_result", {}).get("steps")
-                if policy == "waypoint" and isinstance(ran, int) and ran > 0:
-                    for g in groups[0] + ("*",):
+                    if per_step:
                         costs.step.setdefault(g, []).append(float(t["train_s"]) / ran)
         except Exception:
             continue

@@ -280,15 +280,18 @@ class Plan:
         return dataset_done_path(path).exists()
 
 
-def estimate(plan: Plan, workers: int) -> Dict[str, float]:
-    """Estimated seconds of the pending work: generation, training, evaluation, and wall time."""
+def estimate(plan: Plan, workers: int, counts: Optional[Dict[Tuple[str, str], int]] = None) -> Dict[str, float]:
+    """Estimated seconds of the pending work: generation, training, evaluation, and wall time
+    (``counts``: the datasets' sample counts already read, see :func:`planned_steps`)."""
     c = measured_costs(plan.out, plan.budget)
     gen = sum(r["demos"] * plan.budget.est_gen_s_per_demo for p, r in plan.datasets.items() if not plan.dataset_done(p))
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
     recorded = models_root(plan.out)
     trained = {p.stem for p in recorded.glob("*.json")} if recorded.exists() else set()
     models = {cl.cfg.model_key(): cl for cl in pending if cl.cfg.model_key() not in trained}
-    lengths = {k: planned_steps(cl.cfg, plan.cell_dataset.get(cl.key, "")) if c.step else None for k, cl in models.items()}
+    lengths = {
+        k: planned_steps(cl.cfg, plan.cell_dataset.get(cl.key, ""), counts) if c.step else None for k, cl in models.items()
+    }
     each = [c.train_s(cl.cfg, lengths[k]) for k, cl in models.items()]
     train = sum(each)
     ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
@@ -300,6 +303,7 @@ def estimate(plan: Plan, workers: int) -> Dict[str, float]:
 
 def describe_plan(plan: Plan, workers: int) -> str:
     """The grid as text (cells x seeds with status) and the estimated cost."""
+    counts: Dict[Tuple[str, str], int] = {}  # each dataset's samples, read once for the table and the estimate
     ab, b = plan.ablation, plan.budget
     lines = [
         f"ablation '{ab.name}' — budget '{b.name}' (preset {b.preset}, "
@@ -321,9 +325,9 @@ def describe_plan(plan: Plan, workers: int) -> str:
             st = f"not run ({cfg.not_run_reason or 'not runnable'})"
         else:
             st = " ".join(f"{c.seed}:{'done' if plan.done(c) else 'todo'}" for c in cs)
-        steps = planned_steps(cfg, plan.cell_dataset.get(cs[0].key, ""))  # '?': known once its dataset is made
+        steps = planned_steps(cfg, plan.cell_dataset.get(cs[0].key, ""), counts)  # '?': known once its dataset is made
         lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f} {steps or '?':>6}  {st}")
-    e = estimate(plan, workers)
+    e = estimate(plan, workers, counts)
     runnable = [c for c in plan.cells if c.cfg.runnable]
     todo = [c for c in runnable if not plan.done(c)]
     lines.append(
