@@ -170,7 +170,7 @@ def main(cfg: BenchConfig) -> dict:
     dest = ROOT / (cfg.result or f"benchmarks/results/ablation_{cfg.ablation}_{cfg.budget}.json")
     io.write_json(dest, res)
     if (out / "report.md").exists():  # the report, its CSVs and plots, and cells.json (restorable)
-        keep(out, ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}", root=ROOT)
+        keep(abl, out, ROOT / "benchmarks" / "results" / f"{cfg.ablation}_{cfg.budget}", root=ROOT)
     print(json.dumps({k: res[k] for k in ("rc", "wall_s", "meets_target", "work_s", "generation_wall_span_s")}, indent=2))
     print(f"report: {out / 'report.md'}; numbers: {dest}")
     return res

@@ -1,6 +1,7 @@
-"""Keep an ablation run's results in the repository: copy its report (``report.md``, the CSVs, the
-plots) from ``runs/ablations/<name>/<budget>/`` to ``benchmarks/results/<name>_<budget>/`` and
-write ``cells.json`` there, one record per finished cell and seed, with the parts of its
+"""Keep an ablation run's results in the repository: render its report (``report.md``, the CSVs, the
+plots) from the cells of ``runs/ablations/<name>/<budget>/`` into ``benchmarks/results/<name>_<budget>/``,
+with a closing command that rebuilds it from the kept cells, and write ``cells.json`` there, one
+record per finished cell and seed, with the parts of its
 ``eval.json`` the docs quote (successes, failure reasons, steps per mode, time to success,
 training steps and time per phase, whether the model was shared), its perturbation and its
 cell config (:mod:`sphinx_lab.ablation.kept`). ``ablations.run --restore-from`` reads it back.
@@ -36,11 +37,17 @@ class SaveConfig:
     """Where the results folder <name>_<budget>/ goes."""
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def main(cfg: SaveConfig) -> Path:
+    sys.path.insert(0, str(ROOT))  # the ablations package lives at the repository root, beside scripts/
+    import ablations
+
     src = Path(cfg.src or f"runs/ablations/{cfg.name}/{cfg.budget}")
     dst = Path(cfg.dst) / f"{cfg.name}_{cfg.budget}"
     try:
-        n = keep(src, dst, root=Path.cwd())
+        n = keep(ablations.get(cfg.name), src, dst, root=Path.cwd())
     except SphinxLabError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

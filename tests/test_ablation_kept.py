@@ -47,7 +47,7 @@ def swept(tmp_path, monkeypatch):
     ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     rep = ab.write_report(abl, plan.out)
     kept = tmp_path / "kept"
-    assert keep(plan.out, kept) == 3
+    assert keep(abl, plan.out, kept) == 3
     return abl, budget, plan, rep, kept
 
 
@@ -76,21 +76,21 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     assert res["ran"] == [] and TRAINED == []
     # restoring again leaves the finished cells alone; keeping the restored folder keeps the source
     assert restore(kept, abl, abl.budget("smoke"), tmp_path / "b", tmp_path / "datasets") == []
-    keep(tmp_path / "b", tmp_path / "kept2")
+    keep(abl, tmp_path / "b", tmp_path / "kept2")
     recs = io.read_json(tmp_path / "kept2" / "cells.json")["cells"]
     assert all(r["restored_from"] == str(kept / "cells.json") for r in recs.values())
     # kept with a root: the folders inside it are named relative to it, the others as they are
-    keep(tmp_path / "b", tmp_path / "kept3", root=tmp_path)
+    keep(abl, tmp_path / "b", tmp_path / "kept3", root=tmp_path)
     kept3 = io.read_json(tmp_path / "kept3" / "cells.json")
     assert kept3["source"] == "b"
     # so are the evaluation folders that episodes were copied from
     ev_path = plan.out / "cells" / "drawer-sphinx-az30" / "seed0" / "eval.json"
     io.write_json(ev_path, {**io.read_json(ev_path), "reused_episodes": {str(tmp_path / "other" / "eval"): 2}})
-    keep(plan.out, tmp_path / "kept5", root=tmp_path)
+    keep(abl, plan.out, tmp_path / "kept5", root=tmp_path)
     rec5 = io.read_json(tmp_path / "kept5" / "cells.json")["cells"]["drawer-sphinx-az30/seed0"]
     assert rec5["reused_episodes"] == {str(Path("other") / "eval"): 2}
     assert {r["restored_from"] for r in kept3["cells"].values()} == {str(Path("kept") / "cells.json")}
-    keep(tmp_path / "b", tmp_path / "kept4", root=tmp_path / "b")
+    keep(abl, tmp_path / "b", tmp_path / "kept4", root=tmp_path / "b")
     assert io.read_json(tmp_path / "kept4" / "cells.json")["source"] == "."
     assert {r["restored_from"] for r in io.read_json(tmp_path / "kept4" / "cells.json")["cells"].values()} == {
         str(kept / "cells.json")
@@ -115,7 +115,7 @@ def test_a_report_of_restored_cells_names_their_budget_and_machine_not_todays(sw
     text = Path(ab.write_report(abl, tmp_path / "c")["report"]).read_text()
     assert "Machine: not recorded" in text and "Budget `smoke`" in text
     # a kept folder re-kept from a restored one keeps what measured it
-    keep(tmp_path / "b", tmp_path / "kept_again")
+    keep(abl, tmp_path / "b", tmp_path / "kept_again")
     assert io.read_json(tmp_path / "kept_again" / "cells.json")["machine"] == measured
 
 
@@ -140,24 +140,29 @@ def test_the_machine_sentence_names_every_measuring_machine_and_admits_unnamed_r
     assert _machine_text(*measured_machines({"restored": [{"machine": None}]})).startswith("Machine: not recorded")
 
 
-def test_keep_names_no_single_machine_for_cells_that_several_measured(tmp_path):
+def test_keep_names_no_single_machine_for_cells_that_several_measured(swept, tmp_path):
+    abl, _, plan, _, _ = swept
     a = {"cpu": "CPU A", "cores": 2}
-    src, dst = tmp_path / "src", tmp_path / "kept"
-    src.mkdir()
-    (src / "report.md").write_text("# report\n")
+    src, dst = plan.out, tmp_path / "kept_machines"
+    session = io.read_json(src / "sweep.json")["sessions"][-1]
     io.write_json(dst / "cells.json", {"machine": a, "cells": {}})  # kept earlier, on machine A
     # resumed on machine B: the kept head must not go on claiming A (nor B) for every cell
-    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}, {"machine": {**a, "cpu": "CPU B"}}]})
-    keep(src, dst)
+    sweep = io.read_json(src / "sweep.json")
+    two = [{**session, "machine": a}, {**session, "machine": {**a, "cpu": "CPU B"}}]
+    io.write_json(src / "sweep.json", {**sweep, "sessions": two})
+    keep(abl, src, dst)
     assert "machine" not in io.read_json(dst / "cells.json")
     # one machine beside restored cells that name none: not claimed either
-    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}], "restored": [{"machine": None}]})
-    keep(src, dst)
+    io.write_json(src / "sweep.json", {**sweep, "sessions": [{**session, "machine": a}], "restored": [{"machine": None}]})
+    keep(abl, src, dst)
     assert "machine" not in io.read_json(dst / "cells.json")
     # one machine and nothing else: that one
-    io.write_json(src / "sweep.json", {"sessions": [{"machine": a}]})
-    keep(src, dst)
+    io.write_json(src / "sweep.json", {**sweep, "sessions": [{**session, "machine": a}]})
+    keep(abl, src, dst)
     assert io.read_json(dst / "cells.json")["machine"] == a
+    with pytest.raises(ab.AblationError, match="has no cell results"):  # nothing to keep: nothing written
+        keep(abl, tmp_path / "empty", tmp_path / "kept_empty")
+    assert not (tmp_path / "kept_empty").exists()
 
 
 def test_path_inside_names_a_folder_from_its_root_or_not_at_all(tmp_path):
@@ -213,6 +218,13 @@ def test_a_kept_reports_rebuild_command_works_in_a_clone_from_the_kept_cells(swe
     (line,) = [ln for ln in (kept / "report.md").read_text().splitlines() if "Rebuild this report" in ln]
     cmd = re.search(r"`python -m ablations\.run ([^`]+)`", line).group(1).split()
     assert str(plan.out) not in line and cmd[cmd.index("--restore-from") + 1] == str(kept)
+
+    # the kept report is the sweep's own, rendered from the same cells, but for that one sentence
+    def others(path):
+        return [ln for ln in Path(path).read_text().splitlines() if "Rebuild this report" not in ln]
+
+    assert others(kept / "report.md") == others(rep["report"])
+    assert sorted(p.name for p in kept.glob("*.png")) == sorted(p.name for p in plan.out.glob("*.png"))
     monkeypatch.chdir(tmp_path)
     assert run_cli.main(cmd) == 0
     assert _table(tmp_path / "runs" / "kept" / "ood_smoke" / "report.md") == _table(Path(rep["report"]))

@@ -1,8 +1,8 @@
 """Kept results: an ablation run's measurements saved in the repository, and read back into a sweep.
 
 A sweep's folder (``runs/ablations/<name>/<budget>``) holds trained models and is not committed.
-:func:`keep` copies what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
-its CSVs and plots, and ``cells.json`` (one record per finished cell and seed: its cell config,
+:func:`keep` writes what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
+its CSVs and plots (rendered from the sweep's cells), and ``cells.json`` (one record per finished cell and seed: its cell config,
 successes, failure reasons, steps, time to success, training steps, time and final losses, its perturbation),
 and the budget and machine of the run that measured them.
 
@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
-import shutil
 import time
 from pathlib import Path
 from typing import Any, Dict, List
@@ -28,6 +26,7 @@ from typing import Any, Dict, List
 from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.grid import Ablation, AblationError, Budget
+from sphinx_lab.ablation.report import write_report
 from sphinx_lab.ablation.sweep import make_plan, measured_machines
 from sphinx_lab.config import config_diff
 
@@ -41,31 +40,30 @@ PATHS = ("train_shared_from", "restored_from")
 ``keep``'s ``root`` when inside it."""
 
 
-def keep(src, dst, root=None) -> int:
-    """Copy the report files of sweep folder ``src`` into ``dst`` and write ``dst/cells.json``.
+def keep(ablation: Ablation, src, dst, root=None) -> int:
+    """Write the report of ``ablation``'s sweep folder ``src`` (``report.md``, the CSVs, the plots)
+    into ``dst``, and ``dst/cells.json``.
 
-    ``root`` (the script passes its working directory, the repository): paths inside it are
-    kept relative to it, so the file names the same folders in any clone; other paths (scratch
-    folders) are kept as they are. Returns the number of finished cell-seeds kept."""
+    The kept report is rendered from ``src``'s cells, as ``--report-only`` would, except for its
+    closing sentence: the sweep folder holds trained models and is not in the repository, so it
+    names the command that restores the kept cells instead (:func:`kept_rebuild_sentence`).
+    ``root`` (the script passes its working directory, the repository): paths inside it are kept
+    relative to it, so the files name the same folders in any clone; other paths (scratch folders)
+    are kept as they are. Returns the number of finished cell-seeds kept."""
     src, dst = Path(src), Path(dst)
 
     def portable(path: str) -> str:
         inside = io.path_inside(path, root) if root is not None else None
         return str(inside) if inside is not None else str(path)
 
-    if not (src / "report.md").exists():
-        raise AblationError(f"{src} has no report.md; run the ablation (or `--report-only`) into it first")
-    dst.mkdir(parents=True, exist_ok=True)
+    if not (src / "cells").is_dir():
+        raise AblationError(f"{src} has no cell results; run `python -m ablations.run {ablation.name}` into it first")
     sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
     old = dst / "cells.json"
     before = io.read_json(old) if old.exists() else {}
     budget = sweep.get("budget", {}).get("name") or before.get("budget")
-    for p in sorted(src.glob("*")):
-        if p.name == "report.md" and budget:
-            io.write_text(dst / p.name, kept_rebuild_hint(p.read_text(), budget, portable(str(dst))))
-        elif p.suffix in (".md", ".csv", ".png") and p.is_file():
-            with io.atomic_path(str(dst / p.name)) as tmp:
-                shutil.copyfile(p, tmp)
+    rebuild = kept_rebuild_sentence(ablation.name, budget, portable(str(dst))) if budget else None
+    write_report(ablation, src, root=root, dest=dst, rebuild=rebuild)
     cells: Dict[str, Any] = {}
     for d in sorted(src.glob("cells/*/seed*")):
         if not (d / "done").exists():
@@ -98,22 +96,13 @@ def keep(src, dst, root=None) -> int:
     return len(cells)
 
 
-_REBUILD = re.compile(r"Rebuild this report with `python -m ablations\.run (\S+) --report-only --out [^`]+`\.")
-
-
-def kept_rebuild_hint(report: str, budget: str, kept_dir: str) -> str:
-    """``report`` with its rebuild command pointed at the kept cells: the sweep folder it names holds
-    trained models and is not in the repository, while ``--restore-from kept_dir`` works in any clone
-    (into a scratch folder of its own, ``runs/kept/<name>_<budget>``, so no sweep folder is touched)."""
-
-    def hint(m: re.Match) -> str:
-        name = m.group(1)
-        return (
-            f"Rebuild this report's tables from the kept cells with `python -m ablations.run {name} --budget {budget} "
-            f"--restore-from {kept_dir} --report-only --out runs/kept/{name}_{budget}`."
-        )
-
-    return _REBUILD.sub(hint, report)
+def kept_rebuild_sentence(name: str, budget: str, kept_dir: str) -> str:
+    """A kept report's closing sentence: ``--restore-from kept_dir`` works in any clone (into a
+    scratch folder of its own, ``runs/kept/<name>_<budget>``, so no sweep folder is touched)."""
+    return (
+        f"Rebuild this report's tables from the kept cells with `python -m ablations.run {name} --budget {budget} "
+        f"--restore-from {kept_dir} --report-only --out runs/kept/{name}_{budget}`."
+    )
 
 
 def _as_json(cfg: CellConfig) -> Dict[str, Any]:

@@ -87,10 +87,18 @@ def axis_columns(ablation: Ablation) -> List[str]:
     return [f"axis_{a.name}" for a in ablation.axes]
 
 
-def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], finished: Optional[List[Finished]] = None) -> None:
+def write_csv(
+    ablation: Ablation,
+    out: Path,
+    results: Dict[str, CellResult],
+    finished: Optional[List[Finished]] = None,
+    dest: Optional[Path] = None,
+) -> None:
     """``results.csv``: one row per finished (cell, seed); ``summary.csv``: one row per grid point.
     Every column name is unique, so ``csv.DictReader`` reads every value. ``finished``: the
-    folders' files, if the caller has read them (:func:`read_finished`)."""
+    folders' files, if the caller has read them (:func:`read_finished`); ``dest``: where the two
+    files go (default ``out``)."""
+    dest = out if dest is None else dest
     by_cell = finished_by_cell(out, finished)
     buf = _io.StringIO()
     w = csv.writer(buf)
@@ -139,7 +147,7 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], fin
                     "" if r.paper is None else r.paper,
                 ]
             )
-    io.write_text(out / "results.csv", buf.getvalue())
+    io.write_text(dest / "results.csv", buf.getvalue())
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(
@@ -176,7 +184,7 @@ def write_csv(ablation: Ablation, out: Path, results: Dict[str, CellResult], fin
                 "" if r.paper is None else r.paper,
             ]
         )
-    io.write_text(out / "summary.csv", buf.getvalue())
+    io.write_text(dest / "summary.csv", buf.getvalue())
 
 
 def _total_steps(steps) -> int:
@@ -410,19 +418,27 @@ def _machine_text(machines: List[Dict[str, Any]], unnamed: int = 0) -> str:
     return txt
 
 
-def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[str, Any]:
+def write_report(
+    ablation: Ablation, out, root: Optional[Path] = None, dest=None, rebuild: Optional[str] = None
+) -> Dict[str, Any]:
     """Rebuild ``report.md``, ``results.csv``, ``summary.csv`` and the plots from ``out``'s cell
-    folders (``root``: the folder kept sources are named from, see :func:`_kept_text`)."""
+    folders (``root``: the folder kept sources are named from, see :func:`_kept_text`).
+
+    ``dest``: the folder the files go to (default ``out``; :func:`~sphinx_lab.ablation.kept.keep`
+    writes a kept copy so). ``rebuild``: the report's closing sentence, how to rebuild it (default:
+    ``--report-only`` on ``out``)."""
     out = Path(out)
+    dest = out if dest is None else Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
     if not (out / "cells").exists():
         raise AblationError(
             f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first (or pass the --out it used)"
         )
     finished = read_finished(out)  # read once, for the results, the CSV, the protocol and the tables
     results = collect(ablation, out, finished)
-    write_csv(ablation, out, results, finished)
-    bars = plot_bars(ablation, out, results)
-    curve = plot_curve(ablation, out, results)
+    write_csv(ablation, out, results, finished, dest=dest)
+    bars = plot_bars(ablation, dest, results)
+    curve = plot_curve(ablation, dest, results)
     md = [f"# Ablation `{ablation.name}`", "", ablation.description, ""]
     if ablation.table.title:
         md += [f"**{ablation.table.title}** — success rate %, ours mean ± std over seeds (paper's number).", ""]
@@ -451,11 +467,12 @@ def write_report(ablation: Ablation, out, root: Optional[Path] = None) -> Dict[s
     plots = [p for p in (bars, curve) if p is not None]
     if plots:
         md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
+    if rebuild is None:
+        rebuild = f"Rebuild this report with `python -m ablations.run {ablation.name} --report-only --out {out}`."
     md += [
         "Files: `results.csv` (one row per cell and seed), `summary.csv` (one row per cell), "
-        "`cells/<cell>/seed<k>/` (config.json, train/, eval.json, done). Rebuild this report with "
-        f"`python -m ablations.run {ablation.name} --report-only --out {out}`.",
+        f"`cells/<cell>/seed<k>/` (config.json, train/, eval.json, done). {rebuild}",
         "",
     ]
-    io.write_text(out / "report.md", "\n".join(md))
-    return {"report": str(out / "report.md"), "results": results, "checks": checks, "plots": [str(p) for p in plots]}
+    io.write_text(dest / "report.md", "\n".join(md))
+    return {"report": str(dest / "report.md"), "results": results, "checks": checks, "plots": [str(p) for p in plots]}
