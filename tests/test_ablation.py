@@ -12,6 +12,7 @@ import os
 import statistics
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import failing_cell, fake_cell, fake_dataset
 
@@ -423,13 +424,25 @@ def test_report_shows_not_run_never_a_number(tmp_path):
     assert rows["SPHINX"][0] == "50.0 [9–91] (paper 93.5)" and rows["SPHINX"][1] == "— (paper 86.5)"
 
 
-def test_alpha_curve_plot(tmp_path):
+def test_alpha_curve_plot(tmp_path, monkeypatch):
+    import matplotlib.axes
+
     abl = ablations.get("alpha_sweep")
     out = tmp_path / "out"
     for c in ab.expand(abl, abl.budget("smoke"), seeds=1):
         _save_cell(out, c.name, 0, c.cfg, int(2 * min(1.0, c.cfg.alpha + 0.3)), 2)
+    drawn = []
+    real = matplotlib.axes.Axes.errorbar
+    monkeypatch.setattr(matplotlib.axes.Axes, "errorbar", lambda ax, x, y, **kw: drawn.append((x, y, kw)) or real(ax, x, y, **kw))
     rep = ab.write_report(abl, out)
     assert any(p.endswith("alpha_curve.png") for p in rep["plots"])
+    # one seed of 2 episodes per point: no spread over seeds, so each point's bar is its Wilson 95 %
+    # interval, derived by hand: 0/2 -> [0, 65.8], 1/2 -> [9.5, 90.5], 2/2 -> [34.2, 100] (% below, above the mean)
+    hand = {0.0: (0.0, 65.76), 50.0: (40.55, 40.55), 100.0: (65.76, 0.0)}
+    (xs, ys, kw), *more = drawn
+    assert not more and len(xs) == 5
+    for y, (below, above) in zip(ys, np.asarray(kw["yerr"]).T):
+        assert (below, above) == pytest.approx(hand[y], abs=0.01)
     assert Path(out / "alpha_curve.png").read_bytes()[:4] == b"\x89PNG"
     md = (out / "report.md").read_text()
     assert "(paper n/a)" in md and "(paper 77.5)" in md

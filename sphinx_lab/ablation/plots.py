@@ -6,8 +6,11 @@ Both read :class:`~sphinx_lab.ablation.results.CellResult` s; the report calls t
 from __future__ import annotations
 
 import itertools
+
 from pathlib import Path
 from typing import Dict, Optional
+
+import numpy as np
 
 from sphinx_lab import io
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation
@@ -22,7 +25,8 @@ def save_fig(fig, path: Path) -> None:
 
 
 def plot_bars(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> Optional[Path]:
-    """Grouped bars (mean ± std over seeds) per panel, paper numbers as black diamonds."""
+    """Grouped bars (mean ± std over seeds; a one-seed bar: its Wilson 95 % interval) per panel,
+    paper numbers as black diamonds."""
     if ablation.bars is None:
         return None
     import matplotlib
@@ -54,7 +58,7 @@ def plot_bars(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
                         x,
                         r.mean,
                         width * 0.95,
-                        yerr=r.std if len(r.rates) > 1 else None,
+                        yerr=[[r.error_bar[0]], [r.error_bar[1]]],
                         capsize=3,
                         color=colors[hi % len(colors)],
                         label=hm.label if xi == 0 else None,
@@ -98,7 +102,7 @@ def plot_bars(ablation: Ablation, out: Path, results: Dict[str, CellResult]) -> 
                 labels.append(l)
     fig.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=8, bbox_to_anchor=(0.5, 1.08))
     extra = (" (" + ", ".join(f"{a}={ablation.axis(a).get(v).label}" for a, v in fixed.items()) + ")") if fixed else ""
-    fig.suptitle(f"{ablation.name}: mean ± std over seeds{extra}", y=1.14, fontsize=10)
+    fig.suptitle(f"{ablation.name}: mean ± std over seeds (one seed: Wilson 95 %){extra}", y=1.14, fontsize=10)
     path = out / "bars.png"
     save_fig(fig, path)
     plt.close(fig)
@@ -130,10 +134,10 @@ def plot_curve(ablation: Ablation, out: Path, results: Dict[str, CellResult]) ->
                 if r.rates:
                     xs.append(float(get_field(ablation.probe([xm]), xfield)))
                     ys.append(r.mean)
-                    es.append(r.std)
+                    es.append(r.error_bar)
             if xs:
                 lab = " · ".join([axis_label(ablation, lax, lm.name, results)] + [m.label for m in other_combo])
-                ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=lab)
+                ax.errorbar(xs, ys, yerr=np.array(es).T, marker="o", capsize=3, label=lab)  # (2, points): below, above
     if curve.mark is not None:
         ax.axvline(curve.mark, color="gray", linestyle=":", linewidth=1)
     ax.set_xlabel(curve.label or xfield)
@@ -144,7 +148,9 @@ def plot_curve(ablation: Ablation, out: Path, results: Dict[str, CellResult]) ->
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     else:
         ax.legend(fontsize=8)
-    ax.set_title(f"{ablation.name}: success vs {curve.label or xfield} (mean ± std over seeds)", fontsize=10)
+    ax.set_title(
+        f"{ablation.name}: success vs {curve.label or xfield}\n(mean ± std over seeds; one seed: Wilson 95 %)", fontsize=9
+    )
     path = out / f"{xax}_curve.png"
     save_fig(fig, path)
     plt.close(fig)

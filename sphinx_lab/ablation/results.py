@@ -43,6 +43,15 @@ class CellResult:
         """Sample standard deviation over seeds (0 with one seed), in %."""
         return float(np.std(self.rates, ddof=1)) * 100 if len(self.rates) > 1 else 0.0
 
+    @property
+    def error_bar(self) -> Tuple[float, float]:
+        """How far the plotted bar reaches below and above :attr:`mean`, in %: the std over seeds
+        each way, or with one seed the Wilson 95 % interval over its episodes, as the table shows."""
+        if len(self.rates) == 1:
+            lo, hi = wilson(self.successes, self.episodes)
+            return self.mean - 100 * lo, 100 * hi - self.mean
+        return self.std, self.std
+
     def text(self, with_paper: bool = True) -> str:
         if self.status == "not run":
             ours = "not run"
