@@ -6,7 +6,6 @@ Both read :class:`~sphinx_lab.ablation.results.CellResult` s; the report calls t
 from __future__ import annotations
 
 import itertools
-
 from pathlib import Path
 from typing import Dict, Optional
 
