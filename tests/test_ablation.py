@@ -282,6 +282,42 @@ def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
     assert e["eval_s"] == pytest.approx(dp3.eval.episodes * 4.0)
 
 
+def test_a_model_trained_elsewhere_is_costed_once_at_its_own_training_time(tmp_path):
+    """A restored or shared cell records no training time of its own (``train_s`` 0), but its
+    ``train_result`` says what training its model took where it ran: that counts once per model, and
+    never again for a model a cell of this folder trained. A hybrid cell's seeds sit in each phase's
+    config, so the same training at another seed is still found."""
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={})  # every method, SPHINX with distractor demos too
+    cells = {(c.name, c.cfg.seed): c for c in ab.expand(abl, budget, seeds=2, tasks=["cup_stack"])}
+    out = tmp_path / "out"
+
+    def save(name, seed, train_s, shared=None, wall_s=None):
+        d = out / "cells" / name / f"seed{seed}"
+        io.write_json(d / "config.json", {"cell": cells[(name, seed)].cfg.to_dict(), "dataset": "x.h5"})
+        ev = ab.normalise_eval(
+            {"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0
+        )
+        if shared:
+            ev["train_shared_from"] = str(shared)
+        io.write_json(d / "eval.json", ev)
+        io.write_json(d / "done", {})
+
+    elsewhere = tmp_path / "scratch" / "cells" / "cup_stack-sphinx_dd-in_dist" / "seed0" / "train"
+    save("cup_stack-sphinx_dd-in_dist", 0, 0.0, shared=elsewhere, wall_s=5000.0)  # restored: trained elsewhere
+    save("cup_stack-sphinx_dd-az30", 0, 0.0, shared=elsewhere, wall_s=5000.0)  # the same model again
+    save("cup_stack-sphinx-in_dist", 0, 1000.0, wall_s=990.0)  # trained here
+    here = out / "cells" / "cup_stack-sphinx-in_dist" / "seed0" / "train"
+    save("cup_stack-sphinx-az30", 0, 0.0, shared=here, wall_s=990.0)  # shares the model trained here
+    costs = ab.measured_costs(out, budget)
+    assert sorted(costs.train["*"]) == [1000.0, 5000.0]
+    assert costs.train["cup_stack/hybrid"] and sorted(costs.train["cup_stack/hybrid"]) == [1000.0, 5000.0]
+    # seed 1 of the distractor-demo training costs what its seed 0 did, not the hybrid mean of 3000
+    assert cells[("cup_stack-sphinx_dd-in_dist", 1)].cfg.policy == "hybrid"
+    assert costs.train_s(cells[("cup_stack-sphinx_dd-in_dist", 1)].cfg) == pytest.approx(5000.0)
+    assert costs.train_s(cells[("cup_stack-sphinx-in_dist", 1)].cfg) == pytest.approx(1000.0)
+
+
 def _ten_steps_in_five_seconds(cfg, cell_dir, dataset):
     """A finished 'cell' that trained 10 steps in 5 s (0.5 s per step)."""
     n = cfg.eval.episodes

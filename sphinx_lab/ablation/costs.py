@@ -27,9 +27,16 @@ from sphinx_lab.errors import SphinxLabError
 def _train_groups(cfg: CellConfig) -> Tuple[str, ...]:
     """What a cell's training cost is looked up by, the most alike first: the same training but
     for its seed, then the same task and policy (e.g. another α or method of the same task)."""
-    req = cfg.model_request()
-    req.pop("seed")
-    return (json.dumps(req, sort_keys=True, default=str), f"{cfg.task}/{cfg.policy}")
+    return (json.dumps(_seedless(cfg.model_request()), sort_keys=True, default=str), f"{cfg.task}/{cfg.policy}")
+
+
+def _seedless(req):
+    """``req`` without its training seeds: the cell's own and, for a hybrid cell, each phase's
+    (flattened as ``train["waypoint.seed"]``, ``train["dense.seed"]``); the dataset's
+    ``data_seed`` stays."""
+    if isinstance(req, dict):
+        return {k: _seedless(v) for k, v in req.items() if str(k).rsplit(".", 1)[-1] != "seed"}
+    return req
 
 
 def _eval_groups(cfg: CellConfig) -> Tuple[str, ...]:
@@ -97,10 +104,26 @@ def planned_steps(cfg: CellConfig, dataset: str, counts: Optional[Dict[Tuple[str
     return total_steps(optim, len(batch_order(counts[key], optim.batch_size, 0, 0)))
 
 
+def _trained_in(out: Path, model: str) -> bool:
+    """Whether the model folder ``model`` (a ``train_shared_from``) is one that a cell of sweep
+    folder ``out`` trained itself: that cell's own timing counts it."""
+    parts = Path(model).parts
+    if len(parts) < 4 or parts[-4] != "cells":
+        return False
+    ev = Path(out, *parts[-4:-1], "eval.json")
+    return ev.exists() and not io.read_json(ev).get("train_shared_from")
+
+
 def measured_costs(out: Path, budget: Budget) -> Costs:
-    """The costs measured by finished cells in ``out`` (see :class:`Costs`)."""
+    """The costs measured by finished cells in ``out`` (see :class:`Costs`).
+
+    Each trained model counts once: where a cell of ``out`` trained it, its ``train_s``; where it
+    was trained elsewhere (a model shared from another sweep, or a restored kept cell), the
+    training's own ``wall_s`` as recorded in its ``train_result``. Without the second, a folder
+    whose slow cells were all restored would cost their seeds at its fast cells' mean."""
     costs = Costs(budget)
-    for p in Path(out).glob("cells/*/seed*/eval.json"):
+    elsewhere = set()  # models trained outside out, already counted
+    for p in sorted(Path(out).glob("cells/*/seed*/eval.json")):
         try:
             r = io.read_json(p)
             t = r.get("timing", {})
@@ -113,13 +136,21 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
             if r.get("num_episodes") and not r.get("reused_episodes"):  # copied episodes cost nothing
                 for g in groups[1] + ("*",):
                     costs.eval.setdefault(g, []).append(float(t["eval_s"]) / r["num_episodes"])
-            if not r.get("train_shared_from"):  # a cell that evaluated another's model cost no training
-                ran = r.get("train_result", {}).get("steps")
-                per_step = policy == "waypoint" and isinstance(ran, int) and ran > 0
-                for g in groups[0] + ("*",):
-                    costs.train.setdefault(g, []).append(float(t["train_s"]))
-                    if per_step:
-                        costs.step.setdefault(g, []).append(float(t["train_s"]) / ran)
+            tr = r.get("train_result", {})
+            model = r.get("train_shared_from")
+            if not model:
+                secs = float(t["train_s"])
+            elif model not in elsewhere and tr.get("wall_s") and not _trained_in(out, model):
+                elsewhere.add(model)
+                secs = float(tr["wall_s"])
+            else:  # evaluated a model whose training is counted where it ran in this folder, or already
+                continue
+            ran = tr.get("steps")
+            per_step = policy == "waypoint" and isinstance(ran, int) and ran > 0
+            for g in groups[0] + ("*",):
+                costs.train.setdefault(g, []).append(secs)
+                if per_step:
+                    costs.step.setdefault(g, []).append(secs / ran)
         except Exception:
             continue
     return costs
