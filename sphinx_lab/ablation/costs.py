@@ -151,7 +151,7 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
                 costs.train.setdefault(g, []).append(secs)
                 if per_step:
                     costs.step.setdefault(g, []).append(secs / ran)
-        except Exception:
+        except (OSError, ValueError, KeyError, TypeError, SphinxLabError):  # a torn or older file: the estimate goes without it
             continue
     return costs
 
