@@ -437,6 +437,7 @@ def test_report_from_saved_results(tmp_path, capsys):
 def test_report_only_without_results_is_a_clear_error(tmp_path, capsys):
     assert run_cli.main(["temporal_aug", "--report-only", "--out", str(tmp_path / "empty")]) == 2
     assert "has no cell results" in capsys.readouterr().err
+    assert not (tmp_path / "empty").exists()  # the refused report leaves no folder behind
 
 
 def test_report_shows_not_run_never_a_number(tmp_path):

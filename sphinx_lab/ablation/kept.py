@@ -2,9 +2,10 @@
 
 A sweep's folder (``runs/ablations/<name>/<budget>``) holds trained models and is not committed.
 :func:`keep` writes what the docs quote into ``benchmarks/results/<name>_<budget>/``: the report,
-its CSVs and plots (rendered from the sweep's cells), and ``cells.json`` (one record per finished cell and seed: its cell config,
-successes, failure reasons, steps, time to success, training steps, time and final losses, its perturbation),
-and the budget and machine of the run that measured them.
+its CSVs and plots (rendered from the sweep's cells), and ``cells.json`` (one record per finished
+cell and seed: its cell config, successes, failure reasons, steps, time to success, training
+steps, time and final losses, its perturbation), and the budget and machine of the run that
+measured them.
 
 :func:`restore` is the way back. It writes each kept record into a sweep folder as a finished
 cell (``config.json``, ``eval.json``, ``done``), so a later sweep can add the cells that are

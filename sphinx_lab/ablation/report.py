@@ -428,12 +428,12 @@ def write_report(
     writes a kept copy so). ``rebuild``: the report's closing sentence, how to rebuild it (default:
     ``--report-only`` on ``out``)."""
     out = Path(out)
-    dest = out if dest is None else Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
     if not (out / "cells").exists():
         raise AblationError(
             f"{out} has no cell results; run `python -m ablations.run {ablation.name}` first (or pass the --out it used)"
         )
+    dest = out if dest is None else Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
     finished = read_finished(out)  # read once, for the results, the CSV, the protocol and the tables
     results = collect(ablation, out, finished)
     write_csv(ablation, out, results, finished, dest=dest)
