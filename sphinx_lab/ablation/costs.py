@@ -104,14 +104,10 @@ def planned_steps(cfg: CellConfig, dataset: str, counts: Optional[Dict[Tuple[str
     return total_steps(optim, len(batch_order(counts[key], optim.batch_size, 0, 0)))
 
 
-def _trained_in(out: Path, model: str) -> bool:
-    """Whether the model folder ``model`` (a ``train_shared_from``) is one that a cell of sweep
-    folder ``out`` trained itself: that cell's own timing counts it."""
+def _tail(model: str) -> Tuple[str, ...]:
+    """A model folder's ``(<cell>, seed<k>)``, from its ``.../cells/<cell>/seed<k>/train`` path."""
     parts = Path(model).parts
-    if len(parts) < 4 or parts[-4] != "cells":
-        return False
-    ev = Path(out, *parts[-4:-1], "eval.json")
-    return ev.exists() and not io.read_json(ev).get("train_shared_from")
+    return tuple(parts[-3:-1]) if len(parts) >= 4 and parts[-4] == "cells" else ()
 
 
 def measured_costs(out: Path, budget: Budget) -> Costs:
@@ -122,10 +118,16 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
     training's own ``wall_s`` as recorded in its ``train_result``. Without the second, a folder
     whose slow cells were all restored would cost their seeds at its fast cells' mean."""
     costs = Costs(budget)
-    elsewhere = set()  # models trained outside out, already counted
+    records = []
     for p in sorted(Path(out).glob("cells/*/seed*/eval.json")):
         try:
-            r = io.read_json(p)
+            records.append((p, io.read_json(p)))
+        except (OSError, ValueError):  # a torn file: the estimate goes without it
+            continue
+    here = {(p.parent.parent.name, p.parent.name) for p, r in records if not r.get("train_shared_from")}  # trained in out
+    elsewhere = set()  # models trained outside out, already counted
+    for p, r in records:
+        try:
             t = r.get("timing", {})
             conf = p.parent / "config.json"
             groups: Tuple[Tuple[str, ...], Tuple[str, ...]] = ((), ())
@@ -140,7 +142,7 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
             model = r.get("train_shared_from")
             if not model:
                 secs = float(t["train_s"])
-            elif model not in elsewhere and tr.get("wall_s") and not _trained_in(out, model):
+            elif model not in elsewhere and tr.get("wall_s") and _tail(model) not in here:
                 elsewhere.add(model)
                 secs = float(tr["wall_s"])
             else:  # evaluated a model whose training is counted where it ran in this folder, or already
