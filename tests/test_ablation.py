@@ -318,6 +318,37 @@ def test_a_model_trained_elsewhere_is_costed_once_at_its_own_training_time(tmp_p
     assert costs.train_s(cells[("cup_stack-sphinx-in_dist", 1)].cfg) == pytest.approx(1000.0)
 
 
+def test_another_sweeps_model_with_one_of_our_cell_names_is_costed_as_trained_elsewhere(tmp_path):
+    """Models are told apart by where they are, not by their cell name alone: another sweep's
+    ``cells/<cell>/seed0/train`` is costed at its own training time even when this folder trained
+    a cell of the same name; once that other folder is gone, the name is all there is to go by."""
+    abl = ablations.get("ood")
+    budget = dataclasses.replace(abl.budget("smoke"), select={})  # every condition
+    cells = {(c.name, c.cfg.seed): c for c in ab.expand(abl, budget, seeds=1, tasks=["can"])}
+    out = tmp_path / "out"
+    name = "can-sphinx-in_dist"
+    other = tmp_path / "other_sweep" / "cells" / name / "seed0" / "train"
+    other.mkdir(parents=True)
+
+    def save(cell, train_s, shared=None, wall_s=None):
+        d = out / "cells" / cell / "seed0"
+        io.write_json(d / "config.json", {"cell": cells[(cell, 0)].cfg.to_dict(), "dataset": "x.h5"})
+        ev = ab.normalise_eval(
+            {"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0
+        )
+        if shared:
+            ev["train_shared_from"] = str(shared)
+        io.write_json(d / "eval.json", ev)
+        io.write_json(d / "done", {})
+
+    save(name, 100.0, wall_s=99.0)  # trained here
+    save("can-sphinx-az15", 0.0, shared=out / "cells" / name / "seed0" / "train", wall_s=99.0)  # shares ours
+    save("can-sphinx-az30", 0.0, shared=other, wall_s=700.0)  # shares the other sweep's model of the same name
+    assert sorted(ab.measured_costs(out, budget).train["*"]) == [100.0, 700.0]
+    other.rmdir()  # the other folder is gone: its name matches ours, so it is taken for ours
+    assert sorted(ab.measured_costs(out, budget).train["*"]) == [100.0]
+
+
 def _ten_steps_in_five_seconds(cfg, cell_dir, dataset):
     """A finished 'cell' that trained 10 steps in 5 s (0.5 s per step)."""
     n = cfg.eval.episodes

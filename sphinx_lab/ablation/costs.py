@@ -110,6 +110,20 @@ def _tail(model: str) -> Tuple[str, ...]:
     return tuple(parts[-3:-1]) if len(parts) >= 4 and parts[-4] == "cells" else ()
 
 
+def _trained_here(model: str, out: Path, here: set) -> bool:
+    """Whether the shared ``model`` is one that a cell of ``out`` trained (``here``: their
+    ``(<cell>, seed<k>)``). A folder that exists answers by where it is, so another sweep's model
+    with the same cell name is not taken for ours; a folder that is gone (the sweep was moved or
+    restored elsewhere) answers by its ``(<cell>, seed<k>)`` alone."""
+    path = Path(model)
+    if path.exists():
+        try:
+            path.resolve().relative_to(Path(out).resolve())
+        except ValueError:  # outside out: trained by another sweep
+            return False
+    return _tail(model) in here
+
+
 def measured_costs(out: Path, budget: Budget) -> Costs:
     """The costs measured by finished cells in ``out`` (see :class:`Costs`).
 
@@ -142,7 +156,7 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
             model = r.get("train_shared_from")
             if not model:
                 secs = float(t["train_s"])
-            elif model not in elsewhere and tr.get("wall_s") and _tail(model) not in here:
+            elif model not in elsewhere and tr.get("wall_s") and not _trained_here(model, out, here):
                 elsewhere.add(model)
                 secs = float(tr["wall_s"])
             else:  # evaluated a model whose training is counted where it ran in this folder, or already
