@@ -282,6 +282,18 @@ def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
     assert e["eval_s"] == pytest.approx(dp3.eval.episodes * 4.0)
 
 
+def _save_finished_cell(out, cell, train_s, shared=None, wall_s=None):
+    """A finished two-episode cell-seed in ``out``: its config, and an ``eval.json`` whose training
+    took ``train_s`` here, or (``shared``: the model's folder) was recorded at ``wall_s`` where it ran."""
+    d = out / "cells" / cell.name / f"seed{cell.cfg.seed}"
+    io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": "x.h5"})
+    ev = ab.normalise_eval({"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0)
+    if shared:
+        ev["train_shared_from"] = str(shared)
+    io.write_json(d / "eval.json", ev)
+    io.write_json(d / "done", {})
+
+
 def test_a_model_trained_elsewhere_is_costed_once_at_its_own_training_time(tmp_path):
     """A restored or shared cell records no training time of its own (``train_s`` 0), but its
     ``train_result`` says what training its model took where it ran: that counts once per model, and
@@ -293,15 +305,7 @@ def test_a_model_trained_elsewhere_is_costed_once_at_its_own_training_time(tmp_p
     out = tmp_path / "out"
 
     def save(name, seed, train_s, shared=None, wall_s=None):
-        d = out / "cells" / name / f"seed{seed}"
-        io.write_json(d / "config.json", {"cell": cells[(name, seed)].cfg.to_dict(), "dataset": "x.h5"})
-        ev = ab.normalise_eval(
-            {"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0
-        )
-        if shared:
-            ev["train_shared_from"] = str(shared)
-        io.write_json(d / "eval.json", ev)
-        io.write_json(d / "done", {})
+        _save_finished_cell(out, cells[(name, seed)], train_s, shared, wall_s)
 
     elsewhere = tmp_path / "scratch" / "cells" / "cup_stack-sphinx_dd-in_dist" / "seed0" / "train"
     save("cup_stack-sphinx_dd-in_dist", 0, 0.0, shared=elsewhere, wall_s=5000.0)  # restored: trained elsewhere
@@ -331,15 +335,7 @@ def test_another_sweeps_model_with_one_of_our_cell_names_is_costed_as_trained_el
     other.mkdir(parents=True)
 
     def save(cell, train_s, shared=None, wall_s=None):
-        d = out / "cells" / cell / "seed0"
-        io.write_json(d / "config.json", {"cell": cells[(cell, 0)].cfg.to_dict(), "dataset": "x.h5"})
-        ev = ab.normalise_eval(
-            {"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0
-        )
-        if shared:
-            ev["train_shared_from"] = str(shared)
-        io.write_json(d / "eval.json", ev)
-        io.write_json(d / "done", {})
+        _save_finished_cell(out, cells[(cell, 0)], train_s, shared, wall_s)
 
     save(name, 100.0, wall_s=99.0)  # trained here
     save("can-sphinx-az15", 0.0, shared=out / "cells" / name / "seed0" / "train", wall_s=99.0)  # shares ours
