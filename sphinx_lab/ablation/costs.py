@@ -116,11 +116,8 @@ def _trained_here(model: str, out: Path, here: set) -> bool:
     with the same cell name is not taken for ours; a folder that is gone (the sweep was moved or
     restored elsewhere) answers by its ``(<cell>, seed<k>)`` alone."""
     path = Path(model)
-    if path.exists():
-        try:
-            path.resolve().relative_to(Path(out).resolve())
-        except ValueError:  # outside out: trained by another sweep
-            return False
+    if path.exists() and io.path_inside(path.resolve(), out) is None:  # outside out: another sweep's
+        return False
     return _tail(model) in here
 
 
