@@ -69,3 +69,17 @@ def slow_train(cfg):
 
 def quick_eval(ecfg):
     return {"episodes": [{"success": True}] * ecfg.episodes}
+
+
+def fixed_fingerprint(task):
+    """A task fingerprint that needs no task module imported (the dataset keys of a unit-test plan)."""
+    return "fixed-fingerprint"
+
+
+def plan_sweep(root, name="temporal_aug", budget="smoke", **kw):
+    """The plan of ablation ``name`` at ``budget`` into ``root/out``, datasets in ``root/datasets``."""
+    import ablations
+    from sphinx_lab import ablation as ab
+
+    abl = ablations.get(name)
+    return ab.make_plan(abl, abl.budget(budget), root / "out", root / "datasets", fingerprint=fixed_fingerprint, **kw)

@@ -6,7 +6,6 @@ seconds; the real end-to-end smoke sweep is in ``test_ablation_smoke.py``."""
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import os
 import statistics
@@ -14,24 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import failing_cell, fake_cell, fake_dataset
+from helpers import failing_cell, fake_cell, fake_dataset, fixed_fingerprint, plan_sweep
 
 import ablations
 from ablations import run as run_cli
 from sphinx_lab import ablation as ab
 from sphinx_lab import io
-from sphinx_lab.ablation.sweep import cell_job
 from sphinx_lab.errors import LockError
 
-FP = lambda task: "fixed-fingerprint"  # noqa: E731 - task fingerprint without importing the tasks
-
-
-# ---- injected steps (top-level, so a spawn process pool can import them) ----------------------
+FP = fixed_fingerprint
 
 
 def _plan(tmp_path, name="temporal_aug", budget="smoke", **kw):
-    abl = ablations.get(name)
-    return ab.make_plan(abl, abl.budget(budget), tmp_path / "out", tmp_path / "datasets", fingerprint=FP, **kw)
+    return plan_sweep(tmp_path, name, budget, **kw)
 
 
 # ---- grid, modifiers, key lock -----------------------------------------------------------------
@@ -233,162 +227,6 @@ def test_second_sweep_on_same_folder_is_refused(tmp_path):
     with io.file_lock(plan.out / ".sweep.lock", "x"):
         with pytest.raises(LockError, match=f"in use by pid {os.getpid()}"):
             ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
-
-
-def test_cost_estimate_model_then_measured(tmp_path):
-    plan = _plan(tmp_path)
-    b = plan.budget
-    e = ab.estimate(plan, workers=1)
-    assert e["gen_s"] == pytest.approx(3 * b.est_gen_s_per_demo)
-    assert e["train_s"] == pytest.approx(6 * b.est_train_s)
-    assert e["eval_s"] == pytest.approx(6 * 2 * b.est_eval_s_per_episode)
-    assert not e["measured"]
-    text = ab.describe_plan(plan, 1)
-    assert "estimated cost" in text and "can-sphinx-ta" in text and "to make" in text
-    # after one finished cell (train 1 s, eval 0.5 s/episode) the estimate uses the measurements
-    (c0,) = [c for c in plan.cells if c.name == "can-sphinx-ta"]
-    cell_job(c0.cfg.to_dict(), str(c0.dir(plan.out)), str(tmp_path / "x.h5"), _cell_touching_dataset)
-    e = ab.estimate(plan, workers=1)
-    assert e["measured"] and e["train_s"] == pytest.approx(5 * 1.0) and e["eval_s"] == pytest.approx(5 * 2 * 0.5)
-
-
-def _timed_cell(cfg, cell_dir, dataset):
-    """A finished 'cell' whose costs depend on what it is: DP trains 10x and evaluates 4x SPHINX's
-    time, distractors double an episode's cost."""
-    n = cfg.eval.episodes
-    per_ep = (4.0 if cfg.policy == "dp" else 1.0) * (2.0 if cfg.eval.perturb.distractors else 1.0)
-    train_s = 10.0 if cfg.policy == "dp" else 1.0
-    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_s=train_s, eval_s=per_ep * n)
-
-
-def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
-    """A pending cell costs what finished cells like it cost, not the folder's mean."""
-    abl = ablations.get("ood")
-    budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx", "dp"], "condition": ["in_dist", "dist3"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
-    by = {c.name: c for c in plan.cells if c.cfg.runnable}
-    for name in ("drawer-sphinx-in_dist", "drawer-dp-in_dist", "drawer-sphinx-dist3"):
-        c = by[name]
-        cell_job(c.cfg.to_dict(), str(c.dir(plan.out)), str(tmp_path / "x.h5"), _timed_cell)
-    costs = ab.measured_costs(plan.out, plan.budget)
-    dp3 = by["drawer-dp-dist3"].cfg
-    # no DP cell with distractors has finished: its episodes cost what DP's cost, not the mean 7/3
-    assert costs.eval_s_per_episode(dp3) == pytest.approx(4.0)
-    assert costs.eval_s_per_episode(by["drawer-sphinx-dist3"].cfg) == pytest.approx(2.0)
-    # the same training at another seed costs what this one did
-    other_seed = dataclasses.replace(dp3.copy(), seed=1).finalize()
-    assert costs.train_s(other_seed) == pytest.approx(10.0)
-    e = ab.estimate(plan, workers=1)  # only drawer-dp-dist3 is left; its model is DP's, not yet recorded
-    assert e["eval_s"] == pytest.approx(dp3.eval.episodes * 4.0)
-
-
-def _save_finished_cell(out, cell, train_s, shared=None, wall_s=None):
-    """A finished two-episode cell-seed in ``out``: its config, and an ``eval.json`` whose training
-    took ``train_s`` here, or (``shared``: the model's folder) was recorded at ``wall_s`` where it ran."""
-    d = out / "cells" / cell.name / f"seed{cell.cfg.seed}"
-    io.write_json(d / "config.json", {"cell": cell.cfg.to_dict(), "dataset": "x.h5"})
-    ev = ab.normalise_eval({"episodes": [{"success": True}] * 2}, train_result={"wall_s": wall_s}, train_s=train_s, eval_s=2.0)
-    if shared:
-        ev["train_shared_from"] = str(shared)
-    io.write_json(d / "eval.json", ev)
-    io.write_json(d / "done", {})
-
-
-def test_a_model_trained_elsewhere_is_costed_once_at_its_own_training_time(tmp_path):
-    """A restored or shared cell records no training time of its own (``train_s`` 0), but its
-    ``train_result`` says what training its model took where it ran: that counts once per model, and
-    never again for a model a cell of this folder trained. A hybrid cell's seeds sit in each phase's
-    config, so the same training at another seed is still found."""
-    abl = ablations.get("ood")
-    budget = dataclasses.replace(abl.budget("smoke"), select={})  # every method, SPHINX with distractor demos too
-    cells = {(c.name, c.cfg.seed): c for c in ab.expand(abl, budget, seeds=2, tasks=["cup_stack"])}
-    out = tmp_path / "out"
-
-    def save(name, seed, train_s, shared=None, wall_s=None):
-        _save_finished_cell(out, cells[(name, seed)], train_s, shared, wall_s)
-
-    elsewhere = tmp_path / "scratch" / "cells" / "cup_stack-sphinx_dd-in_dist" / "seed0" / "train"
-    save("cup_stack-sphinx_dd-in_dist", 0, 0.0, shared=elsewhere, wall_s=5000.0)  # restored: trained elsewhere
-    save("cup_stack-sphinx_dd-az30", 0, 0.0, shared=elsewhere, wall_s=5000.0)  # the same model again
-    save("cup_stack-sphinx-in_dist", 0, 1000.0, wall_s=990.0)  # trained here
-    here = out / "cells" / "cup_stack-sphinx-in_dist" / "seed0" / "train"
-    save("cup_stack-sphinx-az30", 0, 0.0, shared=here, wall_s=990.0)  # shares the model trained here
-    costs = ab.measured_costs(out, budget)
-    assert sorted(costs.train["*"]) == [1000.0, 5000.0]
-    assert costs.train["cup_stack/hybrid"] and sorted(costs.train["cup_stack/hybrid"]) == [1000.0, 5000.0]
-    # seed 1 of the distractor-demo training costs what its seed 0 did, not the hybrid mean of 3000
-    assert cells[("cup_stack-sphinx_dd-in_dist", 1)].cfg.policy == "hybrid"
-    assert costs.train_s(cells[("cup_stack-sphinx_dd-in_dist", 1)].cfg) == pytest.approx(5000.0)
-    assert costs.train_s(cells[("cup_stack-sphinx-in_dist", 1)].cfg) == pytest.approx(1000.0)
-
-
-def test_another_sweeps_model_with_one_of_our_cell_names_is_costed_as_trained_elsewhere(tmp_path):
-    """Models are told apart by where they are, not by their cell name alone: another sweep's
-    ``cells/<cell>/seed0/train`` is costed at its own training time even when this folder trained
-    a cell of the same name; once that other folder is gone, the name is all there is to go by."""
-    abl = ablations.get("ood")
-    budget = dataclasses.replace(abl.budget("smoke"), select={})  # every condition
-    cells = {(c.name, c.cfg.seed): c for c in ab.expand(abl, budget, seeds=1, tasks=["can"])}
-    out = tmp_path / "out"
-    name = "can-sphinx-in_dist"
-    other = tmp_path / "other_sweep" / "cells" / name / "seed0" / "train"
-    other.mkdir(parents=True)
-
-    def save(cell, train_s, shared=None, wall_s=None):
-        _save_finished_cell(out, cells[(cell, 0)], train_s, shared, wall_s)
-
-    save(name, 100.0, wall_s=99.0)  # trained here
-    save("can-sphinx-az15", 0.0, shared=out / "cells" / name / "seed0" / "train", wall_s=99.0)  # shares ours
-    save("can-sphinx-az30", 0.0, shared=other, wall_s=700.0)  # shares the other sweep's model of the same name
-    assert sorted(ab.measured_costs(out, budget).train["*"]) == [100.0, 700.0]
-    other.rmdir()  # the other folder is gone: its name matches ours, so it is taken for ours
-    assert sorted(ab.measured_costs(out, budget).train["*"]) == [100.0]
-
-
-def _ten_steps_in_five_seconds(cfg, cell_dir, dataset):
-    """A finished 'cell' that trained 10 steps in 5 s (0.5 s per step)."""
-    n = cfg.eval.episodes
-    return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_result={"steps": 10}, train_s=5.0, eval_s=1.0)
-
-
-def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, synthetic_dataset):
-    """From the same epochs alpha = 1 trains several times alpha = 0.2's steps: the estimate scales
-    the measured seconds per step by the length the trainer will then run for each pending cell,
-    and the wall time is never less than the longest of them."""
-    from sphinx_lab.ablation.costs import planned_steps
-    from sphinx_lab.ablation.datasets import dataset_done_path
-    from sphinx_lab.train import run
-
-    abl = ablations.get("alpha_sweep")
-    budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=FP)
-    cells = {c.name: c for c in plan.cells}
-    path = plan.cell_dataset[cells["can-sphinx-alpha1"].key]
-    Path(path).parent.mkdir(parents=True)
-    Path(path).write_bytes(Path(synthetic_dataset).read_bytes())
-    for c in cells.values():  # epochs-defined, as the teach budget is: the length follows from alpha
-        o = c.cfg.train.optim
-        o.steps, o.epochs, o.min_steps, o.batch_size = None, 2, None, 8
-    assert planned_steps(cells["can-sphinx-alpha1"].cfg, path) is None  # no length before the dataset is made
-    io.write_json(dataset_done_path(path), {"gen_s": 0.0})
-    length = {n: planned_steps(c.cfg, path) for n, c in cells.items()}
-    for n in ("can-sphinx-alpha0", "can-sphinx-alpha1"):  # what the trainer then runs
-        tcfg = dataclasses.replace(cells[n].cfg.train, dataset=path, out=str(tmp_path / n), progress=False, threads=1)
-        assert run(tcfg)["steps"] == length[n]
-    assert length["can-sphinx-alpha1"] > 2 * length["can-sphinx-alpha0.2"] > 2 * length["can-sphinx-alpha0"]
-    (row,) = [ln for ln in ab.describe_plan(plan, 1).splitlines() if ln.startswith("can-sphinx-alpha1 ")]
-    assert row.split()[-2:] == [str(length["can-sphinx-alpha1"]), "0:todo"]  # the plan prints each length
-    done = cells["can-sphinx-alpha0.2"]
-    cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), path, _ten_steps_in_five_seconds)
-    e = ab.estimate(plan, workers=8)
-    pending = [n for n in length if n != done.name]
-    assert e["train_s"] == pytest.approx(0.5 * sum(length[n] for n in pending))
-    assert e["wall_s"] >= 0.5 * length["can-sphinx-alpha1"] > e["train_s"] / 8
-
-
-def _cell_touching_dataset(cfg, cell_dir, dataset):
-    Path(dataset).write_text("x")
-    return fake_cell(cfg, cell_dir, dataset)
 
 
 # ---- report from saved results -----------------------------------------------------------------

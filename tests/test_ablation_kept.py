@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 import pytest
-from helpers import fake_dataset
+from helpers import fake_dataset, fixed_fingerprint
 
 import ablations
 from ablations import run as run_cli
@@ -19,7 +19,7 @@ from sphinx_lab import io, registry
 from sphinx_lab.ablation.kept import keep, restore
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = lambda task: "fixed-fingerprint"  # noqa: E731
+FP = fixed_fingerprint
 TRAINED = []
 
 

@@ -13,7 +13,7 @@ import types
 from pathlib import Path
 
 import pytest
-from helpers import fake_dataset
+from helpers import fake_dataset, fixed_fingerprint
 
 import ablations
 from ablations import run as run_cli
@@ -22,7 +22,7 @@ from sphinx_lab import io, registry
 from sphinx_lab.ablation.sweep import shared_after, spread_shared
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = lambda task: "fixed-fingerprint"  # noqa: E731
+FP = fixed_fingerprint
 
 
 def _cells(name, budget="smoke", **kw):

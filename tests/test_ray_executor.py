@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import failing_cell, fake_cell, fake_dataset
+from helpers import failing_cell, fake_cell, fake_dataset, fixed_fingerprint
 
 import ablations
 from ablations import run as run_cli
@@ -36,7 +36,7 @@ from sphinx_lab.errors import ConfigError
 ray = pytest.importorskip("ray")
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = lambda task: "fixed-fingerprint"  # noqa: E731 - task fingerprint without importing the tasks
+FP = fixed_fingerprint
 QUIET = dict(progress=False, log=lambda s: None)
 
 
