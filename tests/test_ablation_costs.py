@@ -172,3 +172,35 @@ def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, 
 def _cell_touching_dataset(cfg, cell_dir, dataset):
     Path(dataset).write_text("x")
     return fake_cell(cfg, cell_dir, dataset)
+
+
+def test_the_sweep_costs_its_cells_again_once_their_datasets_give_their_lengths(tmp_path, synthetic_dataset):
+    """Before its dataset exists an epochs-defined cell's length is unknown, so the plan costs it
+    at a finished cell's whole training time; once the sweep has made the datasets, it logs the
+    estimate again, per measured step of each pending cell's own length."""
+    from sphinx_lab.ablation.costs import fmt_s, planned_steps
+
+    abl = ablations.get("alpha_sweep")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=FP)
+    cells = {c.name: c for c in plan.cells}
+    for c in cells.values():  # epochs-defined: the length follows from alpha and the dataset
+        o = c.cfg.train.optim
+        o.steps, o.epochs, o.min_steps, o.batch_size = None, 2, None, 8
+    done = cells["can-sphinx-alpha0.2"]
+    cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), "unused.h5", _ten_steps_in_five_seconds)
+    pending = [n for n in cells if n != done.name]
+    assert ab.estimate(plan, workers=1)["train_s"] == pytest.approx(5.0 * len(pending))  # no lengths yet
+
+    def copy_synthetic(request, path, workers):
+        Path(path).write_bytes(Path(synthetic_dataset).read_bytes())
+        return {"episodes": request["demos"]}
+
+    lines = []
+    ab.run_sweep(plan, workers=1, cell_fn=_ten_steps_in_five_seconds, dataset_fn=copy_synthetic, progress=False, log=lines.append)
+    path = plan.cell_dataset[done.key]
+    expected = 0.5 * sum(planned_steps(cells[n].cfg, path) for n in pending)
+    assert expected != pytest.approx(5.0 * len(pending))
+    (line,) = [ln for ln in lines if "dataset(s) made" in ln]
+    assert f"training {fmt_s(expected)}," in line and "generation 0 s" in line
+    assert lines.index(line) < min(i for i, ln in enumerate(lines) if " cells: " in ln)  # before the first cell

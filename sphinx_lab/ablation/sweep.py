@@ -327,16 +327,22 @@ def describe_plan(plan: Plan, workers: int) -> str:
             st = " ".join(f"{c.seed}:{'done' if plan.done(c) else 'todo'}" for c in cs)
         steps = planned_steps(cfg, plan.cell_dataset.get(cs[0].key, ""), counts)  # '?': known once its dataset is made
         lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f} {steps or '?':>6}  {st}")
-    e = estimate(plan, workers, counts)
     runnable = [c for c in plan.cells if c.cfg.runnable]
     todo = [c for c in runnable if not plan.done(c)]
     lines.append(
         f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
+        + cost_line(estimate(plan, workers, counts), workers)
+    )
+    return "\n".join(lines)
+
+
+def cost_line(e: Dict[str, float], workers: int) -> str:
+    """An :func:`estimate` as one line: where its costs come from, each part, the work and the wall time."""
+    return (
         f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
         f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
         f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s)"
     )
-    return "\n".join(lines)
 
 
 def make_plan(
@@ -441,6 +447,7 @@ def run_sweep(
         session = _record_session(plan, workers, t_start, ran, failed, status="running", executor=ex)  # a killed run still counts
         # 1. datasets, each once, in this process; the generator parallelises over episodes itself
         bad_data: Dict[str, str] = {}
+        made: List[str] = []
         for p in sorted({plan.cell_dataset[c.key] for c in todo}):
             if plan.dataset_done(p):
                 continue
@@ -448,12 +455,18 @@ def run_sweep(
             try:
                 m = dataset_job(plan.datasets[p], p, dataset_fn, workers)
                 log(f"[ablation] dataset ready in {m['gen_s']:.0f} s: {p}")
+                made.append(p)
             except Exception as e:  # noqa: BLE001 - its cells fail, the others go on
                 bad_data[p] = f"dataset {p} failed: {type(e).__name__}: {e}"
                 log(f"[ablation] {bad_data[p]}\n{traceback.format_exc()}")
         for c in todo:
             if plan.cell_dataset[c.key] in bad_data:
                 failed[c.key] = bad_data[plan.cell_dataset[c.key]]
+        if made:  # an epochs-defined cell's length was unknown until its dataset existed: cost it again
+            log(
+                f"[ablation] {len(made)} dataset(s) made, so the cells' lengths are known; "
+                + cost_line(estimate(plan, workers), workers)
+            )
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = spread_shared([c for c in todo if c.key not in failed])
         after = shared_after(jobs, out)  # a cell evaluating a model that another cell trains starts after it
