@@ -21,13 +21,6 @@ from sphinx_lab import ablation as ab
 from sphinx_lab import io
 from sphinx_lab.errors import LockError
 
-FP = fixed_fingerprint
-
-
-def _plan(tmp_path, name="temporal_aug", budget="smoke", **kw):
-    return plan_sweep(tmp_path, name, budget, **kw)
-
-
 # ---- grid, modifiers, key lock -----------------------------------------------------------------
 
 
@@ -146,7 +139,7 @@ def test_registry_unknown_name_and_list(capsys):
 
 
 def test_datasets_shared_by_content_key(tmp_path):
-    plan = _plan(tmp_path, budget="teach", tasks=["can", "square"], seeds=2)
+    plan = plan_sweep(tmp_path, budget="teach", tasks=["can", "square"], seeds=2)
     assert len(plan.datasets) == 2  # one per task, shared by methods, alphas and seeds
     can = [plan.cell_dataset[c.key] for c in plan.cells if c.cfg.task == "can"]
     assert len(set(can)) == 1 and Path(can[0]).name.startswith("can_20demos_pybullet_")
@@ -157,7 +150,7 @@ def test_datasets_shared_by_content_key(tmp_path):
     assert ab.dataset_path(tmp_path, r, "other task code") != ab.dataset_path(tmp_path, r, "fp")
     # two ablations that need the same data share the file
     a2 = ablations.get("alpha_sweep")
-    plan2 = ab.make_plan(a2, a2.budget("teach"), tmp_path / "o2", tmp_path / "datasets", fingerprint=FP)
+    plan2 = ab.make_plan(a2, a2.budget("teach"), tmp_path / "o2", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     assert set(plan2.datasets) == set(plan.datasets)
 
 
@@ -171,7 +164,7 @@ def _runs(out):
 
 
 def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     res = ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert len(res["ran"]) == 6 and not res["failed"]
     assert (tmp_path / "datasets" / "calls.txt").read_text().split() == [Path(p).name for p in plan.datasets]
@@ -180,7 +173,7 @@ def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
         assert (d / "done").exists() and (d / "config.json").exists() and (d / "eval.json").exists()
         assert io.read_json(d / "config.json")["cell"]["train"]["policy"]["method"] == c.cfg.method
     mt = {c.key: (c.dir(plan.out) / "done").stat().st_mtime_ns for c in plan.cells}
-    plan = _plan(tmp_path)  # a new invocation
+    plan = plan_sweep(tmp_path)  # a new invocation
     assert "6 done, 0 to run" in ab.describe_plan(plan, 1)
     res = ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == [] and res["skipped"] == 6
@@ -191,7 +184,7 @@ def test_sweep_runs_each_cell_once_and_skips_finished(tmp_path):
 
 
 def test_parallel_executor(tmp_path):
-    plan = _plan(tmp_path, budget="teach", tasks=["can", "square"], seeds=1)
+    plan = plan_sweep(tmp_path, budget="teach", tasks=["can", "square"], seeds=1)
     res = ab.run_sweep(plan, workers=2, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert len(res["ran"]) == 12 and not res["failed"]
     assert sorted((tmp_path / "datasets" / "calls.txt").read_text().split()) == sorted(Path(p).name for p in plan.datasets)
@@ -202,7 +195,7 @@ def test_parallel_executor(tmp_path):
 
 
 def test_failed_cell_is_reported_and_retried(tmp_path):
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     lines = []
     res = ab.run_sweep(plan, workers=1, cell_fn=failing_cell, dataset_fn=fake_dataset, progress=False, log=lines.append)
     assert list(res["failed"]) == ["can-vanilla-no_ta/seed0"] and len(res["ran"]) == 5
@@ -216,14 +209,15 @@ def test_failed_cell_is_reported_and_retried(tmp_path):
     assert "boom on purpose" in (d / "error.txt").read_text() and not (d / "done").exists()
     rep = ab.write_report(plan.ablation, plan.out)
     assert rep["results"]["can-vanilla-no_ta"].status == "failed"
-    res = ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    again = plan_sweep(tmp_path)
+    res = ab.run_sweep(again, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == ["can-vanilla-no_ta/seed0"]
     assert io.read_json(d / "eval.json")["timing"]["attempts"] == 2
     assert not (d / "error.txt").exists()  # the retry's success clears the earlier failure
 
 
 def test_second_sweep_on_same_folder_is_refused(tmp_path):
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     with io.file_lock(plan.out / ".sweep.lock", "x"):
         with pytest.raises(LockError, match=f"in use by pid {os.getpid()}"):
             ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
@@ -368,21 +362,21 @@ def test_csv_columns_are_unique_and_read_back(tmp_path):
 
 
 def test_a_killed_invocation_still_counts_in_the_protocol(tmp_path):
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     sweep = io.read_json(plan.out / "sweep.json")
     assert [s["status"] for s in sweep["sessions"]] == ["finished"]
     # a second invocation that was SIGKILLed mid-run: its record says "running" and is never finished
     sweep["sessions"].append({**sweep["sessions"][0], "status": "running", "wall_s": 30.0})
     io.write_json(plan.out / "sweep.json", sweep)
-    ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
+    ab.run_sweep(plan_sweep(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     md = ab.write_report(plan.ablation, plan.out) and (plan.out / "report.md").read_text()
     assert "over 3 invocation(s) (1 interrupted" in md
 
 
 def test_a_report_written_while_a_sweep_runs_says_still_running_not_interrupted(tmp_path):
     """A session marked running is a killed one unless its sweep still holds the folder's lock."""
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     sweep = io.read_json(plan.out / "sweep.json")
     sweep["sessions"] += [{**sweep["sessions"][0], "status": "running"}] * 2  # one killed, then the live one

@@ -15,8 +15,6 @@ from sphinx_lab import ablation as ab
 from sphinx_lab import io
 from sphinx_lab.ablation.sweep import cell_job
 
-FP = fixed_fingerprint
-
 
 def test_cost_estimate_model_then_measured(tmp_path):
     plan = plan_sweep(tmp_path)
@@ -48,7 +46,7 @@ def test_cost_estimate_looks_costs_up_by_what_a_cell_is(tmp_path):
     """A pending cell costs what finished cells like it cost, not the folder's mean."""
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx", "dp"], "condition": ["in_dist", "dist3"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     by = {c.name: c for c in plan.cells if c.cfg.runnable}
     for name in ("drawer-sphinx-in_dist", "drawer-dp-in_dist", "drawer-sphinx-dist3"):
         c = by[name]
@@ -144,7 +142,7 @@ def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, 
 
     abl = ablations.get("alpha_sweep")
     budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=fixed_fingerprint)
     cells = {c.name: c for c in plan.cells}
     path = plan.cell_dataset[cells["can-sphinx-alpha1"].key]
     Path(path).parent.mkdir(parents=True)
@@ -182,7 +180,7 @@ def test_the_sweep_costs_its_cells_again_once_their_datasets_give_their_lengths(
 
     abl = ablations.get("alpha_sweep")
     budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=fixed_fingerprint)
     cells = {c.name: c for c in plan.cells}
     for c in cells.values():  # epochs-defined: the length follows from alpha and the dataset
         o = c.cfg.train.optim

@@ -19,7 +19,6 @@ from sphinx_lab import io, registry
 from sphinx_lab.ablation.kept import keep, restore
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = fixed_fingerprint
 TRAINED = []
 
 
@@ -43,7 +42,7 @@ def swept(tmp_path, monkeypatch):
     monkeypatch.setitem(registry._POLICIES, "waypoint", dataclasses.replace(real, train=_fake_train, evaluate=_fake_eval))
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "a", tmp_path / "datasets", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "a", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     rep = ab.write_report(abl, plan.out)
     kept = tmp_path / "kept"
@@ -71,7 +70,7 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
     )
     # a sweep into the restored folder finds every cell finished: nothing trains or evaluates again
     TRAINED.clear()
-    plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=FP)
+    plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     res = ab.run_sweep(plan_b, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == [] and TRAINED == []
     # restoring again leaves the finished cells alone; keeping the restored folder keeps the source

@@ -22,7 +22,6 @@ from sphinx_lab import io, registry
 from sphinx_lab.ablation.sweep import shared_after, spread_shared
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = fixed_fingerprint
 
 
 def _cells(name, budget="smoke", **kw):
@@ -101,7 +100,7 @@ def test_run_cell_trains_once_per_shared_model(tmp_path, monkeypatch):
         v.clear()
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     res = ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert len(res["ran"]) == 3 and not res["failed"]
     assert len(_CALLS["train"]) == 1  # one training for the three columns
@@ -131,7 +130,7 @@ def test_a_cell_that_trained_then_was_interrupted_keeps_its_training(tmp_path, m
     _CALLS["train"].clear()
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     owner = plan.out / "cells" / "drawer-sphinx-in_dist" / "seed0"
     first = io.read_json(owner / "eval.json")
@@ -161,7 +160,7 @@ def test_a_sweep_from_another_directory_shares_the_models_of_a_relative_out(tmp_
     here.mkdir()
     elsewhere.mkdir()
     monkeypatch.chdir(here)
-    plan = ab.make_plan(abl, first, Path("out"), Path("datasets"), fingerprint=FP)
+    plan = ab.make_plan(abl, first, Path("out"), Path("datasets"), fingerprint=fixed_fingerprint)
     ab.run_sweep(plan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     owner = (here / "out" / "cells" / "drawer-sphinx-in_dist" / "seed0").resolve()
     rec_path = next((here / "out" / "models").glob("*.json"))
@@ -172,7 +171,7 @@ def test_a_sweep_from_another_directory_shares_the_models_of_a_relative_out(tmp_
     io.write_json(rec_path, {**rec, "train_dir": rel(rec["train_dir"]), "cell": rel(rec["cell"]), "train_result": tres})
     monkeypatch.chdir(elsewhere)  # "out/cells/..." does not exist from here
     more = dataclasses.replace(first, select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
-    plan2 = ab.make_plan(abl, more, here / "out", here / "datasets", fingerprint=FP)
+    plan2 = ab.make_plan(abl, more, here / "out", here / "datasets", fingerprint=fixed_fingerprint)
     res = ab.run_sweep(plan2, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert res["ran"] == ["drawer-sphinx-az30/seed0"] and len(_CALLS["train"]) == 1  # not trained again
     ev = io.read_json(here / "out" / "cells" / "drawer-sphinx-az30" / "seed0" / "eval.json")
@@ -250,12 +249,12 @@ def test_models_from_another_sweep_are_evaluated_not_retrained(tmp_path, monkeyp
     _CALLS["eval"].clear()
     h = ablations.get("hybrid")
     hb = dataclasses.replace(h.budget("smoke"), select={"method": ["hybrid"]})
-    hplan = ab.make_plan(h, hb, tmp_path / "hyb", tmp_path / "datasets", fingerprint=FP, tasks=["cup_stack"])
+    hplan = ab.make_plan(h, hb, tmp_path / "hyb", tmp_path / "datasets", fingerprint=fixed_fingerprint, tasks=["cup_stack"])
     ab.run_sweep(hplan, workers=1, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert len(_CALLS["train"]) == 1
     o = ablations.get("ood")
     ob = dataclasses.replace(o.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30"]})
-    oplan = ab.make_plan(o, ob, tmp_path / "ood", tmp_path / "datasets", fingerprint=FP, tasks=["cup_stack"])
+    oplan = ab.make_plan(o, ob, tmp_path / "ood", tmp_path / "datasets", fingerprint=fixed_fingerprint, tasks=["cup_stack"])
     assert ab.adopt_models(tmp_path / "hyb", tmp_path / "ood") == []  # recorded from another version of the task
     same["ok"] = True
     assert ab.adopt_models(tmp_path / "hyb", tmp_path / "ood") == [hplan.cells[0].cfg.model_key()]
@@ -312,7 +311,7 @@ def test_two_workers_wait_for_one_shared_training(tmp_path):
     for it (a blocking lock), then evaluates it: one training, no failed cell."""
     abl = ablations.get("ood")
     budget = dataclasses.replace(abl.budget("smoke"), select={"method": ["sphinx"], "condition": ["in_dist", "az30", "dist3"]})
-    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=FP)
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "datasets", fingerprint=fixed_fingerprint)
     res = ab.run_sweep(plan, workers=2, cell_fn=_shared_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     assert not res["failed"] and len(res["ran"]) == 3
     trained = (plan.out / "trained.txt").read_text().split()

@@ -24,9 +24,8 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import failing_cell, fake_cell, fake_dataset, fixed_fingerprint
+from helpers import failing_cell, fake_cell, fake_dataset, plan_sweep
 
-import ablations
 from ablations import run as run_cli
 from sphinx_lab import ablation as ab
 from sphinx_lab import io
@@ -36,7 +35,6 @@ from sphinx_lab.errors import ConfigError
 ray = pytest.importorskip("ray")
 
 ROOT = Path(__file__).resolve().parents[1]
-FP = fixed_fingerprint
 QUIET = dict(progress=False, log=lambda s: None)
 
 
@@ -84,11 +82,6 @@ def ray_tmp(monkeypatch):
 # ---- injected steps (top-level: the Ray worker imports this module by the driver's sys.path) ----
 
 
-def _plan(root, budget="smoke", **kw):
-    abl = ablations.get("temporal_aug")
-    return ab.make_plan(abl, abl.budget(budget), root / "out", root / "datasets", fingerprint=FP, **kw)
-
-
 def _evals(out):
     """Each finished cell's eval.json without its timing."""
     return {
@@ -101,9 +94,9 @@ def _evals(out):
 
 
 def test_cells_run_as_ray_tasks_once_with_the_pools_results(tmp_path, ray_tmp):
-    pool = _plan(tmp_path / "pool")
+    pool = plan_sweep(tmp_path / "pool")
     ab.run_sweep(pool, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, **QUIET)
-    plan = _plan(tmp_path / "ray")
+    plan = plan_sweep(tmp_path / "ray")
     ex = RayExecutor(num_cpus=2, cpus_per_cell=1, log=lambda s: None)
     res = ab.run_sweep(plan, workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
     assert len(res["ran"]) == 6 and not res["failed"]
@@ -119,7 +112,7 @@ def test_cells_run_as_ray_tasks_once_with_the_pools_results(tmp_path, ray_tmp):
     s = io.read_json(plan.out / "sweep.json")["sessions"][-1]
     assert s["status"] == "finished" and s["executor"]["kind"] == "ray" and s["executor"]["cpus_per_cell"] == 1
     # resume: a second invocation (through Ray) has nothing to do and starts no Ray instance
-    res = ab.run_sweep(_plan(tmp_path / "ray"), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
+    res = ab.run_sweep(plan_sweep(tmp_path / "ray"), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
     assert res["ran"] == [] and res["skipped"] == 6
     ab.write_report(plan.ablation, plan.out)
     ab.write_report(pool.ablation, pool.out)
@@ -127,7 +120,7 @@ def test_cells_run_as_ray_tasks_once_with_the_pools_results(tmp_path, ray_tmp):
 
 
 def test_a_failing_cell_through_ray_is_reported_and_retried_by_the_pool(tmp_path, ray_tmp):
-    plan = _plan(tmp_path)
+    plan = plan_sweep(tmp_path)
     ex = RayExecutor(num_cpus=2, log=lambda s: None)
     res = ab.run_sweep(plan, workers=1, cell_fn=failing_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
     assert res["failed"] == {"can-vanilla-no_ta/seed0": "RuntimeError: boom on purpose"}
@@ -135,7 +128,7 @@ def test_a_failing_cell_through_ray_is_reported_and_retried_by_the_pool(tmp_path
     d = plan.out / "cells" / "can-vanilla-no_ta" / "seed0"
     assert "boom on purpose" in (d / "error.txt").read_text() and "failing_cell" in (d / "error.txt").read_text()
     assert not (d / "done").exists()
-    res = ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, **QUIET)
+    res = ab.run_sweep(plan_sweep(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, **QUIET)
     assert res["ran"] == ["can-vanilla-no_ta/seed0"]
     assert io.read_json(d / "eval.json")["timing"]["attempts"] == 2
 
@@ -143,7 +136,7 @@ def test_a_failing_cell_through_ray_is_reported_and_retried_by_the_pool(tmp_path
 def test_cells_that_do_not_fit_the_local_instance_are_a_config_error(tmp_path, ray_tmp):
     ex = RayExecutor(num_cpus=1, num_gpus=0, gpus_per_cell=0.5, log=lambda s: None)
     with pytest.raises(ConfigError, match="do not fit the local Ray instance"):
-        ab.run_sweep(_plan(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
+        ab.run_sweep(plan_sweep(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, **QUIET)
     assert not ray.is_initialized()
 
 
