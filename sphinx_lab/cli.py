@@ -125,12 +125,15 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-INSPECT_USAGE = """usage: sphinx-lab inspect PATH [--validate]
+INSPECT_USAGE = """usage: sphinx-lab inspect PATH [--validate] [--digest]
 
 Summarise a hybrid dataset: episodes, steps, steps per mode, waypoints per episode, demo success
 rate, size on disk. A light validation always runs first (attributes, shapes, dtypes, the small
 per-step arrays, segment bookkeeping, duplicate seeds); a bad file is an error (exit 2).
   --validate  the full validation: also load and check every cloud and image of every episode
+  --digest    also print the content digest: a hash of every array of every episode, not of the
+              file's bytes, so the same demos written again give the same digest
+              (docs/reproducibility.md)
   -h, --help  show this help"""
 
 
@@ -142,16 +145,16 @@ def cmd_inspect(argv: List[str]) -> int:
 
     paths = [a for a in argv if not a.startswith("-")]
     flags = [a for a in argv if a.startswith("-")]
-    unknown = [a for a in flags if a != "--validate"]
+    unknown = [a for a in flags if a not in ("--validate", "--digest")]
     if unknown:
         raise ConfigError(
-            f"sphinx-lab inspect: unknown option {unknown[0]!r}; the options are --validate, --help "
-            "(usage: sphinx-lab inspect PATH [--validate])"
+            f"sphinx-lab inspect: unknown option {unknown[0]!r}; the options are --validate, --digest, --help "
+            "(usage: sphinx-lab inspect PATH [--validate] [--digest])"
         )
     if len(paths) != 1:
         raise ConfigError(
             f"sphinx-lab inspect takes one PATH, got {len(paths)} ({' '.join(paths) or 'none'}); "
-            "usage: sphinx-lab inspect PATH [--validate]"
+            "usage: sphinx-lab inspect PATH [--validate] [--digest]"
         )
     from sphinx_lab.data.reader import HybridDataset
 
@@ -161,6 +164,8 @@ def cmd_inspect(argv: List[str]) -> int:
     else:
         ds.check()
     print(format_summary(ds.summary()))
+    if "--digest" in flags:
+        print(f"digest       {ds.content_digest()}  (the content of all {len(ds)} episodes)")
     return 0
 
 

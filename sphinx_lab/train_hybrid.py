@@ -88,6 +88,12 @@ def run(cfg: HybridTrainConfig) -> dict:
         "steps": {"waypoint": w["steps"], "dense": d["steps"]},
         "wall_s": t2 - t0,
         "phase_s": {"waypoint": t1 - t0, "dense": t2 - t1},
+        # one digest when both parts read the same episodes (they do unless their max_episodes differ)
+        "data_digest": w["data_digest"]
+        if w["data_digest"] == d["data_digest"]
+        else {"waypoint": w["data_digest"], "dense": d["data_digest"]},
+        "threads": w["threads"],
+        "torch": w["torch"],
     }
     io.write_json(os.path.join(cfg.out, "bundle.json"), {k: v for k, v in summary.items() if k not in ("waypoint", "dense")})
     return summary

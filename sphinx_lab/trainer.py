@@ -278,6 +278,7 @@ def fit(
     spe = len(batch_order(len(ds), ocfg.batch_size, cfg.seed, 0))  # steps per epoch
     total = total_steps(ocfg, spe)
     data_fp = dataset_fingerprint(cfg.dataset, ds.num_episodes)
+    data_digest = HybridDataset(cfg.dataset).content_digest(ds.num_episodes)  # what it trains on, by content
     if os.path.exists(cfg.out) and not os.path.isdir(cfg.out):
         raise ConfigError(f"--out {cfg.out} is a file, not a run directory; pass a folder")
     os.makedirs(cfg.out, exist_ok=True)  # only now: a run that fails its checks leaves no empty folder
@@ -331,6 +332,7 @@ def fit(
                 "dataset": ds.describe(),
                 "torch": torch.__version__,
                 "dataset_fingerprint": data_fp,
+                "data_digest": data_digest,
                 "torch_rng": torch.get_rng_state(),
             },
             ckpt_path,
@@ -423,6 +425,9 @@ def fit(
         "samples_per_s": (step - start_step) * ocfg.batch_size / wall if step > start_step else None,
         "final": last,
         "dataset": ds.describe(),
+        "data_digest": data_digest,
         "parameters": count_parameters(model),
         "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
     }

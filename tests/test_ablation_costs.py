@@ -202,3 +202,38 @@ def test_the_sweep_costs_its_cells_again_once_their_datasets_give_their_lengths(
     (line,) = [ln for ln in lines if "dataset(s) made" in ln]
     assert f"training {fmt_s(expected)}," in line and "generation 0 s" in line
     assert lines.index(line) < min(i for i, ln in enumerate(lines) if " cells: " in ln)  # before the first cell
+
+
+def test_the_estimate_after_generation_leaves_out_the_cells_whose_dataset_failed(tmp_path, synthetic_dataset):
+    """Square's dataset fails, Can's is made: the estimate logged then prices Can's pending cells
+    alone (each at the finished cell's measured time), and says how many it left out."""
+    abl = ablations.get("alpha_sweep")
+    plan = ab.make_plan(
+        abl, abl.budget("smoke"), tmp_path / "out", tmp_path / "d", tasks=["can", "square"], fingerprint=fixed_fingerprint
+    )
+    cells = {c.name: c for c in plan.cells}
+    done = cells["can-sphinx-alpha0.2"]
+    cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), "unused.h5", _ten_steps_in_five_seconds)
+    can = [c for c in plan.cells if c.cfg.task == "can" and c is not done]
+    square = [c for c in plan.cells if c.cfg.task == "square"]
+    assert can and square
+    per = ab.estimate(plan, workers=1)["train_s"] / (len(can) + len(square))  # every pending cell alike here
+
+    def square_fails(request, path, workers):
+        if request["task"] == "square":
+            raise RuntimeError("no square today")
+        Path(path).write_bytes(Path(synthetic_dataset).read_bytes())
+        return {"episodes": request["demos"]}
+
+    lines = []
+    res = ab.run_sweep(
+        plan, workers=1, cell_fn=_ten_steps_in_five_seconds, dataset_fn=square_fails, progress=False, log=lines.append
+    )
+    assert sorted(res["failed"]) == sorted(c.key for c in square)
+    (line,) = [ln for ln in lines if "dataset(s) made" in ln]
+    assert f"{len(square)} cell-seed(s) left out as their dataset failed" in line
+    expected = ab.estimate(plan, workers=1, skip=[])  # after the run: nothing pending but the failed Square cells
+    assert expected["train_s"] == pytest.approx(per * len(square))
+    from sphinx_lab.ablation.costs import fmt_s
+
+    assert f"training {fmt_s(per * len(can))}," in line and "generation 0 s" in line

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from sphinx_lab.cli import main
+from sphinx_lab.data.reader import HybridDataset
 from sphinx_lab.data.synthetic import synthetic_episode
 from sphinx_lab.data.writer import DatasetWriter
 
@@ -64,6 +65,10 @@ def test_inspect_prints_summary(tmp_path, capsys):
     assert "steps        17  (waypoint 13, dense 2, terminate 2)" in out
     assert "2.50 per episode (min 2, max 3)" in out
     assert "demo success 100.0%" in out
+    assert "digest" not in out
+    assert main(["inspect", str(p), "--digest"]) == 0
+    out = capsys.readouterr().out
+    assert f"digest       {HybridDataset(str(p)).content_digest()}  (the content of all 2 episodes)" in out
 
 
 def test_inspect_bad_file_is_a_clear_error_without_traceback(tmp_path):

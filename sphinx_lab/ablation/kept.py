@@ -34,6 +34,9 @@ from sphinx_lab.config import config_diff
 KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
 KEEP += ("perturb", "speed", "backend", "timing", "train_shared_from", "reused_episodes")
 """The ``eval.json`` fields a kept record holds (per-episode lists and large blobs stay behind)."""
+TRAIN_KEEP = ("steps", "phase_s", "wall_s", "policy", "final", "data_digest", "threads", "torch")
+"""The training-result fields it holds: length, time, final losses, and what reproducing the model
+needs besides its config (the data's content digest, torch's thread count and version)."""
 
 
 PATHS = ("train_shared_from", "restored_from")
@@ -72,7 +75,7 @@ def keep(ablation: Ablation, src, dst, root=None) -> int:
         e = io.read_json(d / "eval.json")
         rec = {k: e[k] for k in KEEP if k in e}
         tr = e.get("train_result", {})
-        rec["train"] = {k: tr[k] for k in ("steps", "phase_s", "wall_s", "policy", "final") if k in tr}
+        rec["train"] = {k: tr[k] for k in TRAIN_KEEP if k in tr}
         rec["cell"] = io.read_json(d / "config.json")["cell"]
         for k in ("restored_from", "restored_cell"):
             if e.get(k):

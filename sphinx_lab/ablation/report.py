@@ -383,6 +383,7 @@ def protocol_text(
     length_txt = training_length_text(cfgs, [f.eval for f in finished])
     renamed = sum(1 for f in finished if f.done.get("restored_from") and f.eval.get("restored_cell"))
     kept_txt = _kept_text([f.done.get("restored_from") for f in finished], root, renamed)
+    threads_txt = threads_text([f.eval for f in finished])
     return (
         f"**Protocol.** Budget `{budget.get('name', '?')}` (training preset {', '.join(presets) or '?'}), "
         f"backend {', '.join(backends) or '?'}. Scripted demonstrations: {demo_txt}. {length_txt} "
@@ -395,7 +396,25 @@ def protocol_text(
         f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
         f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s){interrupted} "
         f"(work: generation {fmt_s(gen_s)}, training {fmt_s(train_s)}, evaluation {fmt_s(eval_s)}, summed over "
-        f"processes).{kept_txt} {mach_txt}"
+        f"processes).{kept_txt} {mach_txt} {threads_txt}"
+    )
+
+
+def threads_text(evals: List[Dict[str, Any]]) -> str:
+    """Torch's thread count per training, over the finished cell-seeds' ``eval.json``: a model
+    trains to the same weights again only from the same data (``data_digest``) at the same count,
+    since the count changes the order of the sums (``benchmarks/results/reproducibility.json``)."""
+    counts: Dict[str, int] = {}
+    for e in evals:
+        n = e.get("train_result", {}).get("threads")
+        key = str(n) if n else "not recorded"
+        counts[key] = counts.get(key, 0) + 1
+    if not counts:
+        return ""
+    parts = [f"{k} in {v} cell-seed(s)" for k, v in sorted(counts.items(), key=lambda kv: (kv[0] == "not recorded", kv[0]))]
+    return (
+        f"Torch threads per training: {', '.join(parts)}; a model trains to the same weights again only from "
+        "the same data at the same thread count (`train_result.data_digest` and `.threads` in each `eval.json`)."
     )
 
 

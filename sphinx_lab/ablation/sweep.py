@@ -21,7 +21,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Collection, Dict, List, Optional, Sequence, Tuple
 
 from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
@@ -280,12 +280,17 @@ class Plan:
         return dataset_done_path(path).exists()
 
 
-def estimate(plan: Plan, workers: int, counts: Optional[Dict[Tuple[str, str], int]] = None) -> Dict[str, float]:
+def estimate(
+    plan: Plan, workers: int, counts: Optional[Dict[Tuple[str, str], int]] = None, skip: Collection[str] = ()
+) -> Dict[str, float]:
     """Estimated seconds of the pending work: generation, training, evaluation, and wall time
-    (``counts``: the datasets' sample counts already read, see :func:`planned_steps`)."""
+    (``counts``: the datasets' sample counts already read, see :func:`planned_steps`; ``skip``: keys
+    of pending cells that will not run, e.g. those whose dataset failed)."""
     c = measured_costs(plan.out, plan.budget)
-    gen = sum(r["demos"] * plan.budget.est_gen_s_per_demo for p, r in plan.datasets.items() if not plan.dataset_done(p))
-    pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl)]
+    pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl) and cl.key not in skip]
+    needed = {plan.cell_dataset[cl.key] for cl in pending if cl.key in plan.cell_dataset}
+    to_make = [p for p in plan.datasets if p in needed and not plan.dataset_done(p)]
+    gen = sum(plan.datasets[p]["demos"] * plan.budget.est_gen_s_per_demo for p in to_make)
     recorded = models_root(plan.out)
     trained = {p.stem for p in recorded.glob("*.json")} if recorded.exists() else set()
     models = {cl.cfg.model_key(): cl for cl in pending if cl.cfg.model_key() not in trained}
@@ -295,7 +300,7 @@ def estimate(plan: Plan, workers: int, counts: Optional[Dict[Tuple[str, str], in
     each = [c.train_s(cl.cfg, lengths[k]) for k, cl in models.items()]
     train = sum(each)
     ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
-    ndata = max(1, sum(1 for p in plan.datasets if not plan.dataset_done(p)))
+    ndata = max(1, len(to_make))
     # the work shared by the workers, but never less than the longest single training
     wall = gen / min(workers, ndata) + max((train + ev) / max(1, min(workers, len(pending))), max(each, default=0.0))
     return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall, "measured": c.measured}
@@ -463,9 +468,10 @@ def run_sweep(
             if plan.cell_dataset[c.key] in bad_data:
                 failed[c.key] = bad_data[plan.cell_dataset[c.key]]
         if made:  # an epochs-defined cell's length was unknown until its dataset existed: cost it again
+            left = f", {len(failed)} cell-seed(s) left out as their dataset failed" if failed else ""
             log(
-                f"[ablation] {len(made)} dataset(s) made, so the cells' lengths are known; "
-                + cost_line(estimate(plan, workers), workers)
+                f"[ablation] {len(made)} dataset(s) made, so the cells' lengths are known{left}; "
+                + cost_line(estimate(plan, workers, skip=failed), workers)
             )
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = spread_shared([c for c in todo if c.key not in failed])

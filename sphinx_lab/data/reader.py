@@ -5,6 +5,8 @@ The layout is described in :mod:`sphinx_lab.data.format` and ``docs/dataset_form
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from typing import Any, Dict, Iterator, List, Optional, Sequence
 
@@ -212,6 +214,39 @@ class HybridDataset:
         check_duplicate_seeds(self.path, self.names, [m["seed"] for m in self.meta])
         for i in range(len(self)):
             self.load(i)
+
+    def episode_digest(self, i: int) -> str:
+        """sha256 (16 hex digits) of episode ``i``'s content: its seed, success flag, demonstrator
+        and controller, and every per-step array (name, dtype, shape, bytes). The file's creation
+        time, package versions and the episode's name are left out, so the same demos generated
+        twice have the same digest, and a single changed pixel gives another."""
+        m = self.meta[i]
+        steps = self._read(i, sorted(list(STEP_FIELDS) + self.extra_fields[i]))
+        head = {
+            "seed": m["seed"],
+            "success": bool(m["success"]),
+            "task": m["task"],
+            "backend": m["backend"],
+            "demonstrator": [m["demonstrator"], m["demonstrator_version"]],
+            "controller": m["controller"],
+        }
+        h = hashlib.sha256(json.dumps(head, sort_keys=True).encode())
+        for k in sorted(steps):
+            a = np.ascontiguousarray(steps[k])
+            h.update(f"{k}|{a.dtype.str}|{a.shape}".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()[:16]
+
+    def content_digest(self, num_episodes: Optional[int] = None) -> str:
+        """sha256 (16 hex digits) of the first ``num_episodes`` committed episodes (default: all),
+        in order, and the task-spec hash: what a training run reads. Two runs whose digests match
+        trained on the same data, whichever machine or session made the file
+        (:meth:`episode_digest` says which episodes differ when they do not)."""
+        n = len(self) if num_episodes is None else int(num_episodes)
+        if not 0 <= n <= len(self):
+            raise DatasetError(self.path, f"has {len(self)} committed episodes, not {n}", hint="pass at most that many")
+        parts = [str(self.attrs.get("task_spec_hash"))] + [self.episode_digest(i) for i in range(n)]
+        return hashlib.sha256("|".join(parts).encode()).hexdigest()[:16]
 
     def summary(self) -> Dict[str, Any]:
         """Episodes, steps, steps per mode, waypoints per episode, demo success rate, size."""

@@ -71,7 +71,8 @@ class ManiSkillBackend(SimBackend):
 
     # -- SimBackend -----------------------------------------------------------------------
     def reset(self, seed: int) -> SimState:
-        self.env.reset(seed=int(seed))
+        self.env.reset(seed=int(seed))  # rebuilds the scene (SphinxLabEnv's reconfiguration_freq=1)
+        self._arm = self.env.agent.controller.controllers["arm"]  # the rebuilt agent's controller
         self._fps_rng = np.random.default_rng([int(seed), 0xF95])
         self._grip_cmd = 1.0
         return self.get_state()

@@ -214,6 +214,9 @@ class SphinxLabEnv(BaseEnv):
 
     The Gym face (``docs/backends.md``, "The Gym face"):
 
+    * every reset rebuilds the scene (ManiSkill's ``reconfiguration_freq=1``, a fraction of a
+      second), so an episode depends on its seed and actions alone, not on the episodes the env ran
+      before; pass ``reconfiguration_freq=0`` to trade that for faster resets;
     * seeding follows gymnasium: ``reset(seed=s)`` seeds ``env.np_random`` and builds the scene of
       seed ``s`` (``spec.initial_state(s)``, the very scene the sphinx-lab backend records for
       ``s``); an unseeded ``reset()`` draws a fresh episode seed from ``env.np_random`` (seeded from
@@ -249,6 +252,9 @@ class SphinxLabEnv(BaseEnv):
         self._camera_size = camera_size
         self._wrist_size = wrist_size
         self._episode_init = None
+        # rebuild the scene at every reset: PhysX keeps contact and solver state across a reset that
+        # only moves bodies, so an episode would depend on the episodes before it (docs/backends.md)
+        kwargs.setdefault("reconfiguration_freq", 1)
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         # BaseEnv.__init__ resets with seed 2022; forget that RNG so that the unseeded resets of a
         # new env draw from OS entropy (gymnasium's rule), as ManiSkill's own tasks vary
