@@ -106,3 +106,6 @@ def test_the_protocol_counts_the_thread_counts_it_trained_with():
     counts = "1 in 1 cell-seed(s), 2 in 3 cell-seed(s), not recorded in 2 cell-seed(s);"
     assert text.startswith(f"Torch threads per training: {counts}")
     assert threads_text([]) == ""
+    assert threads_text([{"train_result": {"threads": 16}}, {"train_result": {"threads": 2}}]).startswith(
+        "Torch threads per training: 2 in 1 cell-seed(s), 16 in 1 cell-seed(s);"
+    )

@@ -411,7 +411,8 @@ def threads_text(evals: List[Dict[str, Any]]) -> str:
         counts[key] = counts.get(key, 0) + 1
     if not counts:
         return ""
-    parts = [f"{k} in {v} cell-seed(s)" for k, v in sorted(counts.items(), key=lambda kv: (kv[0] == "not recorded", kv[0]))]
+    order = sorted(counts, key=lambda k: (k == "not recorded", int(k) if k.isdigit() else 0))  # 2 before 16
+    parts = [f"{k} in {counts[k]} cell-seed(s)" for k in order]
     return (
         f"Torch threads per training: {', '.join(parts)}; a model trains to the same weights again only from "
         "the same data at the same thread count (`train_result.data_digest` and `.threads` in each `eval.json`)."
