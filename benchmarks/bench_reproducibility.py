@@ -47,20 +47,18 @@ print(json.dumps({"content_digest": hd.content_digest(), "episodes": [hd.episode
 """
 
 _TRAIN = """
-import hashlib, json, sys
+import json, sys
 import torch
+from sphinx_lab.eval_results import checkpoint_hash
 from sphinx_lab.train import load_checkpoint, preset, run
 data, out, threads, steps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 res = run(preset("teach", dataset=data, out=out, progress=False, threads=threads, log_every=10,
                  **{"optim.steps": steps, "optim.epochs": None, "optim.min_steps": None}))
 ema = load_checkpoint(out)["ema"]
-h = hashlib.sha256()
-for k in sorted(ema):
-    h.update(ema[k].numpy().tobytes())
 torch.save(ema, out + "/ema.pt")
 losses = [json.loads(x)["loss"] for x in open(out + "/log.jsonl")]
 print(json.dumps({"threads": res["threads"], "final_loss": res["final"]["loss"], "losses_every_10": losses,
-                  "ema_sha256": h.hexdigest()[:16], "data_digest": res["data_digest"], "wall_s": res["wall_s"]}))
+                  "ema_sha256": checkpoint_hash({"ema": ema})[:16], "data_digest": res["data_digest"], "wall_s": res["wall_s"]}))
 """
 
 
@@ -147,23 +145,17 @@ def main(argv: List[str] | None = None) -> int:
             )
             data["pybullet"]["numpy_x86_64_v2"] = r | {"disabled": above_v2}
             print(f"[data] pybullet, numpy limited to x86-64-v2: digest {r['content_digest']}", flush=True)
-        train: List[Dict[str, Any]] = []
         ds = f"{tmp}/pybullet_w1.h5"
-        for i, th in enumerate((1, 1, 2, 2)):
-            out = f"{tmp}/run{i}"
-            r = _py(_TRAIN, ds, out, th, a.steps)
-            r["max_abs_weight_diff_vs_run0"] = _max_abs_diff(f"{tmp}/run0/ema.pt", f"{out}/ema.pt")
-            train.append(r)
-            print(f"[train] threads {th}: loss {r['final_loss']:.6f}, weights {r['ema_sha256']}", flush=True)
+
+        def train_run(name: str, threads: int, env: Optional[Dict[str, str]] = None) -> Dict[str, Any]:
+            r = _py(_TRAIN, ds, f"{tmp}/{name}", threads, a.steps, env=env)
+            r["max_abs_weight_diff_vs_run0"] = _max_abs_diff(f"{tmp}/run0/ema.pt", f"{tmp}/{name}/ema.pt")
+            print(f"[train] {name}, threads {threads}: loss {r['final_loss']:.6f}, weights {r['ema_sha256']}", flush=True)
+            return r
+
+        train = [train_run(f"run{i}", th) for i, th in enumerate((1, 1, 2, 2))]
         # torch, too, picks its CPU kernels at run time (AVX-512 where the CPU has it): run 0 again on AVX2's
-        if "AVX512F" in _numpy_above_v2():
-            out = f"{tmp}/run_avx2"
-            r = _py(_TRAIN, ds, out, 1, a.steps, env={"ATEN_CPU_CAPABILITY": "avx2"})
-            r["max_abs_weight_diff_vs_run0"] = _max_abs_diff(f"{tmp}/run0/ema.pt", f"{out}/ema.pt")
-            train_avx2 = r
-            print(f"[train] threads 1, torch kernels AVX2: weights {r['ema_sha256']}", flush=True)
-        else:
-            train_avx2 = None
+        train_avx2 = train_run("run_avx2", 1, {"ATEN_CPU_CAPABILITY": "avx2"}) if "AVX512F" in above_v2 else None
     same_threads = train[0]["ema_sha256"] == train[1]["ema_sha256"] and train[2]["ema_sha256"] == train[3]["ema_sha256"]
     across = train[0]["ema_sha256"] == train[2]["ema_sha256"]
     result = {

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io as _io
 import itertools
+from collections import Counter
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -404,15 +405,11 @@ def threads_text(evals: List[Dict[str, Any]]) -> str:
     """Torch's thread count per training, over the finished cell-seeds' ``eval.json``: a model
     trains to the same weights again only from the same data (``data_digest``) at the same count,
     since the count changes the order of the sums (``benchmarks/results/reproducibility.json``)."""
-    counts: Dict[str, int] = {}
-    for e in evals:
-        n = e.get("train_result", {}).get("threads")
-        key = str(n) if n else "not recorded"
-        counts[key] = counts.get(key, 0) + 1
+    counts = Counter(e.get("train_result", {}).get("threads") or None for e in evals)
     if not counts:
         return ""
-    order = sorted(counts, key=lambda k: (k == "not recorded", int(k) if k.isdigit() else 0))  # 2 before 16
-    parts = [f"{k} in {counts[k]} cell-seed(s)" for k in order]
+    order = sorted(counts, key=lambda n: (n is None, n or 0))  # by count, "not recorded" last
+    parts = [f"{n or 'not recorded'} in {counts[n]} cell-seed(s)" for n in order]
     return (
         f"Torch threads per training: {', '.join(parts)}; a model trains to the same weights again only from "
         "the same data at the same thread count (`train_result.data_digest` and `.threads` in each `eval.json`)."

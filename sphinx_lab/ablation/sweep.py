@@ -288,7 +288,7 @@ def estimate(
     of pending cells that will not run, e.g. those whose dataset failed)."""
     c = measured_costs(plan.out, plan.budget)
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl) and cl.key not in skip]
-    needed = {plan.cell_dataset[cl.key] for cl in pending if cl.key in plan.cell_dataset}
+    needed = {plan.cell_dataset[cl.key] for cl in pending}  # every runnable cell has one
     to_make = [p for p in plan.datasets if p in needed and not plan.dataset_done(p)]
     gen = sum(plan.datasets[p]["demos"] * plan.budget.est_gen_s_per_demo for p in to_make)
     recorded = models_root(plan.out)
