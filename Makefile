@@ -1,5 +1,6 @@
 # sphinx-lab — fresh-machine entry points:
-#   make demo   the main job on a small default (the temporal-augmentation ablation, smoke budget)
+#   make demo   the main job on a small default: `waypoint --budget demo`, SPHINX against Vanilla on
+#               the Drawer (about 6 min on 2 cores; benchmarks/results/waypoint_demo/report.md)
 #   make test   the test suite
 # Both run `make setup` first, which is idempotent.
 
@@ -32,7 +33,7 @@ $(VENV)/.stamp-setup: setup.cfg pyproject.toml
 	@touch $@
 
 demo: setup
-	$(PY) -m ablations.run temporal_aug --budget smoke
+	$(PY) -m ablations.run waypoint --budget demo
 
 test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS)

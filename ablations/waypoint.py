@@ -22,13 +22,13 @@ DP3 = setter("dp3", {"policy": "dp3"}, label="3D Diffusion Policy")
 
 DEMO = demo_budget(
     {"method": ["vanilla", "sphinx"], "task": ["drawer"]},
-    est_train_s=480.0,
-    overrides={"train.optim.epochs": 120, "train.optim.steps": None, "eval.max_decisions": 15},
+    est_train_s=500.0,
+    overrides={"train.optim.epochs": 140, "train.optim.steps": None, "eval.max_decisions": 15},
 )
-"""A `make demo` candidate: the Drawer, SPHINX against Vanilla (alpha 0.2), one seed, 30 episodes
-per cell, the teach model trained 120 epochs of 20 demos (600 steps; the teach budget's 140 do not
-fit ten minutes on 2 cores). Measured: 22/30 against Vanilla's 21/30 in 8.7 min, within noise
-(80 epochs: 12/30 against 11/30), so `make demo` runs smoke (docs/ablations.md)."""
+"""What `make demo` runs: the Drawer, SPHINX against Vanilla (alpha 0.2), one seed (0), 30 episodes
+per cell, the teach model trained the teach budget's 140 epochs of 20 demos (700 steps). Measured:
+29/30 against Vanilla's 21/30 (p = 0.006) in 6.2 min on 2 AVX-512 cores; at 120 and 80 epochs the
+two were level (benchmarks/results/waypoint_demo*/, docs/ablations.md)."""
 
 ABLATION = Ablation(
     name="waypoint",

@@ -486,14 +486,25 @@ def test_loss_weight_demo_is_sphinx_against_vanilla_at_the_papers_weight():
     assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
 
 
-def test_waypoint_demo_is_sphinx_against_vanilla_on_the_drawer_for_120_epochs():
+def test_waypoint_demo_is_sphinx_against_vanilla_on_the_drawer_for_the_teach_epochs():
+    """`make demo`'s grid: the Drawer, both methods, alpha 0.2, the teach budget's epochs (not steps)."""
     abl = ablations.get("waypoint")
     cells = ab.expand(abl, abl.budget("demo"))
     assert [c.name for c in cells] == ["vanilla-drawer", "sphinx-drawer"]
     for c in cells:
-        assert c.cfg.train.optim.epochs == 120 and c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
+        teach = ab.expand(abl, abl.budget("teach"))
+        same = next(t for t in teach if t.name == c.name)
+        assert c.cfg.train.optim.epochs == same.cfg.train.optim.epochs == 140
+        assert c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
         assert c.cfg.eval.episodes == 30 and c.cfg.demos == 20 and c.cfg.task == "drawer" and c.seed == 0
     assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
+
+
+def test_make_demo_runs_the_waypoint_demo_budget():
+    """The README's `make demo` is the budget measured in benchmarks/results/waypoint_demo/."""
+    make = (Path(__file__).resolve().parents[1] / "Makefile").read_text()
+    recipe = make.split("\ndemo:", 1)[1].split("\n\n", 1)[0]
+    assert "-m ablations.run waypoint --budget demo" in recipe, recipe
 
 
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
