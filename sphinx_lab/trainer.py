@@ -30,7 +30,7 @@ import os
 import subprocess
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Iterator, List, Optional
+from typing import Any, Callable, Dict, Iterator, List, Optional, Union
 
 import numpy as np
 import torch
@@ -219,10 +219,11 @@ def _resume_key(train_config: dict) -> dict:
     return flat
 
 
-def dataset_fingerprint(path: str, num_episodes: int) -> str:
+def dataset_fingerprint(path: Union[str, HybridDataset], num_episodes: int) -> str:
     """A hash of the episodes a run trains on (the first ``num_episodes`` committed ones: their
-    names, seeds and step counts, and the file's task-spec hash and creation time)."""
-    hd = HybridDataset(path)
+    names, seeds and step counts, and the file's task-spec hash and creation time); ``path`` is
+    the file or an opened :class:`HybridDataset` of it."""
+    hd = path if isinstance(path, HybridDataset) else HybridDataset(path)
     eps = [[n, int(m["seed"]), int(m["num_steps"])] for n, m in zip(hd.names[:num_episodes], hd.meta[:num_episodes])]
     blob = json.dumps({"episodes": eps, "spec": hd.attrs.get("task_spec_hash"), "created": hd.attrs.get("created")})
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -277,8 +278,9 @@ def fit(
     log_path = os.path.join(cfg.out, "log.jsonl")
     spe = len(batch_order(len(ds), ocfg.batch_size, cfg.seed, 0))  # steps per epoch
     total = total_steps(ocfg, spe)
-    data_fp = dataset_fingerprint(cfg.dataset, ds.num_episodes)
-    data_digest = HybridDataset(cfg.dataset).content_digest(ds.num_episodes)  # what it trains on, by content
+    hd = HybridDataset(cfg.dataset)  # the file's metadata, read once for both hashes
+    data_fp = dataset_fingerprint(hd, ds.num_episodes)  # which file and episodes (resume guard)
+    data_digest = hd.content_digest(ds.num_episodes)  # what it trains on, by content
     if os.path.exists(cfg.out) and not os.path.isdir(cfg.out):
         raise ConfigError(f"--out {cfg.out} is a file, not a run directory; pass a folder")
     os.makedirs(cfg.out, exist_ok=True)  # only now: a run that fails its checks leaves no empty folder
