@@ -490,12 +490,11 @@ def test_waypoint_demo_is_sphinx_against_vanilla_on_the_drawer_for_the_teach_epo
     """`make demo`'s grid: the Drawer, both methods, alpha 0.2, the teach budget's epochs (not steps)."""
     abl = ablations.get("waypoint")
     cells = ab.expand(abl, abl.budget("demo"))
+    teach = {t.name: t for t in ab.expand(abl, abl.budget("teach"))}
     assert [c.name for c in cells] == ["vanilla-drawer", "sphinx-drawer"]
     for c in cells:
-        teach = ab.expand(abl, abl.budget("teach"))
-        same = next(t for t in teach if t.name == c.name)
-        assert c.cfg.train.optim.epochs == same.cfg.train.optim.epochs == 140
-        assert c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
+        assert c.cfg.train == teach[c.name].cfg.train  # the teach cell's training, only fewer episodes
+        assert c.cfg.train.optim.epochs == 140 and c.cfg.train.optim.steps is None and c.cfg.train.data.alpha == 0.2
         assert c.cfg.eval.episodes == 30 and c.cfg.demos == 20 and c.cfg.task == "drawer" and c.seed == 0
     assert [c.cfg.train.policy.method for c in cells] == ["vanilla", "sphinx"]
 
