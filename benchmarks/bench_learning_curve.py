@@ -2,10 +2,14 @@
 
     .venv/bin/python benchmarks/bench_learning_curve.py --task square --demos 50 --steps 3000 \\
         --snapshots 500 1000 2000 3000 --episodes 30
+    .venv/bin/python benchmarks/bench_learning_curve.py --task square --methods dp --steps 9000 \\
+        --snapshots 3000 6000 9000 --episodes 50 --result benchmarks/results/learning_curve_square_dp.json
 
-Generates the dataset (scripted demos, PyBullet), then trains each method once with the `teach`
-preset for ``--steps`` optimizer steps (one cosine schedule over the whole run), in parallel
-processes of one torch thread each. The run is cut into slices at the snapshot steps (a resumed
+Generates the dataset (scripted demos, PyBullet; with the external cameras' images when a method
+is DP, which trains on them), then trains each method once with its `teach` preset (the waypoint
+policy's for ``sphinx`` / ``vanilla`` / ``vanilla_auxsp``, the baseline's for ``dp`` / ``dp3``)
+for ``--steps`` optimizer steps (one cosine schedule over the whole run), in parallel processes of
+one torch thread each. The run is cut into slices at the snapshot steps (a resumed
 run is bit-identical to an uninterrupted one), and the EMA checkpoint of each slice is evaluated
 in closed loop on the same evaluation seeds. Writes ``benchmarks/results/learning_curve_<task>.json``:
 per method and snapshot, the step, the epoch, the successes and the Wilson interval, the time.
@@ -43,7 +47,8 @@ class CurveConfig:
     demos: int = 50
     """Demonstrations (the paper: Can 20, Square 50)."""
     methods: List[str] = field(default_factory=lambda: ["sphinx", "vanilla"])
-    """Waypoint methods to train (one process each)."""
+    """Methods to train (one process each): waypoint methods (``sphinx``, ``vanilla``,
+    ``vanilla_auxsp``) or dense baselines (``dp``, ``dp3``)."""
     alpha: float = 0.2
     """Temporal augmentation alpha."""
     steps: int = 3000
@@ -62,28 +67,35 @@ class CurveConfig:
     """Output file (default benchmarks/results/learning_curve_<task>.json)."""
 
 
+BASELINES = ("dp", "dp3")
+"""Methods trained by :mod:`sphinx_lab.train_baselines` (each with its own teach preset)."""
+
+
+def _train_slice(cfg: CurveConfig, method: str, data: str, out: str, stop_after: int) -> dict:
+    """Train ``method`` on ``data`` into ``out`` (resuming) for ``stop_after`` more steps of the
+    ``cfg.steps`` schedule; returns the trainer's summary."""
+    from sphinx_lab import train, train_baselines
+
+    run = dict(dataset=data, out=out, seed=cfg.seed, progress=False, threads=1, stop_after=stop_after)
+    if method in BASELINES:  # DP / DP3: dense-only, no temporal augmentation
+        tcfg = train_baselines.preset(method, "teach", **run, **{"optim.steps": cfg.steps})
+        return train_baselines.run_baseline(method, tcfg)
+    tcfg = train.preset("teach", **run, **{"policy.method": method, "data.alpha": cfg.alpha, "optim.steps": cfg.steps})
+    return train.run(tcfg)
+
+
 def _train_and_eval(cfg: CurveConfig, method: str, data: str, out: str) -> dict:
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
 
     torch.set_num_threads(1)
-    from sphinx_lab import evaluate, train
+    from sphinx_lab import evaluate
 
     points = []
     done = 0
     t0 = time.time()
     for snap in sorted(cfg.snapshots):
-        tcfg = train.preset(
-            "teach",
-            dataset=data,
-            out=os.path.join(out, "train"),
-            seed=cfg.seed,
-            progress=False,
-            threads=1,
-            stop_after=snap - done,
-            **{"policy.method": method, "data.alpha": cfg.alpha, "optim.steps": cfg.steps},
-        )
-        res = train.run(tcfg)
+        res = _train_slice(cfg, method, data, os.path.join(out, "train"), snap - done)
         done = res["steps"]
         snap_dir = os.path.join(out, f"step{done}")
         os.makedirs(snap_dir, exist_ok=True)
@@ -124,11 +136,19 @@ def main(cfg: CurveConfig) -> dict:
 
     work = ROOT / cfg.work / cfg.task
     work.mkdir(parents=True, exist_ok=True)
-    data = str(work / f"{cfg.task}_{cfg.demos}.h5")
+    rgb = "dp" in cfg.methods  # DP trains on the external cameras' images
+    data = str(work / f"{cfg.task}_{cfg.demos}{'_rgb' if rgb else ''}.h5")
     t0 = time.time()
     gen = generate.run(
         generate.GenerateConfig(
-            task=cfg.task, backend=cfg.backend, episodes=cfg.demos, seed=0, out=data, workers=2, progress=False
+            task=cfg.task,
+            backend=cfg.backend,
+            episodes=cfg.demos,
+            seed=0,
+            out=data,
+            workers=2,
+            progress=False,
+            store_external_rgb=rgb,
         )
     )
     gen_s = time.time() - t0
