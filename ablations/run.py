@@ -20,7 +20,7 @@ import os
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Dict, List, Literal, Optional
+from typing import Dict, List, Literal, Optional, Tuple
 
 import tyro
 
@@ -185,9 +185,20 @@ def _main(args: RunArgs) -> int:
         print(f"  FAILED {k}: {v} (see {os.path.join(out, 'cells', k, 'error.txt')})")
     print(open(rep["report"]).read())
     print(f"[ablation] report: {rep['report']}")
-    for text, verdict in rep["checks"]:
-        print(f"[ablation] {text}: {verdict}")
+    for line in check_lines(rep["checks"]):
+        print(line)
     return 1 if res["failed"] else 0
+
+
+def check_lines(checks: List[Tuple[str, str]]) -> List[str]:
+    """The run's closing lines: one per check that had data, so the conclusion comes last; the
+    checks without any (their cells outside this budget's grid, or not run yet) are counted on one
+    line before them, and the report lists them."""
+    have = [(text, verdict) for text, verdict in checks if verdict != ab.NO_DATA]
+    lines = []
+    if len(have) < len(checks):
+        lines.append(f"[ablation] {len(checks) - len(have)} check(s) had no data in this run (report.md lists them)")
+    return lines + [f"[ablation] {text}: {verdict}" for text, verdict in have]
 
 
 if __name__ == "__main__":

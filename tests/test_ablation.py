@@ -506,6 +506,27 @@ def test_make_demo_runs_the_waypoint_demo_budget():
     assert "-m ablations.run waypoint --budget demo" in recipe, recipe
 
 
+def test_a_run_ends_with_the_checks_that_had_data():
+    """The console's last lines: the checks without data counted once, before the ones with data,
+    so the conclusion is the last line (the demo budget's two other checks have no cells)."""
+    abl = ablations.get("waypoint")
+    cells = {c.name: c for c in ab.expand(abl, abl.budget("demo"))}
+    results = {
+        name: ab.CellResult(name, (), None, rates=[], episodes=0, successes=0, status="not run", paper=None)
+        for name in (c.name for c in ab.expand(abl, abl.budget("teach")))
+    }
+    for name, k in (("vanilla-drawer", 21), ("sphinx-drawer", 29)):
+        assert name in cells
+        results[name] = ab.CellResult(name, (), None, rates=[k / 30], episodes=30, successes=k, status="done", paper=None)
+    checks = ab.check_results(abl, results)
+    lines = run_cli.check_lines(checks)
+    assert [v for _, v in checks].count(ab.NO_DATA) == 2
+    assert lines[0] == "[ablation] 2 check(s) had no data in this run (report.md lists them)"
+    assert len(lines) == 2 and lines[-1].startswith("[ablation] SPHINX ≥ Vanilla on every task: holds (significant)")
+    everything = [(t, "holds within noise: x") for t, _ in checks]
+    assert run_cli.check_lines(everything) == [f"[ablation] {t}: holds within noise: x" for t, _ in checks]
+
+
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):
     abl = ablations.get("temporal_aug")
     teach = ab.expand(abl, abl.budget("teach"), tasks=["can"], seeds=1)

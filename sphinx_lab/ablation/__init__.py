@@ -42,7 +42,7 @@ from sphinx_lab.ablation.grid import (
     modifier,
     setter,
 )
-from sphinx_lab.ablation.report import check_results, protocol_text, table_markdown, write_csv, write_report
+from sphinx_lab.ablation.report import NO_DATA, check_results, protocol_text, table_markdown, write_csv, write_report
 from sphinx_lab.ablation.results import CellResult, collect
 from sphinx_lab.ablation.sweep import (
     Plan,
@@ -77,6 +77,7 @@ __all__ = [
     "Plan",
     "Table",
     "Times",
+    "NO_DATA",
     "check_results",
     "collect",
     "dataset_done_path",

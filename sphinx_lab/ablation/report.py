@@ -50,6 +50,10 @@ def table_markdown(ablation: Ablation, results: Dict[str, CellResult]) -> str:
     return "\n".join(lines)
 
 
+NO_DATA = "not enough data"
+"""A check's verdict when none of its pairs has both cells evaluated."""
+
+
 def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: float = 0.05) -> List[Tuple[str, str]]:
     """Evaluate each :class:`Check` honestly, pair by pair, on the episodes pooled over seeds:
     'holds (significant)' (a two-proportion test rejects equality at ``alpha``), 'holds within
@@ -75,7 +79,7 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: flo
             verdicts.append(f"{big} {a.mean:.1f} {sign} {small} {b.mean:.1f} ({v}, p = {p:.2g})")
             worst = v if worst is None or ORDER_VERDICTS.index(v) < ORDER_VERDICTS.index(worst) else worst
         if worst is None:
-            status = "not enough data"
+            status = NO_DATA
         else:
             status = worst if not missing else f"{worst} (not run: {', '.join(sorted(set(missing)))})"
         out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
