@@ -68,15 +68,16 @@ def cross_vs_same(method: str):
     return [(cell(t, method, b, OTHER[b]), cell(t, method, b, b)) for t in TASKS for b in BACKENDS]
 
 
-def fix_vs_rgb(method: str):
-    """(``method`` cell, plain SPHINX cell) pairs on the other backend: per task and training backend."""
-    return [(cell(t, method, b, OTHER[b]), cell(t, "sphinx", b, OTHER[b])) for t in TASKS for b in BACKENDS]
-
-
-def fix_vs_rgb_at_home(method: str):
-    """(``method`` cell, plain SPHINX cell) pairs on the training backend: what the fix costs where
-    its model was trained, per task and training backend."""
-    return [(cell(t, method, b, b), cell(t, "sphinx", b, b)) for t in TASKS for b in BACKENDS]
+def fix_vs_rgb(method: str, at_home: bool = False):
+    """(``method`` cell, plain SPHINX cell) pairs evaluated on the other backend, or with
+    ``at_home`` on the training backend (what the fix costs where its model was trained): per task
+    and training backend."""
+    pairs = []
+    for t in TASKS:
+        for b in BACKENDS:
+            ev = b if at_home else OTHER[b]
+            pairs.append((cell(t, method, b, ev), cell(t, "sphinx", b, ev)))
+    return pairs
 
 
 SMOKE = Budget(
@@ -122,8 +123,8 @@ ABLATION = Ablation(
         Check("xyz-only: cross-backend within 15 points of same-backend", cross_vs_same("sphinx_xyz"), margin=15.0),
         Check("colour jitter ≥ plain SPHINX on the other backend", fix_vs_rgb("sphinx_jitter")),
         Check("xyz-only ≥ plain SPHINX on the other backend", fix_vs_rgb("sphinx_xyz")),
-        Check("colour jitter ≥ plain SPHINX on its own training backend", fix_vs_rgb_at_home("sphinx_jitter")),
-        Check("xyz-only ≥ plain SPHINX on its own training backend", fix_vs_rgb_at_home("sphinx_xyz")),
+        Check("colour jitter ≥ plain SPHINX on its own training backend", fix_vs_rgb("sphinx_jitter", at_home=True)),
+        Check("xyz-only ≥ plain SPHINX on its own training backend", fix_vs_rgb("sphinx_xyz", at_home=True)),
     ],
     notes="The transfer goal is a cross-backend success within 15 points of the same-backend cell with the "
     "same method, task and training backend (e.g. can-sphinx_xyz-maniskill-pybullet against "

@@ -67,8 +67,15 @@ class CurveConfig:
     """Output file (default benchmarks/results/learning_curve_<task>.json)."""
 
 
-BASELINES = ("dp", "dp3")
-"""Methods trained by :mod:`sphinx_lab.train_baselines` (each with its own teach preset)."""
+def _needs_external_rgb(method: str) -> bool:
+    """Whether ``method``'s teach preset reads the external cameras' images (DP; the waypoint
+    methods and DP3 read the stored cloud and the wrist image)."""
+    from sphinx_lab import train_baselines
+    from sphinx_lab.policies.baseline_common import WRIST
+
+    if method not in train_baselines.BASELINES:
+        return False
+    return any(c != WRIST for c in getattr(train_baselines.preset(method, "teach").policy, "cameras", ()))
 
 
 def _train_slice(cfg: CurveConfig, method: str, data: str, out: str, stop_after: int) -> dict:
@@ -77,7 +84,7 @@ def _train_slice(cfg: CurveConfig, method: str, data: str, out: str, stop_after:
     from sphinx_lab import train, train_baselines
 
     run = dict(dataset=data, out=out, seed=cfg.seed, progress=False, threads=1, stop_after=stop_after)
-    if method in BASELINES:  # DP / DP3: dense-only, no temporal augmentation
+    if method in train_baselines.BASELINES:  # DP / DP3: their own presets, no temporal augmentation
         tcfg = train_baselines.preset(method, "teach", **run, **{"optim.steps": cfg.steps})
         return train_baselines.run_baseline(method, tcfg)
     tcfg = train.preset("teach", **run, **{"policy.method": method, "data.alpha": cfg.alpha, "optim.steps": cfg.steps})
@@ -136,7 +143,7 @@ def main(cfg: CurveConfig) -> dict:
 
     work = ROOT / cfg.work / cfg.task
     work.mkdir(parents=True, exist_ok=True)
-    rgb = "dp" in cfg.methods  # DP trains on the external cameras' images
+    rgb = any(_needs_external_rgb(m) for m in cfg.methods)
     data = str(work / f"{cfg.task}_{cfg.demos}{'_rgb' if rgb else ''}.h5")
     t0 = time.time()
     gen = generate.run(
