@@ -194,7 +194,7 @@ def check_lines(checks: List[Tuple[str, str]]) -> List[str]:
     """The run's closing lines: one per check that had data, so the conclusion comes last; the
     checks without any (their cells outside this budget's grid, or not run yet) are counted on one
     line before them, and the report lists them."""
-    have = [(text, verdict) for text, verdict in checks if verdict != ab.NO_DATA]
+    have = [(text, verdict) for text, verdict in checks if not verdict.startswith(ab.NO_DATA)]
     lines = []
     if len(have) < len(checks):
         lines.append(f"[ablation] {len(checks) - len(have)} check(s) had no data in this run (report.md lists them)")

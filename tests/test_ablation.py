@@ -6,6 +6,7 @@ seconds; the real end-to-end smoke sweep is in ``test_ablation_smoke.py``."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import statistics
@@ -525,6 +526,37 @@ def test_a_run_ends_with_the_checks_that_had_data():
     assert len(lines) == 2 and lines[-1].startswith("[ablation] SPHINX ≥ Vanilla on every task: holds (significant)")
     everything = [(t, "holds within noise: x") for t, _ in checks]
     assert run_cli.check_lines(everything) == [f"[ablation] {t}: holds within noise: x" for t, _ in checks]
+
+
+def test_a_check_says_which_missing_cells_are_outside_the_budget():
+    """The demo budget runs only the Drawer: its check names the other tasks' cells as outside the
+    budget (they were never meant to run), and a selected cell that is missing as not run."""
+    abl = ablations.get("waypoint")
+    demo = abl.budget("demo")
+    budget = {"name": demo.name, "select": demo.select}
+    results = {
+        c.name: ab.CellResult(c.name, c.mods, c.cfg, rates=[], episodes=0, successes=0, status="not run", paper=None)
+        for c in ab.expand(abl, abl.budget("teach"))
+    }
+    for name, k in (("vanilla-drawer", 21), ("sphinx-drawer", 29)):
+        results[name] = dataclasses.replace(results[name], rates=[k / 30], episodes=30, successes=k, status="done")
+    checks = dict(ab.check_results(abl, results, budget=budget))
+    v = checks["SPHINX ≥ Vanilla on every task"]
+    assert v.startswith(
+        "holds (significant) (outside budget `demo`: sphinx-can, sphinx-square, vanilla-can, vanilla-square): "
+    ), v
+    assert "not run" not in v
+    assert checks["SPHINX ≥ DP and SPHINX ≥ DP3 on every task"] == f"{ab.NO_DATA} (budget `demo` runs none of its cells)"
+    lines = run_cli.check_lines(list(checks.items()))
+    assert len(lines) == 2 and lines[0].startswith("[ablation] 2 check(s) had no data")
+    without = dict(ab.check_results(abl, results))["SPHINX ≥ Vanilla on every task"]
+    assert without.startswith("holds (significant) (not run: sphinx-can, "), without
+    # a Drawer cell the budget selects but that did not finish is "not run", beside the others
+    results["vanilla-drawer"] = dataclasses.replace(results["vanilla-drawer"], rates=[], episodes=0, successes=0)
+    results["vanilla-can"] = dataclasses.replace(results["vanilla-can"], rates=[0.5], episodes=30, successes=15)
+    results["sphinx-can"] = dataclasses.replace(results["sphinx-can"], rates=[0.9], episodes=30, successes=27)
+    v = dict(ab.check_results(abl, results, budget=budget))["SPHINX ≥ Vanilla on every task"]
+    assert v.startswith("holds (significant) (not run: vanilla-drawer) (outside budget `demo`: sphinx-square, vanilla-square): ")
 
 
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):

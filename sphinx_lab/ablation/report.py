@@ -51,21 +51,35 @@ def table_markdown(ablation: Ablation, results: Dict[str, CellResult]) -> str:
 
 
 NO_DATA = "not enough data"
-"""A check's verdict when none of its pairs has both cells evaluated."""
+"""A check's verdict when none of its pairs has both cells evaluated (it may go on to say why)."""
 
 
-def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: float = 0.05) -> List[Tuple[str, str]]:
+def check_results(
+    ablation: Ablation, results: Dict[str, CellResult], alpha: float = 0.05, budget: Optional[Dict[str, Any]] = None
+) -> List[Tuple[str, str]]:
     """Evaluate each :class:`Check` honestly, pair by pair, on the episodes pooled over seeds:
     'holds (significant)' (a two-proportion test rejects equality at ``alpha``), 'holds within
     noise', 'tied' (equal rates: 0 ≥ 0 never "holds"), 'reversed within noise' or 'reversed
-    (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped."""
+    (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped.
+
+    ``budget``: the run's budget as ``sweep.json`` stores it (``name``, ``select``). A missing cell
+    that its ``select`` leaves out is said to be outside the budget, not "not run"."""
+    select = (budget or {}).get("select") or {}
+    axes = [a.name for a in ablation.axes]
+
+    def outside(r: CellResult) -> bool:
+        return any(m not in select.get(a, [m]) for a, m in zip(axes, r.mods))
+
+    name = (budget or {}).get("name", "?")
     out = []
     for c in ablation.checks:
-        verdicts, worst, missing = [], None, []
+        verdicts, worst, missing, beyond = [], None, [], []
         for big, small in c.pairs:
             a, b = results[big], results[small]
             if not a.episodes or not b.episodes:
-                missing += [n for n, r in ((big, a), (small, b)) if not r.episodes]
+                for n, r in ((big, a), (small, b)):
+                    if not r.episodes:
+                        (beyond if outside(r) else missing).append(n)
                 continue
             if c.is_goal:
                 need = c.ratio * b.mean - c.margin
@@ -79,9 +93,12 @@ def check_results(ablation: Ablation, results: Dict[str, CellResult], alpha: flo
             verdicts.append(f"{big} {a.mean:.1f} {sign} {small} {b.mean:.1f} ({v}, p = {p:.2g})")
             worst = v if worst is None or ORDER_VERDICTS.index(v) < ORDER_VERDICTS.index(worst) else worst
         if worst is None:
-            status = NO_DATA
+            status = NO_DATA if missing or not beyond else f"{NO_DATA} (budget `{name}` runs none of its cells)"
         else:
-            status = worst if not missing else f"{worst} (not run: {', '.join(sorted(set(missing)))})"
+            notes = [f"not run: {', '.join(sorted(set(missing)))}"] if missing else []
+            if beyond:
+                notes.append(f"outside budget `{name}`: {', '.join(sorted(set(beyond)))}")
+            status = worst + "".join(f" ({n})" for n in notes)
         out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
     return out
 
@@ -479,7 +496,8 @@ def write_report(
     times = times_table(ablation, out, finished)
     if times:
         md += ["**Time to success** (successful episodes only, pooled over the finished seeds):", "", times, ""]
-    checks = check_results(ablation, results)
+    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {}
+    checks = check_results(ablation, results, budget=sweep.get("budget"))
     if checks:
         md += ["## The paper's orderings", ""]
         md += [f"- {t}: **{v}**" for t, v in checks] + [""]
