@@ -373,6 +373,8 @@ def test_a_killed_invocation_still_counts_in_the_protocol(tmp_path):
     ab.run_sweep(plan_sweep(tmp_path), workers=1, cell_fn=fake_cell, dataset_fn=fake_dataset, progress=False, log=lambda s: None)
     md = ab.write_report(plan.ablation, plan.out) and (plan.out / "report.md").read_text()
     assert "over 3 invocation(s) (1 interrupted" in md
+    # the third found every cell finished: counted, and said apart (the first ran them all)
+    assert "(1 of them found every cell finished and ran none)" in md
 
 
 def test_a_report_written_while_a_sweep_runs_says_still_running_not_interrupted(tmp_path):

@@ -391,6 +391,9 @@ def protocol_text(
     if live:
         parts.append("1 still running")
     interrupted = f" ({', '.join(parts)}, counted up to its last finished cell)" if parts else ""
+    idle = sum(1 for s in sessions if s.get("status") == "finished" and not s.get("ran") and not s.get("failed"))
+    if idle:  # a re-run that found every cell finished: counted, and said apart
+        interrupted += f" ({idle} of them found every cell finished and ran none)"
     gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
     for p in sorted({f.config.get("dataset", "") for f in finished}):
         d = dataset_done_path(p)
