@@ -132,6 +132,7 @@ def _train_and_eval(cfg: CurveConfig, method: str, data: str, out: str) -> dict:
                 "wilson_95": [lo, hi],
                 "train_s_so_far": t_train,
                 "final_loss": res["final"].get("loss"),
+                "reasons": ev.get("reasons"),  # how each episode ended: success, terminate, decision_cap, step_cap
             }
         )
         print(f"[curve] {method} step {done} ({done / res['steps_per_epoch']:.0f} epochs): {k}/{n}", flush=True)

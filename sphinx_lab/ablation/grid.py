@@ -383,9 +383,10 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
         est_eval_s_per_episode=1.0,
     ),
     # cpu: the whole table at >= 100 evaluation episodes per cell (2 seeds x 50), the `teach` model
-    # trained 300 epochs (about 7000 steps on Square with alpha = 0.2). Sized from the Square learning
-    # curve (benchmarks/results/learning_curve_square.json): at 125 epochs both SPHINX and Vanilla
-    # were still climbing, so this budget more than doubles it. A few hours on 2 cores: overnight.
+    # trained 300 epochs (7200 steps on Square with alpha = 0.2). Sized from the Square learning
+    # curves (benchmarks/results/learning_curve_square_7200*.json, docs/ablations.md): SPHINX
+    # gains nothing from 200 to 300 epochs (seed 0: 88 -> 88 %, seed 1: 76 -> 70 %) while Vanilla
+    # still climbs (24 -> 34 %, 44 -> 52 %), so 300 is fair to both. A few hours on 2 cores: overnight.
     "cpu": Budget(
         "cpu",
         preset="teach",
