@@ -434,6 +434,12 @@ class Cell:
         return Path(out) / "cells" / self.name / f"seed{self.seed}"
 
 
+def selected(select: Dict[str, List[str]], ablation: Ablation, mods: Sequence[str]) -> bool:
+    """Whether the grid point with modifier names ``mods`` (one per axis of ``ablation``) is in a
+    budget's ``select`` (an axis it does not name keeps every modifier)."""
+    return all(m in select.get(a.name, [m]) for a, m in zip(ablation.axes, mods))
+
+
 def expand(
     ablation: Ablation,
     budget: Budget,
@@ -467,7 +473,7 @@ def expand(
     cells: List[Cell] = []
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
         name = CELL_JOIN.join(m.name for m in combo)
-        if any(m.name not in budget.select.get(a.name, [m.name]) for a, m in zip(ablation.axes, combo)):
+        if not selected(budget.select, ablation, [m.name for m in combo]):
             continue
         cfg = budget.start()
         for k, v in {**ablation.base, **(base or {})}.items():

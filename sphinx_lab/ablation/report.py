@@ -19,7 +19,7 @@ from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.costs import fmt_s
 from sphinx_lab.ablation.datasets import dataset_done_path
-from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError
+from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, selected
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
 from sphinx_lab.ablation.sweep import measured_machines
@@ -65,11 +65,6 @@ def check_results(
     ``budget``: the run's budget as ``sweep.json`` stores it (``name``, ``select``). A missing cell
     that its ``select`` leaves out is said to be outside the budget, not "not run"."""
     select = (budget or {}).get("select") or {}
-    axes = [a.name for a in ablation.axes]
-
-    def outside(r: CellResult) -> bool:
-        return any(m not in select.get(a, [m]) for a, m in zip(axes, r.mods))
-
     name = (budget or {}).get("name", "?")
     out = []
     for c in ablation.checks:
@@ -79,7 +74,7 @@ def check_results(
             if not a.episodes or not b.episodes:
                 for n, r in ((big, a), (small, b)):
                     if not r.episodes:
-                        (beyond if outside(r) else missing).append(n)
+                        (missing if selected(select, ablation, r.mods) else beyond).append(n)
                 continue
             if c.is_goal:
                 need = c.ratio * b.mean - c.margin
@@ -351,17 +346,23 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None, renamed: int = 0
     )
 
 
+def _read_sweep(out: Path) -> Dict[str, Any]:
+    """``out``'s ``sweep.json`` (its budget and invocations), or none recorded."""
+    return io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+
+
 def protocol_text(
     ablation: Ablation,
     out: Path,
     results: Dict[str, CellResult],
     root: Optional[Path] = None,
     finished: Optional[List[Finished]] = None,
+    sweep: Optional[Dict[str, Any]] = None,
 ) -> str:
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine
     (``root``: where kept sources are named from, see :func:`_kept_text`; ``finished``: the cell
-    folders' files, if the caller has read them)."""
-    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+    folders' files, and ``sweep``: ``out``'s ``sweep.json``, if the caller has read them)."""
+    sweep = _read_sweep(out) if sweep is None else sweep
     cfgs = [r.cfg for r in results.values() if r.cfg is not None and r.status != "not run"]
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
@@ -492,14 +493,14 @@ def write_report(
         ]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
-    md += [protocol_text(ablation, out, results, root, finished), ""]
+    sweep = _read_sweep(out)  # read once, for the protocol and the checks' budget
+    md += [protocol_text(ablation, out, results, root, finished, sweep), ""]
     comp = compute_table(out, finished)
     if comp:
         md += ["**Compute per cell** (means over the finished seeds):", "", comp, ""]
     times = times_table(ablation, out, finished)
     if times:
         md += ["**Time to success** (successful episodes only, pooled over the finished seeds):", "", times, ""]
-    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {}
     checks = check_results(ablation, results, budget=sweep.get("budget"))
     if checks:
         md += ["## The paper's orderings", ""]
