@@ -535,7 +535,7 @@ def test_a_check_says_which_missing_cells_are_outside_the_budget():
     budget (they were never meant to run), and a selected cell that is missing as not run."""
     abl = ablations.get("waypoint")
     demo = abl.budget("demo")
-    budget = {"name": demo.name, "select": demo.select}
+    budget = dataclasses.asdict(demo)  # as sweep.json stores it
     results = {
         c.name: ab.CellResult(c.name, c.mods, c.cfg, rates=[], episodes=0, successes=0, status="not run", paper=None)
         for c in ab.expand(abl, abl.budget("teach"))
@@ -559,6 +559,23 @@ def test_a_check_says_which_missing_cells_are_outside_the_budget():
     results["sphinx-can"] = dataclasses.replace(results["sphinx-can"], rates=[0.9], episodes=30, successes=27)
     v = dict(ab.check_results(abl, results, budget=budget))["SPHINX ≥ Vanilla on every task"]
     assert v.startswith("holds (significant) (not run: vanilla-drawer) (outside budget `demo`: sphinx-square, vanilla-square): ")
+    # a budget that runs the first task only (max_tasks), as temporal_aug's demo does: Square is outside it
+    abl = ablations.get("temporal_aug")
+    demo = abl.budget("demo")
+    assert demo.max_tasks == 1 and "task" not in demo.select
+    results = {}
+    for c in ab.expand(abl, abl.budget("teach")):  # Can finished, Square missing
+        k = 15 if c.cfg.task == "can" else 0
+        n = 30 if c.cfg.task == "can" else 0
+        results[c.name] = ab.CellResult(c.name, c.mods, c.cfg, [k / 30] if n else [], n, k, "done" if n else "not run", None)
+    checks = dict(ab.check_results(abl, results, budget=dataclasses.asdict(demo)))
+    v = checks["SPHINX ≥ Vanilla (w/ TA)"]
+    assert v.startswith("tied (outside budget `demo`: square-sphinx-ta, square-vanilla-ta): "), v
+    v = dict(ab.check_results(abl, results, budget=dataclasses.asdict(abl.budget("teach"))))["SPHINX ≥ Vanilla (w/ TA)"]
+    assert v.startswith("tied (not run: square-sphinx-ta, square-vanilla-ta): "), v  # teach runs Square: left out by --tasks
+    old = {k: v for k, v in dataclasses.asdict(demo).items() if k != "preset"}  # a budget that cannot be rebuilt
+    v = dict(ab.check_results(abl, results, budget=old))["SPHINX ≥ Vanilla (w/ TA)"]
+    assert v.startswith("tied (not run: square-sphinx-ta, square-vanilla-ta): "), v
 
 
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):

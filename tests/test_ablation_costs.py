@@ -159,11 +159,16 @@ def test_training_is_costed_per_step_of_each_pending_cells_own_length(tmp_path, 
     assert length["can-sphinx-alpha1"] > 2 * length["can-sphinx-alpha0.2"] > 2 * length["can-sphinx-alpha0"]
     (row,) = [ln for ln in ab.describe_plan(plan, 1).splitlines() if ln.startswith("can-sphinx-alpha1 ")]
     assert row.split()[-2:] == [str(length["can-sphinx-alpha1"]), "0:todo"]  # the plan prints each length
+    # nothing measured yet: the budget's model, per cell, or per step of each length where it has one
+    assert ab.estimate(plan, workers=8)["train_s"] == pytest.approx(len(cells) * budget.est_train_s)
+    per_step = dataclasses.replace(plan, budget=dataclasses.replace(budget, est_step_s=0.25))
+    assert ab.estimate(per_step, workers=8)["train_s"] == pytest.approx(0.25 * sum(length.values()))
     done = cells["can-sphinx-alpha0.2"]
     cell_job(done.cfg.to_dict(), str(done.dir(plan.out)), path, _ten_steps_in_five_seconds)
-    e = ab.estimate(plan, workers=8)
     pending = [n for n in length if n != done.name]
-    assert e["train_s"] == pytest.approx(0.5 * sum(length[n] for n in pending))
+    for p in (plan, per_step):  # then what was measured, 0.5 s per step, whatever the model says
+        e = ab.estimate(p, workers=8)
+        assert e["train_s"] == pytest.approx(0.5 * sum(length[n] for n in pending))
     assert e["wall_s"] >= 0.5 * length["can-sphinx-alpha1"] > e["train_s"] / 8
 
 

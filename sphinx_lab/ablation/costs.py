@@ -70,9 +70,10 @@ class Costs:
         return fallback
 
     def train_s(self, cfg: CellConfig, steps: Optional[int] = None) -> float:
-        per_step = self._look(self.step, _train_groups(cfg), None) if steps else None
-        if per_step is not None:
-            return per_step * steps
+        if steps:  # a known length: measured seconds per step, else the budget's model per step
+            per_step = self._look(self.step, _train_groups(cfg), self.budget.est_step_s)
+            if per_step is not None:
+                return per_step * steps
         return self._look(self.train, _train_groups(cfg), self.budget.est_train_s)
 
     def eval_s_per_episode(self, cfg: CellConfig) -> float:

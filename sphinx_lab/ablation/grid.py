@@ -19,10 +19,11 @@ A cell's config (:class:`CellConfig`) holds the real ``GenerateConfig``, ``Train
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Set, Tuple
 
 from sphinx_lab.ablation.cell import CellConfig, check_fields
 from sphinx_lab.config import check_path, set_field
@@ -136,7 +137,11 @@ class Budget:
     est_gen_s_per_demo: float = 10.0
     """Cost model: seconds to generate one demo (used until this output folder has measurements)."""
     est_train_s: float = 60.0
-    """Cost model: seconds to train one cell."""
+    """Cost model: seconds to train one cell (a waypoint cell whose length is known beforehand
+    costs ``est_step_s`` per optimizer step instead, where that is set)."""
+    est_step_s: Optional[float] = None
+    """Cost model: seconds per optimizer step of a waypoint cell, times its planned steps (its
+    epochs over its dataset's samples at its alpha); None: ``est_train_s`` per cell."""
     est_eval_s_per_episode: float = 5.0
     """Cost model: seconds per evaluation episode."""
 
@@ -342,6 +347,14 @@ class Ablation:
         return cfg
 
 
+TEACH_STEP_S = 0.96
+"""Cost model: seconds per optimizer step of the ``teach`` waypoint model, two workers side by side
+on 2 cores: the median over the 97 waypoint cells of the kept teach sweeps, training seconds over
+steps (``benchmarks/results/teach_step_cost.json``, by ``benchmarks/bench_teach_step_cost.py``). The
+AVX-512 machine of the latest sweeps is about twice as fast (0.47 in
+``benchmarks/results/learning_curve_square_7200.json``); a folder's own measurements replace this
+as soon as one of its cells finishes."""
+
 DEFAULT_BUDGETS: Dict[str, Budget] = {
     "smoke": Budget(
         "smoke",
@@ -368,6 +381,7 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
         overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 140},
         est_gen_s_per_demo=2.5,
         est_train_s=1000.0,
+        est_step_s=TEACH_STEP_S,
         est_eval_s_per_episode=1.0,
     ),
     # teach_steps: the same, steps-matched (every cell 1000 steps, whatever its sample count): the
@@ -380,6 +394,7 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
         overrides={"eval.max_decisions": 15},
         est_gen_s_per_demo=2.5,
         est_train_s=550.0,
+        est_step_s=TEACH_STEP_S,
         est_eval_s_per_episode=1.0,
     ),
     # cpu: the whole table at >= 100 evaluation episodes per cell (2 seeds x 50), the `teach` model
@@ -395,6 +410,7 @@ DEFAULT_BUDGETS: Dict[str, Budget] = {
         overrides={"eval.max_decisions": 15, "train.optim.steps": None, "train.optim.epochs": 300},
         est_gen_s_per_demo=2.5,
         est_train_s=2400.0,
+        est_step_s=TEACH_STEP_S,
         est_eval_s_per_episode=1.0,
     ),
     "paper": Budget(
@@ -504,3 +520,15 @@ def expand(
     else:
         keep = set(task_names_seen)
     return [c for c in cells if c.cfg.task in keep]
+
+
+def budget_cells(ablation: Ablation, budget: Mapping[str, Any]) -> Optional[Set[str]]:
+    """Names of the cells that ``budget`` runs by itself, without ``--tasks`` or ``--only``: its
+    ``select`` and ``max_tasks``. ``budget`` is a :class:`Budget` as ``sweep.json`` stores it
+    (``dataclasses.asdict``); None where it cannot be rebuilt (an older file's fields)."""
+    known = {f.name for f in dataclasses.fields(Budget)}
+    try:
+        b = Budget(**{k: v for k, v in budget.items() if k in known})
+        return {c.name for c in expand(ablation, b, seeds=1)}
+    except (TypeError, ValueError, ConfigError):
+        return None

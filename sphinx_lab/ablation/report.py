@@ -19,7 +19,7 @@ from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.costs import fmt_s
 from sphinx_lab.ablation.datasets import dataset_done_path
-from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, selected
+from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, budget_cells
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
 from sphinx_lab.ablation.sweep import measured_machines
@@ -62,9 +62,10 @@ def check_results(
     noise', 'tied' (equal rates: 0 ≥ 0 never "holds"), 'reversed within noise' or 'reversed
     (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped.
 
-    ``budget``: the run's budget as ``sweep.json`` stores it (``name``, ``select``). A missing cell
-    that its ``select`` leaves out is said to be outside the budget, not "not run"."""
-    select = (budget or {}).get("select") or {}
+    ``budget``: the run's budget as ``sweep.json`` stores it. A missing cell that the budget never
+    runs (its ``select`` or ``max_tasks`` leaves it out) is said to be outside the budget, not
+    "not run"; a cell that ``--tasks`` or ``--only`` left out is not run, the user's choice."""
+    runs = budget_cells(ablation, budget) if budget else None  # None: every missing cell reads "not run"
     name = (budget or {}).get("name", "?")
     out = []
     for c in ablation.checks:
@@ -74,7 +75,7 @@ def check_results(
             if not a.episodes or not b.episodes:
                 for n, r in ((big, a), (small, b)):
                     if not r.episodes:
-                        (missing if selected(select, ablation, r.mods) else beyond).append(n)
+                        (missing if runs is None or n in runs else beyond).append(n)
                 continue
             if c.is_goal:
                 need = c.ratio * b.mean - c.margin

@@ -295,7 +295,8 @@ def estimate(
     trained = {p.stem for p in recorded.glob("*.json")} if recorded.exists() else set()
     models = {cl.cfg.model_key(): cl for cl in pending if cl.cfg.model_key() not in trained}
     lengths = {
-        k: planned_steps(cl.cfg, plan.cell_dataset.get(cl.key, ""), counts) if c.step else None for k, cl in models.items()
+        k: planned_steps(cl.cfg, plan.cell_dataset.get(cl.key, ""), counts) if c.step or plan.budget.est_step_s else None
+        for k, cl in models.items()
     }
     each = [c.train_s(cl.cfg, lengths[k]) for k, cl in models.items()]
     train = sum(each)
