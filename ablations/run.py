@@ -162,7 +162,7 @@ def _main(args: RunArgs) -> int:
         return 0
     budget = abl.budget(args.budget)
     if args.only:
-        budget = replace(budget, select={**budget.select, **parse_only(abl, args.only)})
+        budget = replace(budget, only=parse_only(abl, args.only))  # apart from select: the report tells the two apart
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:

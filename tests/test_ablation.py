@@ -576,6 +576,18 @@ def test_a_check_says_which_missing_cells_are_outside_the_budget():
     old = {k: v for k, v in dataclasses.asdict(demo).items() if k != "preset"}  # a budget that cannot be rebuilt
     v = dict(ab.check_results(abl, results, budget=old))["SPHINX ≥ Vanilla (w/ TA)"]
     assert v.startswith("tied (not run: square-sphinx-ta, square-vanilla-ta): "), v
+    # `--only ta=no_ta` narrows the teach run (Budget.only): the TA cells it left out are not run,
+    # and the check is short of data because of the user's choice, not the budget's
+    teach = dataclasses.replace(abl.budget("teach"), only={"ta": ["no_ta"]})
+    assert {c.cfg.alpha for c in ab.expand(abl, teach)} == {0.0}
+    for c in ab.expand(abl, abl.budget("teach")):
+        if c.mods[-1] == "ta":
+            results[c.name] = dataclasses.replace(results[c.name], rates=[], episodes=0, successes=0, status="not run")
+    v = dict(ab.check_results(abl, results, budget=dataclasses.asdict(teach)))["SPHINX ≥ Vanilla (w/ TA)"]
+    assert v == ab.NO_DATA, v
+    # on an axis it names, `only` replaces the budget's select: the demo's methods give way to Aux SP
+    aux = dataclasses.replace(demo, only={"method": ["vanilla_auxsp"]})
+    assert [c.name for c in ab.expand(abl, aux)] == ["can-vanilla_auxsp-ta"]
 
 
 def test_teach_trains_fixed_epochs_and_the_protocol_says_so(tmp_path):

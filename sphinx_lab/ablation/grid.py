@@ -127,7 +127,11 @@ class Budget:
     """Run only the first N tasks of the task axis (unless ``--tasks`` names them)."""
     select: Dict[str, List[str]] = field(default_factory=dict)
     """Run only these modifiers of these axes (axis name -> modifier names), e.g. a short demo of
-    two columns of a table; the other cells show as not run in this budget's report."""
+    two columns of a table; the other cells show as outside this budget in its report."""
+    only: Dict[str, List[str]] = field(default_factory=dict)
+    """This run's ``--only`` narrowing (axis name -> modifier names), which replaces ``select`` on
+    the axes it names. Kept apart from ``select`` (and so in ``sweep.json``) so that the report tells
+    a cell the user left out (not run) from one the budget never runs (outside the budget)."""
     overrides: Dict[str, Any] = field(default_factory=dict)
     """Dotted :class:`CellConfig` fields set for every cell before the modifiers (which win),
     e.g. ``{"eval.max_decisions": 15}``."""
@@ -151,6 +155,10 @@ class Budget:
                 check_path(CellConfig, k)
             except ConfigKeyError as e:
                 raise ConfigKeyError(f"budget '{self.name}': {e}") from None
+
+    def chosen(self) -> Dict[str, List[str]]:
+        """The modifiers this run keeps per axis: ``select``, with ``only`` replacing it where it names an axis."""
+        return {**self.select, **self.only}
 
     def start(self) -> CellConfig:
         """A fresh cell config with this budget's preset, episodes and overrides."""
@@ -472,7 +480,8 @@ def expand(
     n_seeds = budget.seeds if seeds is None else int(seeds)
     if n_seeds < 1:
         raise AblationError(f"--seeds must be >= 1 (got {n_seeds})")
-    for ax, keep_mods in budget.select.items():
+    chosen = budget.chosen()
+    for ax, keep_mods in chosen.items():
         try:
             axis = ablation.axis(ax)
         except KeyError:
@@ -489,7 +498,7 @@ def expand(
     cells: List[Cell] = []
     for combo in itertools.product(*[a.modifiers for a in ablation.axes]):
         name = CELL_JOIN.join(m.name for m in combo)
-        if not selected(budget.select, ablation, [m.name for m in combo]):
+        if not selected(chosen, ablation, [m.name for m in combo]):
             continue
         cfg = budget.start()
         for k, v in {**ablation.base, **(base or {})}.items():
@@ -524,9 +533,10 @@ def expand(
 
 def budget_cells(ablation: Ablation, budget: Mapping[str, Any]) -> Optional[Set[str]]:
     """Names of the cells that ``budget`` runs by itself, without ``--tasks`` or ``--only``: its
-    ``select`` and ``max_tasks``. ``budget`` is a :class:`Budget` as ``sweep.json`` stores it
-    (``dataclasses.asdict``); None where it cannot be rebuilt (an older file's fields)."""
-    known = {f.name for f in dataclasses.fields(Budget)}
+    ``select`` and ``max_tasks``, not the run's ``only``. ``budget`` is a :class:`Budget` as
+    ``sweep.json`` stores it (``dataclasses.asdict``); None where it cannot be rebuilt (an older
+    file's fields)."""
+    known = {f.name for f in dataclasses.fields(Budget)} - {"only"}
     try:
         b = Budget(**{k: v for k, v in budget.items() if k in known})
         return {c.name for c in expand(ablation, b, seeds=1)}
