@@ -28,7 +28,7 @@ from sphinx_lab import io
 from sphinx_lab.ablation.cell import CellConfig
 from sphinx_lab.ablation.grid import Ablation, AblationError, Budget
 from sphinx_lab.ablation.report import write_report
-from sphinx_lab.ablation.sweep import make_plan, measured_machines
+from sphinx_lab.ablation.sweep import make_plan, measured_machines, read_sweep
 from sphinx_lab.config import config_diff
 
 KEEP = ("successes", "num_episodes", "success_rate", "reasons", "mode_steps", "mean_steps", "mean_steps_success")
@@ -62,7 +62,7 @@ def keep(ablation: Ablation, src, dst, root=None) -> int:
 
     if not (src / "cells").is_dir():
         raise AblationError(f"{src} has no cell results; run `python -m ablations.run {ablation.name}` into it first")
-    sweep = io.read_json(src / "sweep.json") if (src / "sweep.json").exists() else {}
+    sweep = read_sweep(src)
     old = dst / "cells.json"
     before = io.read_json(old) if old.exists() else {}
     budget = sweep.get("budget", {}).get("name") or before.get("budget")

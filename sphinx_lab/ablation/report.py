@@ -22,7 +22,7 @@ from sphinx_lab.ablation.datasets import dataset_done_path
 from sphinx_lab.ablation.grid import CELL_JOIN, Ablation, AblationError, budget_cells
 from sphinx_lab.ablation.plots import plot_bars, plot_curve
 from sphinx_lab.ablation.results import CellResult, Finished, axis_label, collect, finished_by_cell, finished_of, read_finished
-from sphinx_lab.ablation.sweep import measured_machines
+from sphinx_lab.ablation.sweep import measured_machines, read_sweep
 from sphinx_lab.stats import ORDER_VERDICTS, order_verdict, two_proportion_test, wilson
 
 
@@ -347,11 +347,6 @@ def _kept_text(sources: List[Any], root: Optional[Path] = None, renamed: int = 0
     )
 
 
-def _read_sweep(out: Path) -> Dict[str, Any]:
-    """``out``'s ``sweep.json`` (its budget and invocations), or none recorded."""
-    return io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
-
-
 def protocol_text(
     ablation: Ablation,
     out: Path,
@@ -363,7 +358,7 @@ def protocol_text(
     """The protocol paragraph: demos, seeds, evaluation episodes, budget, wall time, machine
     (``root``: where kept sources are named from, see :func:`_kept_text`; ``finished``: the cell
     folders' files, and ``sweep``: ``out``'s ``sweep.json``, if the caller has read them)."""
-    sweep = _read_sweep(out) if sweep is None else sweep
+    sweep = read_sweep(out) if sweep is None else sweep
     cfgs = [r.cfg for r in results.values() if r.cfg is not None and r.status != "not run"]
     demos: Dict[str, Tuple[int, int]] = {}
     for c in cfgs:
@@ -494,7 +489,7 @@ def write_report(
         ]
     if ablation.paper_source:
         md += [f"Paper numbers: {ablation.paper_source}", ""]
-    sweep = _read_sweep(out)  # read once, for the protocol and the checks' budget
+    sweep = read_sweep(out)  # read once, for the protocol and the checks' budget
     md += [protocol_text(ablation, out, results, root, finished, sweep), ""]
     comp = compute_table(out, finished)
     if comp:

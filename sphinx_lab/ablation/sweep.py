@@ -383,6 +383,12 @@ def make_plan(
 # ------------------------------------------------------------------------------------------------
 
 
+def read_sweep(out) -> Dict[str, Any]:
+    """``out``'s ``sweep.json`` (its budget, invocations and restores), or a record of none."""
+    p = Path(out) / "sweep.json"
+    return io.read_json(p) if p.exists() else {"sessions": []}
+
+
 def measured_machines(sweep: Dict[str, Any]) -> Tuple[List[Dict[str, Any]], int]:
     """The machines that measured a sweep folder's cells, from its ``sweep.json`` content: the
     distinct machines of its invocations and of the kept results restored into it, and how many
