@@ -100,14 +100,18 @@ def _train_and_eval(cfg: CurveConfig, method: str, data: str, out: str) -> dict:
 
     points = []
     done = 0
+    train_s = 0.0  # training time alone, summed over the slices (the evaluations excluded)
     t0 = time.time()
     for snap in sorted(cfg.snapshots):
+        t_slice = time.time()
         res = _train_slice(cfg, method, data, os.path.join(out, "train"), snap - done)
+        train_s += time.time() - t_slice
         done = res["steps"]
         snap_dir = os.path.join(out, f"step{done}")
         os.makedirs(snap_dir, exist_ok=True)
         shutil.copy(os.path.join(out, "train", "ckpt.pt"), os.path.join(snap_dir, "ckpt.pt"))
         t_train = time.time() - t0
+        t_eval = time.time()
         ev = evaluate.run(
             evaluate.EvalConfig(
                 ckpt=snap_dir,
@@ -130,7 +134,9 @@ def _train_and_eval(cfg: CurveConfig, method: str, data: str, out: str) -> dict:
                 "episodes": n,
                 "success_rate": k / n,
                 "wilson_95": [lo, hi],
-                "train_s_so_far": t_train,
+                "train_s_so_far": t_train,  # wall time since the start: earlier evaluations included
+                "train_s": train_s,  # training alone, up to this snapshot
+                "eval_s": time.time() - t_eval,  # this snapshot's evaluation
                 "final_loss": res["final"].get("loss"),
                 "reasons": ev.get("reasons"),  # how each episode ended: success, terminate, decision_cap, step_cap
             }
