@@ -51,6 +51,10 @@ class RunArgs:
     workers: Optional[int] = None
     """Cells run in parallel in this many processes (default: the number of CPU cores; 1 = in this process).
     With `--executor ray` it only sets the dataset generator's processes (Ray's resources pace the cells)."""
+    threads: Optional[int] = None
+    """torch threads in each cell's process, with the pool executor (default: the CPU cores divided among the
+    busy workers). Give 1 when another job shares the machine: two jobs of two threads each on two cores run
+    several times slower than two of one."""
     executor: Literal["pool", "ray"] = "pool"
     """What schedules the cells: pool (a local process pool of --workers processes) or ray (one Ray core task
     per cell, on a local instance or the cluster at --ray-address; needs `pip install -e .[ray]`). Done markers,
@@ -125,7 +129,11 @@ def make_executor(args: RunArgs, workers: int) -> Executor:
         given = [f"--{n.replace('_', '-')}" for n in ray_only if getattr(args, n) is not None]
         if given:
             raise ConfigError(f"{', '.join(given)} only apply with --executor ray")
-        return PoolExecutor(workers)
+        if args.threads is not None and args.threads < 1:
+            raise ConfigError(f"--threads must be >= 1 (got {args.threads})")
+        return PoolExecutor(workers, threads_per_cell=args.threads)
+    if args.threads is not None:
+        raise ConfigError("--threads applies to the pool executor; with --executor ray, --cpus-per-cell sets the threads")
     return RayExecutor(
         address=args.ray_address,
         cpus_per_cell=1.0 if args.cpus_per_cell is None else args.cpus_per_cell,

@@ -195,6 +195,42 @@ def test_parallel_executor(tmp_path):
     assert e["num_episodes"] == n and e["successes"] == round(0.9 * n)
 
 
+def test_threads_per_cell_overrides_the_share_of_the_cores(tmp_path, capsys):
+    """`--threads` sets torch's threads in every cell's process, in a spawned pool and in this process."""
+    import torch
+
+    from sphinx_lab.ablation.executors import PoolExecutor
+
+    def threads_seen(out):
+        return {line.split()[1] for p in (out / "cells").glob("*/*/runs.txt") for line in p.read_text().splitlines()}
+
+    plan = plan_sweep(tmp_path / "pool", budget="teach", tasks=["can"], seeds=1)
+    ex = PoolExecutor(2, threads_per_cell=3)  # 3 is no machine's share: cores // 2 workers
+    ab.run_sweep(plan, workers=2, cell_fn=fake_cell, dataset_fn=fake_dataset, executor=ex, progress=False, log=lambda s: None)
+    assert threads_seen(plan.out) == {"3"}
+    assert io.read_json(plan.out / "sweep.json")["sessions"][-1]["executor"]["threads_per_cell"] == 3
+    before = torch.get_num_threads()
+    try:
+        plan = plan_sweep(tmp_path / "inproc")
+        ab.run_sweep(
+            plan,
+            workers=1,
+            cell_fn=fake_cell,
+            dataset_fn=fake_dataset,
+            executor=PoolExecutor(1, threads_per_cell=3),
+            progress=False,
+            log=lambda s: None,
+        )
+        assert threads_seen(plan.out) == {"3"}
+    finally:
+        torch.set_num_threads(before)
+    args = ["temporal_aug", "--out", str(tmp_path / "o"), "--datasets", str(tmp_path / "d"), "--dry-run"]
+    assert run_cli.main([*args, "--threads", "0"]) == 2
+    assert "--threads must be >= 1 (got 0)" in capsys.readouterr().err
+    assert run_cli.main([*args, "--executor", "ray", "--threads", "1"]) == 2
+    assert "--cpus-per-cell sets the threads" in capsys.readouterr().err
+
+
 def test_failed_cell_is_reported_and_retried(tmp_path):
     plan = plan_sweep(tmp_path)
     lines = []

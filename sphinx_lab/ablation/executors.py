@@ -118,13 +118,17 @@ class PoolExecutor:
     """Cells in a local ``spawn`` process pool of ``workers`` processes (1 = in this process)."""
 
     workers: int = 1
+    threads_per_cell: Optional[int] = None
+    """torch threads in each cell's process; None: the machine's cores divided among the busy workers."""
     name: str = field(default="pool", init=False)
 
     def threads(self, n_jobs: int) -> int:
+        if self.threads_per_cell is not None:
+            return self.threads_per_cell
         return max(1, (os.cpu_count() or 1) // max(1, min(self.workers, max(1, n_jobs))))
 
     def describe(self) -> Dict[str, Any]:
-        return {"kind": "pool", "workers": self.workers}
+        return {"kind": "pool", "workers": self.workers, "threads_per_cell": self.threads_per_cell}
 
     def run(self, jobs: Sequence[Job], finished: Finished) -> None:
         threads = self.threads(len(jobs))
