@@ -26,6 +26,7 @@ from pathlib import Path
 import tyro
 
 from sphinx_lab import io
+from sphinx_lab.ablation.sweep import read_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,7 +99,7 @@ def main(cfg: BenchConfig) -> dict:
             rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     wall_this = time.time() - t0
     abl = ablations.get(cfg.ablation)
-    sweep = io.read_json(out / "sweep.json") if (out / "sweep.json").exists() else {"sessions": []}
+    sweep = read_sweep(out)
     if cfg.collect_only:  # a run in progress has not written its session yet: time it from the log
         marks = [io.read_json(p) for p in data.glob("*.done.json")]
         started = min((_ts(m["finished"]) - m["gen_s"] for m in marks), default=time.time())

@@ -530,22 +530,22 @@ def _record_session(
     ran: List[str],
     failed: Dict[str, str],
     status: str,
+    executor: Dict[str, Any],
     index: Optional[int] = None,
-    executor: Optional[Dict[str, Any]] = None,
 ) -> int:
     """Record this invocation in ``<out>/sweep.json`` (budget, workers, executor, wall time so far, machine):
     appended when it starts (``index`` None), then updated in place after each cell and at the end,
     so an invocation that was killed still counts, with the wall time up to its last finished cell.
     Returns the session's index."""
     p = plan.out / "sweep.json"
-    data = io.read_json(p) if p.exists() else {"ablation": plan.ablation.name, "sessions": []}
+    data = {"ablation": plan.ablation.name, **read_sweep(plan.out)}
     rec = {
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
         "wall_s": time.time() - t_start,
         "status": status,
         "budget": plan.budget.name,
         "workers": workers,
-        "executor": executor or {"kind": "pool", "workers": workers},
+        "executor": executor,  # the executor's own describe()
         "ran": list(ran),
         "failed": dict(failed),
         "machine": machine_info(),
