@@ -35,9 +35,11 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
-import tyro
 
-from sphinx_lab import io, tasks
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _cli import run_cli  # noqa: E402
+
+from sphinx_lab import io, tasks  # noqa: E402
 from sphinx_lab.config import from_dict
 from sphinx_lab.errors import SphinxLabError
 from sphinx_lab.evaluate import EvalConfig, resolve_policies
@@ -197,8 +199,4 @@ def main(cfg: ShiftConfig) -> Path:
 
 
 if __name__ == "__main__":
-    try:
-        main(tyro.cli(ShiftConfig))
-    except SphinxLabError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+    run_cli(main, ShiftConfig)
