@@ -64,9 +64,8 @@ def parse_layout(text: str) -> tuple:
     return procs, threads
 
 
-def _worker(batches_path: str, data: str, threads: int, steps: int, warmup: int, barrier, queue) -> None:
+def _worker(batches_path: str, tcfg, threads: int, steps: int, warmup: int, barrier, queue) -> None:
     torch.set_num_threads(threads)
-    tcfg = preset("teach", dataset=data, progress=False)
     batches = torch.load(batches_path, weights_only=False)
     torch.manual_seed(0)
     model = WaypointPolicy(tcfg.policy)
@@ -74,12 +73,12 @@ def _worker(batches_path: str, data: str, threads: int, steps: int, warmup: int,
     queue.put(float(np.mean(bare_adamw_steps(model, tcfg.optim, batches, steps, warmup))))
 
 
-def run_layout(batches_path: str, cfg: LayoutConfig, procs: int, threads: int) -> List[float]:
+def run_layout(batches_path: str, tcfg, cfg: LayoutConfig, procs: int, threads: int) -> List[float]:
     """Seconds per step of each of ``procs`` processes of ``threads`` threads, run at once."""
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(procs), ctx.Queue()
     ps = [
-        ctx.Process(target=_worker, args=(batches_path, cfg.data, threads, cfg.steps, cfg.warmup, barrier, queue))
+        ctx.Process(target=_worker, args=(batches_path, tcfg, threads, cfg.steps, cfg.warmup, barrier, queue))
         for _ in range(procs)
     ]
     for p in ps:
@@ -92,11 +91,9 @@ def run_layout(batches_path: str, cfg: LayoutConfig, procs: int, threads: int) -
 
 def main(cfg: LayoutConfig) -> dict:
     layouts = {name: parse_layout(name) for name in cfg.layouts}
-    if not os.path.exists(cfg.data):
-        raise ConfigError(f"--data {cfg.data} does not exist; make one with `sphinx-lab generate` or pass an ablation's dataset")
     load0 = os.getloadavg()
     tcfg = preset("teach", dataset=cfg.data, progress=False)
-    ds = WaypointDataset(cfg.data, tcfg.data, num_points=tcfg.policy.num_points)
+    ds = WaypointDataset(cfg.data, tcfg.data, num_points=tcfg.policy.num_points)  # a missing file: DatasetError
     batches, _ = sample_batches(ds, collate, tcfg.optim.batch_size, 4)
     runs = {name: [] for name in layouts}  # per repeat: each process's seconds per step
     with tempfile.TemporaryDirectory() as d:
@@ -104,7 +101,7 @@ def main(cfg: LayoutConfig) -> dict:
         torch.save(batches, path)
         for _ in range(cfg.repeats):
             for name, (procs, threads) in layouts.items():
-                runs[name].append(run_layout(path, cfg, procs, threads))
+                runs[name].append(run_layout(path, tcfg, cfg, procs, threads))
                 print(name, [round(x, 3) for x in runs[name][-1]], flush=True)
     s_per_step = {k: float(np.median([np.mean(r) for r in v])) for k, v in runs.items()}
     throughput = {k: layouts[k][0] / s for k, s in s_per_step.items()}  # steps per second, machine-wide
