@@ -242,3 +242,49 @@ def test_the_estimate_after_generation_leaves_out_the_cells_whose_dataset_failed
     from sphinx_lab.ablation.costs import fmt_s
 
     assert f"training {fmt_s(per * len(can))}," in line and "generation 0 s" in line
+
+
+def _steps_at_threads(per_step_s):
+    """A finished 'cell' that trained 10 steps at ``per_step_s`` s each, at the torch threads its
+    config asks for (``train.threads``, as the sweep's worker sets them)."""
+
+    def cell(cfg, cell_dir, dataset):
+        n = cfg.eval.episodes
+        tr = {"steps": 10, "threads": int(cfg.train.threads)}
+        secs = 10 * per_step_s[tr["threads"]]
+        return ab.normalise_eval({"episodes": [{"success": True}] * n}, train_result=tr, train_s=secs, eval_s=1.0)
+
+    return cell
+
+
+def test_a_pending_training_is_costed_from_trainings_at_its_own_thread_count(tmp_path):
+    """On 2 cores a one-thread step takes about 1.5x a two-thread one: a cell that will run at one
+    thread is costed from the one-thread trainings, and at a count nobody measured, from all of
+    them with the plan's line saying so."""
+    abl = ablations.get("alpha_sweep")
+    budget = dataclasses.replace(abl.budget("smoke"), select={"task": ["can"]})
+    plan = ab.make_plan(abl, budget, tmp_path / "out", tmp_path / "d", fingerprint=fixed_fingerprint)
+    cells = {c.name: c for c in plan.cells}
+    per_step = {1: 0.75, 2: 0.5}
+    for name, threads in (("can-sphinx-alpha0", 2), ("can-sphinx-alpha0.2", 1)):
+        cfg = dataclasses.replace(cells[name].cfg.copy(), train=dataclasses.replace(cells[name].cfg.train, threads=threads))
+        cell_job(cfg.to_dict(), str(cells[name].dir(plan.out)), "unused.h5", _steps_at_threads(per_step))
+    costs = ab.measured_costs(plan.out, plan.budget)
+    assert costs.threads_seen == {1, 2}
+    pending = cells["can-sphinx-alpha1"].cfg
+    assert costs.train_s(pending, steps=100, threads=1) == pytest.approx(75.0)
+    assert costs.train_s(pending, steps=100, threads=2) == pytest.approx(50.0)
+    assert not costs.across_threads
+    assert costs.train_s(pending, steps=100) == pytest.approx(62.5)  # no thread count given: every training
+    assert costs.train_s(pending, steps=100, threads=4) == pytest.approx(62.5) and costs.across_threads
+    from sphinx_lab.ablation.costs import planned_steps
+    from sphinx_lab.ablation.sweep import cost_line
+
+    steps = sum(planned_steps(c.cfg, "") for c in plan.cells if not plan.done(c))  # the smoke budget's fixed steps
+    for threads, per in ((1, 0.75), (2, 0.5)):
+        e = ab.estimate(plan, workers=1, threads=threads)
+        assert e["train_s"] == pytest.approx(per * steps) and e["other_threads"] == []
+        assert "thread" not in cost_line(e, 1)
+    e = ab.estimate(plan, workers=1, threads=4)
+    assert e["other_threads"] == [1, 2]
+    assert "measured at 1/2 torch thread(s) only, this run gives each cell 4" in ab.describe_plan(plan, 1, threads=4)

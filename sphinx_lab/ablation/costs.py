@@ -13,7 +13,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Set, Tuple
 
 import numpy as np
 
@@ -52,32 +52,61 @@ class Costs:
     :func:`_eval_groups`); a pending cell takes the mean of its most alike group that has a
     measurement, else the folder's mean, else the budget's model. Training is costed per optimizer
     step where a cell's length is known beforehand (:func:`planned_steps`), since one budget's
-    cells differ several-fold in length (e.g. alpha = 1 trains 4x the steps of alpha = 0.2)."""
+    cells differ several-fold in length (e.g. alpha = 1 trains 4x the steps of alpha = 0.2).
+
+    Given the torch threads a pending cell will run, its training is costed first from the
+    trainings that ran at that thread count (on 2 cores a one-thread step takes about 1.5x a
+    two-thread one, ``benchmarks/results/core_layouts.json``), and only then from the others;
+    :attr:`across_threads` then says the estimate mixed thread counts."""
 
     budget: Budget
     train: Dict[str, List[float]] = field(default_factory=dict)
     step: Dict[str, List[float]] = field(default_factory=dict)  # seconds per waypoint training step
     eval: Dict[str, List[float]] = field(default_factory=dict)
+    threads_seen: Set[int] = field(default_factory=set)
+    """torch threads of the measured trainings (from each ``train_result.threads``)."""
+    across_threads: bool = False
+    """Set by :meth:`train_s` when it costed a cell from trainings at other thread counts only."""
 
     @property
     def measured(self) -> bool:
         return bool(self.train.get("*"))
 
     def _look(self, table: Dict[str, List[float]], groups: Tuple[str, ...], fallback: Optional[float]) -> Optional[float]:
-        for g in groups + ("*",):
+        for g in groups:
             if table.get(g):
                 return float(np.mean(table[g]))
         return fallback
 
-    def train_s(self, cfg: CellConfig, steps: Optional[int] = None) -> float:
+    def _measured(self, table: Dict[str, List[float]], cfg: CellConfig, threads: Optional[int]) -> Optional[float]:
+        """The mean of ``table``'s most alike group: at ``threads`` torch threads first, then at any."""
+        groups = _train_groups(cfg) + ("*",)
+        if threads:
+            got = self._look(table, _tagged(groups, threads), None)
+            if got is not None:
+                return got
+        got = self._look(table, groups, None)
+        if got is not None and threads and self.threads_seen - {threads}:
+            self.across_threads = True
+        return got
+
+    def train_s(self, cfg: CellConfig, steps: Optional[int] = None, threads: Optional[int] = None) -> float:
+        """Seconds to train ``cfg`` (``steps``: its length where known; ``threads``: its torch threads)."""
         if steps:  # a known length: measured seconds per step, else the budget's model per step
-            per_step = self._look(self.step, _train_groups(cfg), self.budget.est_step_s)
+            per_step = self._measured(self.step, cfg, threads)
+            per_step = self.budget.est_step_s if per_step is None else per_step
             if per_step is not None:
                 return per_step * steps
-        return self._look(self.train, _train_groups(cfg), self.budget.est_train_s)
+        got = self._measured(self.train, cfg, threads)
+        return self.budget.est_train_s if got is None else got
 
     def eval_s_per_episode(self, cfg: CellConfig) -> float:
-        return self._look(self.eval, _eval_groups(cfg), self.budget.est_eval_s_per_episode)
+        return self._look(self.eval, _eval_groups(cfg) + ("*",), self.budget.est_eval_s_per_episode)
+
+
+def _tagged(groups: Tuple[str, ...], threads: int) -> Tuple[str, ...]:
+    """``groups`` narrowed to the trainings that ran at ``threads`` torch threads."""
+    return tuple(f"{g}@{threads}t" for g in groups)
 
 
 def planned_steps(cfg: CellConfig, dataset: str, counts: Optional[Dict[Tuple[str, str], int]] = None) -> Optional[int]:
@@ -161,7 +190,12 @@ def measured_costs(out: Path, budget: Budget) -> Costs:
                 continue
             ran = tr.get("steps")
             per_step = policy == "waypoint" and isinstance(ran, int) and ran > 0
-            for g in groups[0] + ("*",):
+            keys = groups[0] + ("*",)
+            threads = tr.get("threads")
+            if isinstance(threads, int) and threads > 0:
+                costs.threads_seen.add(threads)
+                keys = keys + _tagged(keys, threads)
+            for g in keys:
                 costs.train.setdefault(g, []).append(secs)
                 if per_step:
                     costs.step.setdefault(g, []).append(secs / ran)

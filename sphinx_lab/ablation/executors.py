@@ -80,6 +80,9 @@ class Executor(Protocol):
     def describe(self) -> Dict[str, Any]:
         """What ran the cells, for ``sweep.json``."""
 
+    def threads(self, n_jobs: int) -> int:
+        """torch threads in each cell's process when ``n_jobs`` cells are to run."""
+
 
 def _format_tb(e: BaseException) -> str:
     return "".join(traceback.format_exception(type(e), e, e.__traceback__))
@@ -237,8 +240,8 @@ class RayExecutor:
             raise ConfigError(f"the Ray object store needs at least 80 MB (got {self.object_store_mb})")
         require_ray()
 
-    @property
-    def threads(self) -> int:
+    def threads(self, n_jobs: int = 1) -> int:
+        """torch threads in each cell's task: ``floor(cpus_per_cell)``, whatever the number of jobs."""
         return max(1, math.floor(self.cpus_per_cell))
 
     def describe(self) -> Dict[str, Any]:
@@ -307,7 +310,7 @@ class RayExecutor:
             while True:
                 for j in queue.take():  # a cell waiting for a shared training is submitted once that has ended
                     payload = cloudpickle.dumps((j.fn, j.args))
-                    ref = task.options(name=f"cell {j.cell.key}", **opts).remote(payload, sys_path, self.threads)
+                    ref = task.options(name=f"cell {j.cell.key}", **opts).remote(payload, sys_path, self.threads(len(jobs)))
                     refs[ref] = j.cell
                     pending.append(ref)
                 if not pending:

@@ -281,11 +281,17 @@ class Plan:
 
 
 def estimate(
-    plan: Plan, workers: int, counts: Optional[Dict[Tuple[str, str], int]] = None, skip: Collection[str] = ()
-) -> Dict[str, float]:
+    plan: Plan,
+    workers: int,
+    counts: Optional[Dict[Tuple[str, str], int]] = None,
+    skip: Collection[str] = (),
+    threads: Optional[int] = None,
+) -> Dict[str, Any]:
     """Estimated seconds of the pending work: generation, training, evaluation, and wall time
     (``counts``: the datasets' sample counts already read, see :func:`planned_steps`; ``skip``: keys
-    of pending cells that will not run, e.g. those whose dataset failed)."""
+    of pending cells that will not run, e.g. those whose dataset failed; ``threads``: each cell's
+    torch threads, so that trainings measured at that count are preferred). ``other_threads``: the
+    thread counts measured, where a training had to be costed from other counts than ``threads``."""
     c = measured_costs(plan.out, plan.budget)
     pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl) and cl.key not in skip]
     needed = {plan.cell_dataset[cl.key] for cl in pending}  # every runnable cell has one
@@ -298,17 +304,28 @@ def estimate(
         k: planned_steps(cl.cfg, plan.cell_dataset.get(cl.key, ""), counts) if c.step or plan.budget.est_step_s else None
         for k, cl in models.items()
     }
-    each = [c.train_s(cl.cfg, lengths[k]) for k, cl in models.items()]
+    each = [c.train_s(cl.cfg, lengths[k], threads) for k, cl in models.items()]
     train = sum(each)
     ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
     ndata = max(1, len(to_make))
     # the work shared by the workers, but never less than the longest single training
     wall = gen / min(workers, ndata) + max((train + ev) / max(1, min(workers, len(pending))), max(each, default=0.0))
-    return {"gen_s": gen, "train_s": train, "eval_s": ev, "cpu_s": gen + train + ev, "wall_s": wall, "measured": c.measured}
+    other = sorted(c.threads_seen) if c.across_threads else []
+    return {
+        "gen_s": gen,
+        "train_s": train,
+        "eval_s": ev,
+        "cpu_s": gen + train + ev,
+        "wall_s": wall,
+        "measured": c.measured,
+        "threads": threads,
+        "other_threads": other,
+    }
 
 
-def describe_plan(plan: Plan, workers: int) -> str:
-    """The grid as text (cells x seeds with status) and the estimated cost."""
+def describe_plan(plan: Plan, workers: int, threads: Optional[int] = None) -> str:
+    """The grid as text (cells x seeds with status) and the estimated cost (``threads``: each
+    cell's torch threads, see :func:`estimate`)."""
     counts: Dict[Tuple[str, str], int] = {}  # each dataset's samples, read once for the table and the estimate
     ab, b = plan.ablation, plan.budget
     lines = [
@@ -337,17 +354,25 @@ def describe_plan(plan: Plan, workers: int) -> str:
     todo = [c for c in runnable if not plan.done(c)]
     lines.append(
         f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
-        + cost_line(estimate(plan, workers, counts), workers)
+        + cost_line(estimate(plan, workers, counts, threads=threads), workers)
     )
     return "\n".join(lines)
 
 
 def cost_line(e: Dict[str, float], workers: int) -> str:
-    """An :func:`estimate` as one line: where its costs come from, each part, the work and the wall time."""
+    """An :func:`estimate` as one line: where its costs come from, each part, the work and the wall
+    time, and whether its trainings were measured at another thread count than this run's."""
+    other = e.get("other_threads")
+    caveat = (
+        f"; trainings measured at {'/'.join(map(str, other))} torch thread(s) only, this run gives each cell "
+        f"{e['threads']}, so expect another speed (docs/scale.md)"
+        if other
+        else ""
+    )
     return (
         f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
         f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
-        f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s)"
+        f" = {fmt_s(e['cpu_s'])} of work, ~{fmt_s(e['wall_s'])} wall with {workers} worker(s){caveat}"
     )
 
 
@@ -478,7 +503,7 @@ def run_sweep(
             left = f", {len(failed)} cell-seed(s) left out as their dataset failed" if failed else ""
             log(
                 f"[ablation] {len(made)} dataset(s) made, so the cells' lengths are known{left}; "
-                + cost_line(estimate(plan, workers, skip=failed), workers)
+                + cost_line(estimate(plan, workers, skip=failed, threads=executor.threads(len(todo))), workers)
             )
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = spread_shared([c for c in todo if c.key not in failed])
