@@ -20,7 +20,6 @@ two-proportion test between the two.
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -60,10 +59,9 @@ def patch_square_to_earlier_crop() -> tuple:
 
 
 def main(cfg: EarlierCropConfig) -> dict:
-    import torch
-
     from sphinx_lab import evaluate, generate, io, train
     from sphinx_lab.ablation.cell import CellConfig
+    from sphinx_lab.ablation.executors import set_threads
     from sphinx_lab.errors import ConfigError
     from sphinx_lab.stats import two_proportion_test, wilson
 
@@ -74,8 +72,7 @@ def main(cfg: EarlierCropConfig) -> dict:
     cell = CellConfig.from_dict(ref["cell"])
     if cell.task != "square" or cell.policy != "waypoint":
         raise ConfigError(f"--cell must be a Square waypoint cell (got {cell.task}/{cell.policy})")
-    torch.set_num_threads(cfg.threads)
-    os.environ["OMP_NUM_THREADS"] = str(cfg.threads)
+    set_threads(cfg.threads)
     lo, hi = patch_square_to_earlier_crop()
     work = ROOT / cfg.work
     work.mkdir(parents=True, exist_ok=True)

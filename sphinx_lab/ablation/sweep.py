@@ -276,6 +276,10 @@ class Plan:
     def done(self, cell: Cell) -> bool:
         return (cell.dir(self.out) / "done").exists()
 
+    def pending(self) -> List[Cell]:
+        """The runnable cell-seeds not finished yet."""
+        return [c for c in self.cells if c.cfg.runnable and not self.done(c)]
+
     def dataset_done(self, path: str) -> bool:
         return dataset_done_path(path).exists()
 
@@ -293,7 +297,7 @@ def estimate(
     torch threads, so that trainings measured at that count are preferred). ``other_threads``: the
     thread counts measured, where a training had to be costed from other counts than ``threads``."""
     c = measured_costs(plan.out, plan.budget)
-    pending = [cl for cl in plan.cells if cl.cfg.runnable and not plan.done(cl) and cl.key not in skip]
+    pending = [cl for cl in plan.pending() if cl.key not in skip]
     needed = {plan.cell_dataset[cl.key] for cl in pending}  # every runnable cell has one
     to_make = [p for p in plan.datasets if p in needed and not plan.dataset_done(p)]
     gen = sum(plan.datasets[p]["demos"] * plan.budget.est_gen_s_per_demo for p in to_make)
@@ -479,7 +483,7 @@ def run_sweep(
     failed: Dict[str, str] = {}
     ran: List[str] = []
     with io.file_lock(out / ".sweep.lock", f"output folder {out}"):
-        todo = [c for c in plan.cells if c.cfg.runnable and not plan.done(c)]
+        todo = plan.pending()
         ex = executor.describe()
         session = _record_session(plan, workers, t_start, ran, failed, status="running", executor=ex)  # a killed run still counts
         # 1. datasets, each once, in this process; the generator parallelises over episodes itself
