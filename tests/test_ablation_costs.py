@@ -288,3 +288,24 @@ def test_a_pending_training_is_costed_from_trainings_at_its_own_thread_count(tmp
     e = ab.estimate(plan, workers=1, threads=4)
     assert e["other_threads"] == [1, 2]
     assert "measured at 1/2 torch thread(s) only, this run gives each cell 4" in ab.describe_plan(plan, 1, threads=4)
+
+
+def test_the_plan_says_when_its_workers_threads_exceed_the_cores(tmp_path):
+    """Two two-thread cells on 2 cores contend (measured several times slower than two one-thread
+    ones, docs/scale.md), which the estimate does not model: its line must say so, from the busy
+    workers and threads against the cores, and stay quiet where they fit or one cell runs alone."""
+    from sphinx_lab.ablation.executors import PoolExecutor, RayExecutor
+    from sphinx_lab.ablation.sweep import cost_line
+
+    plan = plan_sweep(tmp_path)  # 6 pending cells
+    e = ab.estimate(plan, workers=2, threads=2, cores=2)
+    assert e["contended"] == 4
+    assert "4 torch threads on 2 cores" in cost_line(e, 2)
+    for workers, threads, cores in ((2, 1, 2), (1, 4, 2), (2, 2, 4), (2, 2, None)):
+        e = ab.estimate(plan, workers=workers, threads=threads, cores=cores)
+        assert e["contended"] is None and "cores" not in cost_line(e, workers), (workers, threads, cores)
+    assert "4 torch threads on 2 cores" in ab.describe_plan(plan, 2, threads=2, cores=2)
+    # the executors: the pool's cells share this machine's cores; Ray's are paced by its resources
+    pool = PoolExecutor(2, threads_per_cell=2)
+    assert pool.cores() is not None and pool.cores() >= 1
+    assert RayExecutor(cpus_per_cell=2).cores() is None

@@ -83,6 +83,9 @@ class Executor(Protocol):
     def threads(self, n_jobs: int) -> int:
         """torch threads in each cell's process when ``n_jobs`` cells are to run."""
 
+    def cores(self) -> Optional[int]:
+        """The CPU cores that this executor's cells share (None: a scheduler's resources pace them)."""
+
 
 def _format_tb(e: BaseException) -> str:
     return "".join(traceback.format_exception(type(e), e, e.__traceback__))
@@ -129,6 +132,10 @@ class PoolExecutor:
         if self.threads_per_cell is not None:
             return self.threads_per_cell
         return max(1, (os.cpu_count() or 1) // max(1, min(self.workers, max(1, n_jobs))))
+
+    def cores(self) -> Optional[int]:
+        """This machine's cores: the pool's workers all run on them."""
+        return os.cpu_count()
 
     def describe(self) -> Dict[str, Any]:
         return {"kind": "pool", "workers": self.workers, "threads_per_cell": self.threads_per_cell}
@@ -243,6 +250,10 @@ class RayExecutor:
     def threads(self, n_jobs: int = 1) -> int:
         """torch threads in each cell's task: ``floor(cpus_per_cell)``, whatever the number of jobs."""
         return max(1, math.floor(self.cpus_per_cell))
+
+    def cores(self) -> Optional[int]:
+        """None: Ray starts a cell only where its ``cpus_per_cell`` are free, so cells never share cores."""
+        return None
 
     def describe(self) -> Dict[str, Any]:
         return {

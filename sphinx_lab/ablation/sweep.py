@@ -290,12 +290,15 @@ def estimate(
     counts: Optional[Dict[Tuple[str, str], int]] = None,
     skip: Collection[str] = (),
     threads: Optional[int] = None,
+    cores: Optional[int] = None,
 ) -> Dict[str, Any]:
     """Estimated seconds of the pending work: generation, training, evaluation, and wall time
     (``counts``: the datasets' sample counts already read, see :func:`planned_steps`; ``skip``: keys
     of pending cells that will not run, e.g. those whose dataset failed; ``threads``: each cell's
-    torch threads, so that trainings measured at that count are preferred). ``other_threads``: the
-    thread counts measured, where a training had to be costed from other counts than ``threads``."""
+    torch threads, so that trainings measured at that count are preferred; ``cores``: the cores the
+    cells share, None where a scheduler paces them). ``other_threads``: the thread counts measured,
+    where a training had to be costed from other counts than ``threads``. ``contended``: the busy
+    cells' threads, where they exceed ``cores``; the estimate does not model that slow-down."""
     c = measured_costs(plan.out, plan.budget)
     pending = [cl for cl in plan.pending() if cl.key not in skip]
     needed = {plan.cell_dataset[cl.key] for cl in pending}  # every runnable cell has one
@@ -315,6 +318,8 @@ def estimate(
     # the work shared by the workers, but never less than the longest single training
     wall = gen / min(workers, ndata) + max((train + ev) / max(1, min(workers, len(pending))), max(each, default=0.0))
     other = sorted(c.threads_seen) if c.across_threads else []
+    busy = min(workers, len(pending))
+    contended = busy * threads if cores and threads and busy > 1 and busy * threads > cores else None
     return {
         "gen_s": gen,
         "train_s": train,
@@ -324,12 +329,14 @@ def estimate(
         "measured": c.measured,
         "threads": threads,
         "other_threads": other,
+        "contended": contended,
+        "cores": cores,
     }
 
 
-def describe_plan(plan: Plan, workers: int, threads: Optional[int] = None) -> str:
+def describe_plan(plan: Plan, workers: int, threads: Optional[int] = None, cores: Optional[int] = None) -> str:
     """The grid as text (cells x seeds with status) and the estimated cost (``threads``: each
-    cell's torch threads, see :func:`estimate`)."""
+    cell's torch threads, ``cores``: the cores they share, see :func:`estimate`)."""
     counts: Dict[Tuple[str, str], int] = {}  # each dataset's samples, read once for the table and the estimate
     ab, b = plan.ablation, plan.budget
     lines = [
@@ -358,7 +365,7 @@ def describe_plan(plan: Plan, workers: int, threads: Optional[int] = None) -> st
     todo = [c for c in runnable if not plan.done(c)]
     lines.append(
         f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
-        + cost_line(estimate(plan, workers, counts, threads=threads), workers)
+        + cost_line(estimate(plan, workers, counts, threads=threads, cores=cores), workers)
     )
     return "\n".join(lines)
 
@@ -373,6 +380,11 @@ def cost_line(e: Dict[str, float], workers: int) -> str:
         if other
         else ""
     )
+    if e.get("contended"):
+        caveat += (
+            f"; {e['contended']} torch threads on {e['cores']} cores: the cells will contend and run "
+            f"slower than this, give --threads so that workers x threads <= cores (docs/scale.md)"
+        )
     return (
         f"estimated cost ({'from this folder’s measurements' if e['measured'] else 'budget cost model'}): "
         f"generation {fmt_s(e['gen_s'])}, training {fmt_s(e['train_s'])}, evaluation {fmt_s(e['eval_s'])}"
@@ -507,7 +519,9 @@ def run_sweep(
             left = f", {len(failed)} cell-seed(s) left out as their dataset failed" if failed else ""
             log(
                 f"[ablation] {len(made)} dataset(s) made, so the cells' lengths are known{left}; "
-                + cost_line(estimate(plan, workers, skip=failed, threads=executor.threads(len(todo))), workers)
+                + cost_line(
+                    estimate(plan, workers, skip=failed, threads=executor.threads(len(todo)), cores=executor.cores()), workers
+                )
             )
         # 2. cells, through the executor (it only schedules: cell_job writes the folder and its marker)
         jobs = spread_shared([c for c in todo if c.key not in failed])
