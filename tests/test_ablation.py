@@ -478,7 +478,9 @@ def test_ordering_checks_are_honest(tmp_path):
     # a check whose cells never ran says so
     (out / "cells" / "square-vanilla-ta").rename(out / "gone")
     order = dict(ab.check_results(abl, ab.collect(abl, out)))["Square (w/ TA): SPHINX ≥ Vanilla (+ Aux SP) ≥ Vanilla"]
-    assert order.startswith("holds (significant) (not run: square-vanilla-ta): square-sphinx-ta 52.0 ≥ ")
+    assert order.startswith(
+        "incomplete (not run: square-vanilla-ta); holds (significant) on the pairs that ran: square-sphinx-ta 52.0 ≥ "
+    ), order  # never "holds" while a cell of the check is missing
 
 
 def test_protocol_states_seeds_per_cell_and_all_generation_time(tmp_path):
@@ -557,9 +559,9 @@ def test_a_run_ends_with_the_checks_that_had_data():
     for name, k in (("vanilla-drawer", 21), ("sphinx-drawer", 29)):
         assert name in cells
         results[name] = ab.CellResult(name, (), None, rates=[k / 30], episodes=30, successes=k, status="done", paper=None)
-    checks = ab.check_results(abl, results)
+    checks = ab.check_results(abl, results, budget=dataclasses.asdict(abl.budget("demo")))  # as sweep.json stores it
     lines = run_cli.check_lines(checks)
-    assert [v for _, v in checks].count(ab.NO_DATA) == 2
+    assert sum(v.startswith(ab.NO_DATA) for _, v in checks) == 2
     assert lines[0] == "[ablation] 2 check(s) had no data in this run (report.md lists them)"
     assert len(lines) == 2 and lines[-1].startswith("[ablation] SPHINX ≥ Vanilla on every task: holds (significant)")
     everything = [(t, "holds within noise: x") for t, _ in checks]
@@ -588,13 +590,17 @@ def test_a_check_says_which_missing_cells_are_outside_the_budget():
     lines = run_cli.check_lines(list(checks.items()))
     assert len(lines) == 2 and lines[0].startswith("[ablation] 2 check(s) had no data")
     without = dict(ab.check_results(abl, results))["SPHINX ≥ Vanilla on every task"]
-    assert without.startswith("holds (significant) (not run: sphinx-can, "), without
+    assert without.startswith("incomplete (not run: sphinx-can, "), without
+    assert "); holds (significant) on the pairs that ran: " in without, without
     # a Drawer cell the budget selects but that did not finish is "not run", beside the others
     results["vanilla-drawer"] = dataclasses.replace(results["vanilla-drawer"], rates=[], episodes=0, successes=0)
     results["vanilla-can"] = dataclasses.replace(results["vanilla-can"], rates=[0.5], episodes=30, successes=15)
     results["sphinx-can"] = dataclasses.replace(results["sphinx-can"], rates=[0.9], episodes=30, successes=27)
     v = dict(ab.check_results(abl, results, budget=budget))["SPHINX ≥ Vanilla on every task"]
-    assert v.startswith("holds (significant) (not run: vanilla-drawer) (outside budget `demo`: sphinx-square, vanilla-square): ")
+    assert v.startswith(
+        "incomplete (not run: vanilla-drawer) (outside budget `demo`: sphinx-square, vanilla-square); "
+        "holds (significant) on the pairs that ran: "
+    ), v
     # a budget that runs the first task only (max_tasks), as temporal_aug's demo does: Square is outside it
     abl = ablations.get("temporal_aug")
     demo = abl.budget("demo")
@@ -608,10 +614,12 @@ def test_a_check_says_which_missing_cells_are_outside_the_budget():
     v = checks["SPHINX ≥ Vanilla (w/ TA)"]
     assert v.startswith("tied (outside budget `demo`: square-sphinx-ta, square-vanilla-ta): "), v
     v = dict(ab.check_results(abl, results, budget=dataclasses.asdict(abl.budget("teach"))))["SPHINX ≥ Vanilla (w/ TA)"]
-    assert v.startswith("tied (not run: square-sphinx-ta, square-vanilla-ta): "), v  # teach runs Square: left out by --tasks
+    assert v.startswith("incomplete (not run: square-sphinx-ta, square-vanilla-ta); tied on the pairs that ran: "), (
+        v
+    )  # by --tasks
     old = {k: v for k, v in dataclasses.asdict(demo).items() if k != "preset"}  # a budget that cannot be rebuilt
     v = dict(ab.check_results(abl, results, budget=old))["SPHINX ≥ Vanilla (w/ TA)"]
-    assert v.startswith("tied (not run: square-sphinx-ta, square-vanilla-ta): "), v
+    assert v.startswith("incomplete (not run: square-sphinx-ta, square-vanilla-ta); tied on the pairs that ran: "), v
     # `--only ta=no_ta` narrows the teach run (Budget.only): the TA cells it left out are not run,
     # and the check is short of data because of the user's choice, not the budget's
     teach = dataclasses.replace(abl.budget("teach"), only={"ta": ["no_ta"]})

@@ -340,3 +340,34 @@ def test_the_kept_run_from_before_the_alpha0_floor_is_refused_where_the_floor_le
     with pytest.raises(ab.AblationError, match=r"no_ta/seed0 no longer measures .*train\.optim\.min_steps"):
         restore(kept, abl, abl.budget("teach"), tmp_path / "out", tmp_path / "datasets")
     assert not (tmp_path / "out" / "cells").exists()
+
+
+def test_every_kept_reports_ordering_checks_are_todays(tmp_path):
+    """The kept reports' "paper's orderings" sections are what today's checks compute from their
+    results.csv (scripts/refresh_report_checks.py rewrites them), so no kept report still says
+    "holds" for a check with a cell missing; and the script changes a stale section back."""
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import refresh_report_checks as rr
+
+    kept = sorted(p.parent for p in (ROOT / "benchmarks" / "results").glob("*/report.md") if rr.HEAD in p.read_text())
+    assert len(kept) >= 10
+    stale = [str(f) for f in kept if rr.refresh(f, write=False)]
+    assert not stale, f"run scripts/refresh_report_checks.py: {stale}"
+    for f in kept:  # a check with a cell that the budget runs missing is never "holds"
+        section = rr.checks_section(f)
+        assert not [ln for ln in section if "(not run: " in ln and not ln.split("**")[1].startswith("incomplete")], f
+    # a stale copy (the old wording: the verdict first, the missing cells after it) is found and
+    # rewritten to today's, the rest of the file unchanged
+    src = next(f for f in kept if "**incomplete (not run: " in (f / "report.md").read_text())
+    copy_dir = tmp_path / src.name
+    shutil.copytree(src, copy_dir)
+    text = (copy_dir / "report.md").read_text()
+    old = re.sub(r"\*\*incomplete (\(not run: [^)]*\)); (.+?) on the pairs that ran:", r"**\2 \1:", text)
+    assert old != text and "**incomplete" not in old.split(rr.HEAD)[1].split("\n## ")[0]
+    (copy_dir / "report.md").write_text(old)
+    assert rr.main(rr.RefreshConfig(folders=[str(copy_dir)], check=True)) == 1
+    assert rr.refresh(copy_dir) and (copy_dir / "report.md").read_text() == text
+    assert rr.main(rr.RefreshConfig(folders=[str(tmp_path)])) == 2  # not a results folder: exit 2

@@ -286,7 +286,9 @@ def test_goal_checks_use_ratio_and_margin(tmp_path):
     checks = dict(ab.check_results(abl, res))
     text = checks["SPHINX keeps ≥ 80 % of its in-distribution success under a 30° viewpoint change"]
     # 33/50 = 66 % >= 0.8 x 80 % = 64 % is met; 31/50 = 62 % < 64 % is not: the worst pair decides
-    assert text.startswith("not met") and "needs ≥ 64.0 (met" in text and "needs ≥ 64.0 (not met" in text
+    # (the check's other tasks did not run, so it is incomplete; what the two pairs that ran show follows)
+    assert text.startswith("incomplete (not run: ") and "; not met on the pairs that ran: " in text, text
+    assert "needs ≥ 64.0 (met" in text and "needs ≥ 64.0 (not met" in text
     assert "point estimates" in text
 
 

@@ -60,7 +60,9 @@ def check_results(
     """Evaluate each :class:`Check` honestly, pair by pair, on the episodes pooled over seeds:
     'holds (significant)' (a two-proportion test rejects equality at ``alpha``), 'holds within
     noise', 'tied' (equal rates: 0 ≥ 0 never "holds"), 'reversed within noise' or 'reversed
-    (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped.
+    (significant)'. A check's verdict is its worst pair's; missing cells are said, never skipped:
+    where a cell the budget runs has not (yet), the verdict is 'incomplete', followed by what the
+    pairs that did run show.
 
     ``budget``: the run's budget as ``sweep.json`` stores it. A missing cell that the budget never
     runs (its ``select`` or ``max_tasks`` leaves it out) is said to be outside the budget, not
@@ -94,7 +96,9 @@ def check_results(
             notes = [f"not run: {', '.join(sorted(set(missing)))}"] if missing else []
             if beyond:
                 notes.append(f"outside budget `{name}`: {', '.join(sorted(set(beyond)))}")
-            status = worst + "".join(f" ({n})" for n in notes)
+            tail = "".join(f" ({n})" for n in notes)
+            # a cell the budget runs is missing: the check is not decided, whatever the pairs that ran say
+            status = f"incomplete{tail}; {worst} on the pairs that ran" if missing else worst + tail
         out.append((c.text, f"{status}: " + "; ".join(verdicts) if verdicts else status))
     return out
 
