@@ -180,8 +180,7 @@ def _main(args: RunArgs) -> int:
     if args.models_from:
         got = ab.adopt_models(args.models_from, out)
         print(f"[ablation] {len(got)} trained model(s) adopted from {args.models_from}", flush=True)
-    threads = executor.threads(len(plan.pending()))
-    print(ab.describe_plan(plan, workers, threads=threads, cores=executor.cores()), flush=True)
+    print(ab.describe_plan(plan, workers, threads=executor.threads(len(plan.pending())), cores=executor.cores()), flush=True)
     if args.dry_run:
         return 0
     res = ab.run_sweep(plan, workers=workers, progress=args.progress, executor=executor)

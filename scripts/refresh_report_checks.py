@@ -26,6 +26,7 @@ from typing import Any, Dict, List, Optional
 import tyro
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the ablations package lives at the repository root, beside scripts/
 HEAD = "## The paper's orderings"
 
 
@@ -52,13 +53,13 @@ def _budget(folder: Path, ablation) -> Optional[Dict[str, Any]]:
     return dataclasses.asdict(ablation.budget(name)) if name else None
 
 
-def checks_section(folder: Path) -> List[str]:
-    """The section's lines as today's :func:`check_results` writes them, from the folder's files."""
-    sys.path.insert(0, str(ROOT))  # the ablations package lives at the repository root
+def checks_section(folder: Path, text: Optional[str] = None) -> List[str]:
+    """The section's lines as today's :func:`check_results` writes them, from the folder's files
+    (``text``: its ``report.md``, if the caller has read it)."""
     import ablations
     from sphinx_lab import ablation as ab
 
-    text = (folder / "report.md").read_text()
+    text = (folder / "report.md").read_text() if text is None else text
     m = re.match(r"# Ablation `([^`]+)`", text)
     if not m:
         raise ab.AblationError(f"{folder / 'report.md'} does not start with '# Ablation `<name>`'; is it a report?")
@@ -80,10 +81,11 @@ def checks_section(folder: Path) -> List[str]:
 
 def refresh(folder: Path, write: bool = True) -> bool:
     """Replace the folder's section with today's; returns whether it changed."""
-    lines = (folder / "report.md").read_text().split("\n")
+    text = (folder / "report.md").read_text()
+    lines = text.split("\n")
     start = lines.index(HEAD)
     end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-    new = lines[:start] + checks_section(folder) + lines[end:]
+    new = lines[:start] + checks_section(folder, text) + lines[end:]
     if new == lines:
         return False
     if write:

@@ -316,9 +316,9 @@ def estimate(
     ev = sum(cl.cfg.eval.episodes * c.eval_s_per_episode(cl.cfg) for cl in pending)
     ndata = max(1, len(to_make))
     # the work shared by the workers, but never less than the longest single training
-    wall = gen / min(workers, ndata) + max((train + ev) / max(1, min(workers, len(pending))), max(each, default=0.0))
+    busy = min(workers, len(pending))  # the cells that run at once
+    wall = gen / min(workers, ndata) + max((train + ev) / max(1, busy), max(each, default=0.0))
     other = sorted(c.threads_seen) if c.across_threads else []
-    busy = min(workers, len(pending))
     contended = busy * threads if cores and threads and busy > 1 and busy * threads > cores else None
     return {
         "gen_s": gen,
@@ -362,7 +362,7 @@ def describe_plan(plan: Plan, workers: int, threads: Optional[int] = None, cores
         steps = planned_steps(cfg, plan.cell_dataset.get(cs[0].key, ""), counts)  # '?': known once its dataset is made
         lines.append(f"{name:40s} {cfg.task:8s} {cfg.demos:5d} {cfg.method:14s} {cfg.alpha:5.2f} {steps or '?':>6}  {st}")
     runnable = [c for c in plan.cells if c.cfg.runnable]
-    todo = [c for c in runnable if not plan.done(c)]
+    todo = plan.pending()
     lines.append(
         f"{len(runnable)} runnable cells x seeds, {len(runnable) - len(todo)} done, {len(todo)} to run; "
         + cost_line(estimate(plan, workers, counts, threads=threads, cores=cores), workers)
