@@ -68,6 +68,10 @@ def test_keep_then_restore_gives_the_same_report_and_runs_nothing(swept, tmp_pat
         "3 cell-seed(s) were measured by earlier runs and restored from kept results (3 from scratch folders"
         in Path(rep_b["report"]).read_text()
     )
+    # no invocation ran in the restored folder: its report names no wall time of its own, never "0 s over 0"
+    text_a, text_b = Path(rep["report"]).read_text(), Path(rep_b["report"]).read_text()
+    assert "over 1 invocation(s)" in text_a and "invocation(s)" not in text_b
+    assert "Wall time: none in this folder, whose finished cells were all restored from kept results" in text_b
     # a sweep into the restored folder finds every cell finished: nothing trains or evaluates again
     TRAINED.clear()
     plan_b = ab.make_plan(abl, budget, tmp_path / "b", tmp_path / "datasets", fingerprint=fixed_fingerprint)

@@ -395,6 +395,13 @@ def protocol_text(
     idle = sum(1 for s in sessions if s.get("status") == "finished" and not s.get("ran") and not s.get("failed"))
     if idle:  # a re-run that found every cell finished: counted, and said apart
         interrupted += f" ({idle} of them found every cell finished and ran none)"
+    if sessions:
+        wall_txt = f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s){interrupted}"
+    else:  # rebuilt from restored cells alone (`--restore-from ... --report-only`): no wall time here
+        wall_txt = (
+            "Wall time: none in this folder, whose finished cells were all restored from kept results "
+            "(their kept report gives the wall time of the runs that measured them)"
+        )
     gen_s = 0.0  # every dataset the finished cells trained on, whichever invocation made it
     for p in sorted({f.config.get("dataset", "") for f in finished}):
         d = dataset_done_path(p)
@@ -420,7 +427,7 @@ def protocol_text(
         f"Numbers are success rate %, mean ± sample std over seeds; the paper's number (its protocol: "
         f"human waypoint-mode demos, 100 evaluation episodes per evaluation in the authors' code, the 6-layer "
         f"512-wide model trained 2000 epochs on a GPU; the paper states no seed count) is in parentheses. "
-        f"Wall time: {fmt_s(wall)} over {len(sessions)} invocation(s){interrupted} "
+        f"{wall_txt} "
         f"(work: generation {fmt_s(gen_s)}, training {fmt_s(train_s)}, evaluation {fmt_s(eval_s)}, summed over "
         f"processes).{kept_txt} {mach_txt} {threads_txt}"
     )
